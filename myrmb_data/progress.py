@@ -1,0 +1,53 @@
+"""Rich progress bars for long stages, with their timings collected for a summary."""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+import time
+from collections.abc import Callable, Iterator
+
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+
+console = Console(stderr=True)
+
+
+class StageTimer:
+    """Collects (stage, seconds) pairs; ``stage()`` shows a progress bar for one stage."""
+
+    def __init__(self, show: bool | None = None) -> None:
+        self.times: list[tuple[str, float]] = []
+        self.show = sys.stderr.isatty() if show is None else show
+
+    @contextlib.contextmanager
+    def stage(self, name: str, total: int | None = None) -> Iterator[Callable[[int], None]]:
+        start = time.perf_counter()
+        if self.show and total:
+            with Progress(
+                TextColumn("{task.description:<24}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TimeElapsedColumn(),
+                TimeRemainingColumn(),
+                console=console,
+                transient=False,
+            ) as bar:
+                task = bar.add_task(name, total=total)
+                yield lambda n=1: bar.advance(task, n)
+        else:
+            yield lambda n=1: None
+        self.times.append((name, time.perf_counter() - start))
+
+    def summary(self) -> str:
+        width = max((len(n) for n, _ in self.times), default=5)
+        lines = [f"  {n:<{width}}  {t:8.1f} s" for n, t in self.times]
+        lines.append(f"  {'total':<{width}}  {sum(t for _, t in self.times):8.1f} s")
+        return "\n".join(lines)

@@ -1,0 +1,32 @@
+"""Seeded random streams keyed by stable ids.
+
+Every random draw in the toolkit comes from ``rng(seed, *ids)``: the stream depends only on the
+dataset seed and the ids (task, reference index, distortion type, level, view), never on the
+order in which work is done, so any one sample can be regenerated alone and a sharded build
+matches a single-machine one.
+"""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+
+
+def _key(part: int | str) -> int:
+    if isinstance(part, (int, np.integer)):
+        if part < 0:
+            raise ValueError(f"seed ids must be non-negative, got {part}")
+        return int(part)
+    # Strings are hashed, not Python-hashed, so the key is the same in every process.
+    return int.from_bytes(hashlib.sha256(str(part).encode()).digest()[:4], "little")
+
+
+def seed_sequence(seed: int, *ids: int | str) -> np.random.SeedSequence:
+    """The SeedSequence of stream ``ids`` under dataset ``seed``."""
+    return np.random.SeedSequence(entropy=_key(seed), spawn_key=tuple(_key(i) for i in ids))
+
+
+def rng(seed: int, *ids: int | str) -> np.random.Generator:
+    """A PCG64 generator for stream ``ids`` under dataset ``seed``."""
+    return np.random.default_rng(seed_sequence(seed, *ids))

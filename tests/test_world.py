@@ -1,0 +1,173 @@
+import numpy as np
+import pytest
+
+from myrmb_data.sources import get_source
+from myrmb_data.sources.report import majority_baseline_accuracy, skill_distribution, z_action_r2
+from myrmb_data.sources.synthetic import scene as sc
+from myrmb_data.sources.synthetic.expert import (
+    N_CLIPS,
+    Skill,
+    TaskState,
+    apply_skill,
+    expert_skill,
+    route_action,
+    route_rollout,
+    run_episode,
+)
+from myrmb_data.sources.synthetic.render import render
+from myrmb_data.tasks import TASKS
+
+SRC = get_source("synthetic")
+
+
+@pytest.fixture(scope="module")
+def high_labels():
+    return SRC.references("high", range(3000), seed=0, render_images=False).arrays
+
+
+@pytest.fixture(scope="module")
+def low_labels():
+    return SRC.references("low", range(3000), seed=0, render_images=False).arrays
+
+
+@pytest.mark.parametrize("task", ["high", "low"])
+def test_batch_has_every_feature_with_its_dtype_and_shape(task):
+    b = SRC.references(task, range(3), seed=0)
+    for feat in TASKS[task].all_features:
+        assert b.arrays[feat.name].dtype == feat.dtype
+        assert b.arrays[feat.name].shape == (3, *feat.shape)
+    for view in TASKS[task].views:
+        img = b.arrays[f"images/{view}"]
+        assert img.std() > 10  # a real picture, not a flat fill
+
+
+@pytest.mark.parametrize("task", ["high", "low"])
+def test_same_seed_same_arrays_different_seed_different_scenes(task):
+    a = SRC.references(task, range(6), seed=3)
+    b = SRC.references(task, range(6), seed=3, workers=2)
+    c = SRC.references(task, range(6), seed=4)
+    for key in a.arrays:
+        np.testing.assert_array_equal(a.arrays[key], b.arrays[key])
+    view = f"images/{TASKS[task].views[0]}"
+    assert not np.array_equal(a.arrays[view], c.arrays[view])
+    assert not np.array_equal(a.arrays["z"], c.arrays["z"])
+
+
+def test_a_sample_regenerates_alone():
+    whole = SRC.references("high", range(8), seed=1)
+    alone = SRC.references("high", [5], seed=1)
+    for key in whole.arrays:
+        np.testing.assert_array_equal(whole.arrays[key][5], alone.arrays[key][0])
+
+
+def test_streams_are_disjoint_pools():
+    a = SRC.references("low", range(4), seed=0, stream="reference")
+    b = SRC.references("low", range(4), seed=0, stream="policy")
+    assert not np.array_equal(a.arrays["images/wrist45"], b.arrays["images/wrist45"])
+
+
+def test_labels_without_rendering_equal_rendered_labels():
+    full = SRC.references("high", range(10), seed=2).arrays
+    fast = SRC.references("high", range(10), seed=2, render_images=False).arrays
+    for key in ("z", "history", "skill"):
+        np.testing.assert_array_equal(full[key], fast[key])
+
+
+def test_expert_choice_is_a_function_of_the_visible_state():
+    assert expert_skill(TaskState(False, False, 1, 1)) == Skill.PICKUP
+    assert expert_skill(TaskState(True, True, 1, 1)) == Skill.PERTURB
+    assert expert_skill(TaskState(True, False, 2, 1)) == Skill.GO_NEXT
+    assert expert_skill(TaskState(True, False, 1, 1)) == Skill.ROUTE
+
+
+def test_skills_can_fail():
+    rng = np.random.default_rng(0)
+    route = [apply_skill(TaskState(True, False, 0, 0), Skill.ROUTE, rng) for _ in range(300)]
+    pickup = [apply_skill(TaskState(False, False, 0, 0), Skill.PICKUP, rng) for _ in range(300)]
+    assert {s.routed for s in route} == {0, 1}
+    assert any(not s.held for s in route)  # a route can drop the cable
+    assert any(not s.held for s in pickup) and any(s.held for s in pickup)
+
+
+def test_episodes_end_and_histories_are_tokens_of_executed_skills():
+    rng = np.random.default_rng(1)
+    for _ in range(50):
+        decisions = run_episode(rng)
+        assert len(decisions) >= 1
+        for i, d in enumerate(decisions):
+            assert len(d.history) == 6
+            executed = [int(x.skill) + 1 for x in decisions[:i]][-6:]
+            assert list(d.history[6 - len(executed) :]) == executed
+            assert all(t == 0 for t in d.history[: 6 - len(executed)])
+            assert d.skill == expert_skill(d.state)
+
+
+def test_route_controller_threads_the_slot_and_stays_in_range():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        start = np.array(
+            [
+                -0.05 + rng.uniform(-0.05, 0.05),
+                rng.uniform(-0.04, 0.04),
+                rng.uniform(0.03, 0.12),
+                rng.uniform(-0.7, 0.7),
+            ]
+        )
+        steps = route_rollout(start, rng, steps=200)
+        assert steps[-1].phase == 2 and steps[-1].pose[0] > 0.0  # ended sliding through the slot
+        acts = np.stack([s.action for s in steps])
+        assert np.all(np.abs(acts) <= 1.0)
+    a, _ = route_action(np.array([-0.05, 0.03, 0.06, 0.0]))  # off to the +w side: move towards -w
+    assert a[1] < 0
+
+
+def _render_views(layout, state, grip, seed=0):
+    r = np.random.default_rng(seed)
+    scene = sc.build_scene(layout, grip, sc.cable_points(layout, state, grip, r))
+    return {v: render(scene, cam).astype(float) for v, cam in sc.cameras(layout, grip).items()}
+
+
+def test_failures_are_visible_in_the_images():
+    layout = sc.sample_layout(np.random.default_rng(5))
+    grip = sc.decision_gripper(layout, TaskState(True, False, 1, 1), np.random.default_rng(1))
+    held = _render_views(layout, TaskState(True, False, 1, 1), grip)
+    dropped = _render_views(layout, TaskState(False, False, 1, 1), grip)
+    tangled = _render_views(layout, TaskState(True, True, 1, 1), grip)
+    routed = _render_views(layout, TaskState(True, False, 2, 1), grip)
+    for other in (dropped, tangled, routed):
+        diff = max(np.abs(held[v] - other[v]).mean() for v in held)
+        assert diff > 1.0, diff
+
+
+def test_skill_balance(high_labels):
+    dist = skill_distribution(high_labels["skill"])
+    assert min(dist.values()) >= 0.10, dist
+
+
+def test_history_and_z_alone_predict_skills_poorly(high_labels):
+    acc = majority_baseline_accuracy(high_labels["history"], high_labels["z"], high_labels["skill"])
+    assert acc <= 0.65, acc
+
+
+def test_z_alone_explains_little_of_the_action(low_labels):
+    r2 = z_action_r2(low_labels["z"], low_labels["action"])
+    assert max(r2.values()) <= 0.20, r2
+
+
+def test_majority_baseline_finds_a_label_that_history_determines():
+    rng = np.random.default_rng(0)
+    hist = rng.integers(0, 5, size=(2000, 6)).astype(np.int8)
+    skill = (hist[:, -1] % 4).astype(np.int8)  # fully determined by the last token
+    z = rng.uniform(size=2000).astype(np.float32)
+    assert majority_baseline_accuracy(hist, z, skill) > 0.99
+    act = np.stack([z, -z, np.sin(9 * z), rng.normal(size=2000)], axis=1)
+    r2 = z_action_r2(z, act)
+    assert r2["vx"] > 0.95 and r2["vz"] > 0.9 and r2["wz"] < 0.05
+
+
+def test_clips_are_in_view_of_the_side_camera():
+    layout = sc.sample_layout(np.random.default_rng(2))
+    grip = sc.decision_gripper(layout, TaskState(True, False, 0, 0), np.random.default_rng(0))
+    side = sc.cameras(layout, grip)["side"]
+    centres = np.stack([sc.clip_frame(layout, k)[0] for k in range(N_CLIPS)])
+    assert side.project(centres)[2].all()
