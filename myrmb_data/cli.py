@@ -86,6 +86,34 @@ def preview(
     typer.echo(f"wrote {out}")
 
 
+@app.command("show-distortions")
+def show_distortions(
+    out: Path = typer.Option(..., "--out", help="PNG file to write"),
+    task: str = TaskOpt,
+    seed: int = SeedOpt,
+    view: str = typer.Option(None, "--view", help="camera view (default: the task's first)"),
+    index: int = typer.Option(0, "--index", help="which reference sample"),
+    source: str = SourceOpt,
+) -> None:
+    """Draw every distortion type (rows) at every level (columns) on one reference view."""
+    from myrmb_data.fileio import check_writable
+    from myrmb_data.preview import distortion_sheet, write_png
+    from myrmb_data.sources import get_source
+    from myrmb_data.tasks import task_spec
+
+    spec = task_spec(task)
+    view = view or spec.views[0]
+    if view not in spec.views:
+        raise MyRMBError(f"task {task!r} has no view {view!r}; its views: {', '.join(spec.views)}")
+    if index < 0:
+        raise MyRMBError(f"--index must be >= 0, got {index}")
+    check_writable(out, force=True)
+    batch = get_source(source).references(spec.name, [index], seed)
+    image = batch.arrays[f"images/{view}"][0]
+    write_png(out, distortion_sheet(image, seed, (spec.name, index, view)))
+    typer.echo(f"wrote {out}")
+
+
 @app.command("source-report")
 def source_report(
     count: int = typer.Option(4000, "--count", help="samples per task"),
@@ -117,6 +145,17 @@ def source_report(
     typer.echo(f"low-level, {lo['n']} samples: held-out R^2 of each action component from z alone")
     for name, r2 in lo["z_r2"].items():
         typer.echo(f"  {name:<3} {r2:+.3f}")
+
+
+@app.command()
+def card(check: bool = typer.Option(False, "--check", help="fail if DATASET_CARD.md is out of date")) -> None:
+    """Rewrite the generated tables of DATASET_CARD.md from the code."""
+    from myrmb_data.card import CARD, update
+
+    current = update(CARD, check=check)
+    if check and not current:
+        raise MyRMBError(f"{CARD}: generated blocks are out of date; run `myrmb card`")
+    typer.echo(f"{CARD}: {'up to date' if current else 'updated'}")
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -46,3 +46,36 @@ def write_png(path: Path, rgb: np.ndarray, force: bool = True) -> None:
         raise RuntimeError("PNG encoding failed")
     with atomic_target(Path(path), force) as tmp:
         tmp.write_bytes(buf.tobytes())
+
+
+_SHORT = {
+    "noise_sigma": "noise",
+    "blur_sigma": "blur",
+    "motion_length": "len",
+    "motion_angle": "ang",
+    "jpeg_quality": "q",
+}
+
+
+def _param_text(params: dict[str, float]) -> str:
+    return " ".join(f"{_SHORT.get(k, k)}={v:.3g}" for k, v in params.items())
+
+
+def distortion_sheet(image: np.ndarray, seed: int, key: tuple, scale: int = 2) -> np.ndarray:
+    """Rows: distortion types; columns: levels 1..5; each tile captioned with the parameters it used."""
+    from myrmb_data.distortions import DISTORTIONS, distort
+
+    rows = []
+    for name, spec in DISTORTIONS.items():
+        tiles = []
+        for level in range(1, len(spec.levels) + 1):
+            res = distort(image[None], name, level, seed, [key])
+            params = {k: float(v[0]) for k, v in res.params.items()}
+            tile = cv2.resize(res.images[0], None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+            tile = _caption(tile, f"{name} L{level}")
+            tiles.append(_caption(tile, _param_text(params)))
+        rows.append(np.hstack(tiles))
+    width = max(r.shape[1] for r in rows)
+    return np.vstack(
+        [np.pad(r, ((0, 0), (0, width - r.shape[1]), (0, 0)), constant_values=255) for r in rows]
+    )

@@ -9,8 +9,15 @@ matches a single-machine one.
 from __future__ import annotations
 
 import hashlib
+from functools import lru_cache
 
 import numpy as np
+
+
+@lru_cache(maxsize=4096)
+def _text_key(part: str) -> int:
+    # Hashed with SHA-256, not Python's hash, so the key is the same in every process.
+    return int.from_bytes(hashlib.sha256(part.encode()).digest()[:4], "little")
 
 
 def _key(part: int | str) -> int:
@@ -18,8 +25,7 @@ def _key(part: int | str) -> int:
         if part < 0:
             raise ValueError(f"seed ids must be non-negative, got {part}")
         return int(part)
-    # Strings are hashed, not Python-hashed, so the key is the same in every process.
-    return int.from_bytes(hashlib.sha256(str(part).encode()).digest()[:4], "little")
+    return _text_key(str(part))
 
 
 def seed_sequence(seed: int, *ids: int | str) -> np.random.SeedSequence:

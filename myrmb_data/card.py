@@ -1,0 +1,45 @@
+"""DATASET_CARD.md's generated blocks: the tables that code owns are printed from the code.
+
+Blocks sit between ``<!-- BEGIN name -->`` and ``<!-- END name -->``; ``myrmb card`` rewrites them and
+``myrmb card --check`` fails if the card has drifted from the code.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from myrmb_data.errors import MyRMBError
+
+CARD = Path(__file__).resolve().parents[1] / "DATASET_CARD.md"
+
+
+def blocks() -> dict[str, str]:
+    from myrmb_data import distortions
+
+    return {"distortion-table": distortions.table_markdown()}
+
+
+def render(text: str) -> str:
+    for name, body in blocks().items():
+        pattern = re.compile(
+            rf"(<!-- BEGIN {re.escape(name)} -->\n).*?(<!-- END {re.escape(name)} -->)", re.S
+        )
+        if not pattern.search(text):
+            raise MyRMBError(f"card: no block {name!r} (add <!-- BEGIN {name} --> ... <!-- END {name} -->)")
+        text = pattern.sub(lambda m, body=body: m.group(1) + body + "\n" + m.group(2), text)
+    return text
+
+
+def update(path: Path = CARD, check: bool = False) -> bool:
+    """Rewrite the generated blocks; with ``check``, only report whether they are current."""
+    path = Path(path)
+    if not path.exists():
+        raise MyRMBError(f"{path}: no such file")
+    old = path.read_text()
+    new = render(old)
+    if not check and new != old:
+        tmp = path.with_name(path.name + ".partial")
+        tmp.write_text(new)
+        tmp.replace(path)
+    return new == old
