@@ -14,10 +14,29 @@ from myrmb_data.errors import MyRMBError
 CARD = Path(__file__).resolve().parents[1] / "DATASET_CARD.md"
 
 
+def fields_markdown() -> str:
+    """Every dataset field with its dtype and per-row shape, from the store's schema table."""
+    from myrmb_data.store import FIELDS, SCHEMA_VERSION, stored_path
+
+    rows = [
+        f"Schema version {SCHEMA_VERSION}. Each task group (`high`, `low`) holds N rows.",
+        "",
+        "| field | tasks | dtype | shape per row | meaning |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    for f in FIELDS:
+        paths = sorted({stored_path(f, t) for t in f.tasks})
+        shape = "(" + ", ".join(str(s) for s in f.shape) + ("," if len(f.shape) == 1 else "") + ")"
+        dtype = f"ASCII string (S{f.dtype.itemsize})" if f.dtype.kind == "S" else str(f.dtype)
+        names = "`" + "`, `".join(paths) + "`"
+        rows.append(f"| {names} | {', '.join(f.tasks)} | {dtype} | {shape} | {f.description} |")
+    return "\n".join(rows)
+
+
 def blocks() -> dict[str, str]:
     from myrmb_data import distortions
 
-    return {"distortion-table": distortions.table_markdown()}
+    return {"distortion-table": distortions.table_markdown(), "fields": fields_markdown()}
 
 
 def render(text: str) -> str:

@@ -147,6 +147,270 @@ def source_report(
         typer.echo(f"  {name:<3} {r2:+.3f}")
 
 
+@app.command("build-dataset")
+def build_dataset_cmd(
+    out: Path = typer.Option(Path("myrmb.h5"), "--out", help="HDF5 file to write"),
+    source: str = SourceOpt,
+    preset: str = typer.Option("paper", "--preset", help="paper (56,992 samples) or tiny"),
+    seed: int = SeedOpt,
+    policy_high: Path = typer.Option(None, "--policy-high", help="high-level reference policy checkpoint"),
+    policy_low: Path = typer.Option(None, "--policy-low", help="low-level reference policy checkpoint"),
+    precision: str = typer.Option("fp32", "--precision", help="label embedding precision: fp32 or bf16"),
+    force: bool = typer.Option(False, "--force", help="overwrite an existing --out"),
+    workers: int = typer.Option(None, "--workers", help="processes for rendering (default: up to 2)"),
+) -> None:
+    """Build the MyRMB dataset: references, distortions, frozen-policy labels, into one HDF5 file."""
+    from myrmb_data.build import BuildConfig, build_dataset
+    from myrmb_data.fileio import check_writable
+    from myrmb_data.presets import get_preset
+    from myrmb_data.progress import StageTimer
+
+    cfg = BuildConfig(source, get_preset(preset), seed, precision)
+    check_writable(out, force)
+    timer = StageTimer()
+    summary = build_dataset(
+        out,
+        cfg,
+        {"high": policy_high, "low": policy_low},
+        force=force,
+        workers=_workers(workers),
+        timer=timer,
+        log=typer.echo,
+    )
+    typer.echo(
+        f"wrote {out}: {sum(summary['counts'].values())} samples, digest {summary['content_digest'][:16]}"
+    )
+    typer.echo(timer.summary())
+
+
+@app.command("train-reference-policy")
+def train_reference_policy_cmd(
+    task: str = TaskOpt,
+    out: Path = typer.Option(..., "--out", help="checkpoint file to write"),
+    source: str = SourceOpt,
+    preset: str = typer.Option("paper", "--preset", help="whose training settings to use"),
+    seed: int = SeedOpt,
+    force: bool = typer.Option(False, "--force", help="overwrite an existing --out"),
+    workers: int = typer.Option(None, "--workers", help="processes for rendering (default: up to 2)"),
+) -> None:
+    """Train a frozen reference policy (Luo et al.'s architecture) on clean data."""
+    from myrmb_data.fileio import check_writable
+    from myrmb_data.presets import get_preset
+    from myrmb_data.progress import StageTimer
+    from myrmb_data.reference_policy import save_checkpoint, train_reference_policy
+    from myrmb_data.sources import get_source
+    from myrmb_data.tasks import task_spec
+
+    spec = task_spec(task)
+    check_writable(out, force)
+    train = get_preset(preset).policy(spec.name)
+    timer = StageTimer()
+    with timer.stage(f"train policy {task}", train.steps) as step:
+        policy, info = train_reference_policy(
+            spec.name, get_source(source), seed, train, workers=_workers(workers), progress=step
+        )
+    sha = save_checkpoint(out, policy, info, force=True)
+    typer.echo(f"wrote {out} (sha256 {sha}); held-out {info['metrics']}")
+    typer.echo(timer.summary())
+
+
+@app.command()
+def info(
+    file: Path = typer.Argument(..., help="a MyRMB dataset file"),
+    as_json: bool = typer.Option(False, "--json", help="print JSON"),
+) -> None:
+    """Counts per task, split, type and level; versions; checkpoints; the content digest."""
+    from myrmb_data.stats import dataset_info
+
+    rep = dataset_info(file)
+    if as_json:
+        typer.echo(json.dumps(rep, indent=2))
+        return
+    typer.echo(
+        f"{file}: schema {rep['schema_version']}, toolkit {rep['toolkit_version']}, "
+        f"source {rep['source'].get('source')}, preset {rep['preset']}, seed {rep['seed']}"
+    )
+    typer.echo(f"content digest {rep['content_digest']}")
+    for task, t in rep["tasks"].items():
+        typer.echo(
+            f"{task}: {t['samples']} samples ({t['references']} references); splits "
+            + ", ".join(f"{k} {v}" for k, v in t["splits"].items())
+        )
+        typer.echo("  " + ", ".join(f"{k} {v}" for k, v in t["types"].items()))
+        typer.echo(f"  policy sha256 {t['policy_sha256']}, held-out {t['policy_metrics']}")
+
+
+@app.command()
+def validate(file: Path = typer.Argument(..., help="a MyRMB dataset file")) -> None:
+    """Check schema, counts, ranges, NaN, split disjointness and the content digest."""
+    from myrmb_data.store import validate as check
+
+    rep = check(file)
+    typer.echo(
+        f"{file}: valid ({', '.join(f'{k} {v}' for k, v in rep['tasks'].items())} rows; "
+        f"digest {rep['content_digest'][:16]})"
+    )
+
+
+@app.command()
+def stats(
+    file: Path = typer.Argument(..., help="a MyRMB dataset file"),
+    out: Path = typer.Option(Path("stats"), "--out", help="folder for the PNG and CSV files"),
+) -> None:
+    """The paper's dataset statistics: frozen-policy accuracy / MAE and mean ED per type and level."""
+    from myrmb_data.stats import write_stats
+
+    rep = write_stats(file, out)
+    for task, r in rep.items():
+        harm = "accuracy drop" if task == "high" else "MAE rise"
+        mono = ", ".join(f"{k} {'yes' if v else 'NO'}" for k, v in r["ed_rises_with_level"].items())
+        typer.echo(
+            f"{task}: reference {r['metric']} {r['reference']:.4f}; Spearman(mean ED, {harm}) over the "
+            f"25 cells = {r['spearman_ed_vs_harm']:.3f}; ED rises with level: {mono}"
+        )
+    typer.echo(f"wrote figures and tables to {out}")
+
+
+@app.command("eval-iqa")
+def eval_iqa(
+    method: str = typer.Option(None, "--method", help="a registered method (see `myrmb weights status`)"),
+    predictions: Path = typer.Option(None, "--predictions", help="CSV sample_id,score of an external method"),
+    lower_is_better: bool = typer.Option(
+        False, "--lower-is-better", help="with --predictions: lower = better"
+    ),
+    dataset: Path = typer.Option(Path("myrmb.h5"), "--dataset", help="a MyRMB dataset file"),
+    task: str = typer.Option("both", "--task", help="high, low or both"),
+    split: str = typer.Option("test", "--split", help="train, val, test or all"),
+    net: str = typer.Option("alex", "--net", help="LPIPS backbone: alex, vgg or squeeze"),
+    view_pool: str = typer.Option("mean", "--view-pool", help="pool the views' scores: mean or min"),
+    fit: str = typer.Option("none", "--fit", help="none or logistic4 (before PLCC and RMSE)"),
+    n_boot: int = typer.Option(1000, "--bootstrap", help="bootstrap resamples over references (0: none)"),
+    include_references: bool = typer.Option(False, "--include-references", help="score the references too"),
+    weights_dir: Path = typer.Option(None, "--weights-dir", help="extra folder to look for weight files in"),
+    device: str = typer.Option(None, "--device", help="cpu or cuda (default: cuda when present)"),
+    as_json: bool = typer.Option(False, "--json", help="print the result as JSON"),
+    out: Path = typer.Option(None, "--out", help="write the result JSON here"),
+) -> None:
+    """Score an IQA method against MyRMB's quality labels: PLCC, SRCC, KRCC, RMSE, per type, intervals."""
+    import torch
+
+    from myrmb_data.criteria import FITS
+    from myrmb_data.fileio import atomic_target, check_writable
+    from myrmb_data.iqa.evaluate import evaluate
+    from myrmb_data.iqa.registry import MethodOptions, get_method
+    from myrmb_data.progress import StageTimer
+    from myrmb_data.tasks import TASKS
+
+    if method is not None:
+        get_method(method)
+    if fit not in FITS:
+        raise MyRMBError(f"unknown fit {fit!r}; valid: {', '.join(FITS)}")
+    if n_boot < 0:
+        raise MyRMBError(f"--bootstrap must be >= 0, got {n_boot}")
+    tasks = list(TASKS) if task == "both" else [task]
+    if out is not None:
+        check_writable(out, force=True)
+    opts = MethodOptions(device or ("cuda" if torch.cuda.is_available() else "cpu"), weights_dir, net)
+    timer = StageTimer()
+    results = []
+    for t in tasks:
+        with timer.stage(f"{method or 'predictions'} {t}") as step:
+            results.append(
+                evaluate(
+                    dataset,
+                    t,
+                    method,
+                    predictions,
+                    None if split == "all" else split,
+                    opts,
+                    include_references,
+                    view_pool,
+                    fit,
+                    n_boot,
+                    not lower_is_better,
+                    step,
+                )
+            )
+    payload = results[0] if len(results) == 1 else results
+    if out is not None:
+        with atomic_target(out, force=True) as tmp:
+            tmp.write_text(json.dumps(payload, indent=2) + "\n")
+    if as_json:
+        typer.echo(json.dumps(payload, indent=2))
+        return
+    for r in results:
+        typer.echo(format_result(r))
+    if out is not None:
+        typer.echo(f"wrote {out}")
+
+
+def format_result(r: dict) -> str:
+    c, ci = r["criteria"], r.get("intervals", {})
+
+    def cell(k: str) -> str:
+        return f"{c[k]:.4f}" + (f" [{ci[k][0]:.3f}, {ci[k][1]:.3f}]" if k in ci else "")
+
+    head = f"{r['method']} {r['task']} ({r['split']}, n={r['n']})"
+    return f"{head}: PLCC {cell('plcc')}  SRCC {cell('srcc')}  KRCC {cell('krcc')}  RMSE {cell('rmse')}"
+
+
+@app.command()
+def report(
+    results: list[Path] = typer.Argument(..., help="result JSON files of eval-iqa"),
+    out: Path = typer.Option(
+        Path("iqa_table.md"), "--out", help="Markdown table (a .csv is written beside it)"
+    ),
+) -> None:
+    """Gather eval-iqa result files into the paper's IQA table (Markdown and CSV)."""
+    from myrmb_data.iqa.report import write_report
+
+    md = write_report(results, out)
+    typer.echo(md)
+
+
+weights_app = typer.Typer(help="Pretrained weight files of the deep IQA methods.", no_args_is_help=True)
+app.add_typer(weights_app, name="weights")
+
+
+@weights_app.command("status")
+def weights_status(
+    weights_dir: Path = typer.Option(None, "--weights-dir", help="extra folder to look in"),
+) -> None:
+    """Per method: the files it needs, their canonical names and checksums, and where they are looked for."""
+    from myrmb_data.iqa.registry import METHODS, MethodOptions
+    from myrmb_data.iqa.weights import WEIGHTS, status
+
+    rows = {r["key"]: r for r in status(weights_dir)}
+    for m in METHODS.values():
+        keys = m.weights(MethodOptions(weights_dir=weights_dir))
+        state = (
+            "ready"
+            if all(rows[k]["state"] in ("ok", "present (no published checksum)") for k in keys)
+            else "missing"
+        )
+        kind = "full-reference" if m.kind == "fr" else "no-reference"
+        better = "higher" if m.higher_is_better else "lower"
+        typer.echo(f"{m.name:<9} {kind}, {better} is better, {state if keys else 'no weights needed'}")
+        for k in keys:
+            r = rows[k]
+            typer.echo(
+                f"    {r['file']}  sha256 {WEIGHTS[k].sha256 or '(none published)'}  {r['state']}  "
+                f"{r['path']}"
+            )
+
+
+@weights_app.command("import")
+def weights_import(
+    paths: list[Path] = typer.Argument(..., help="weight files downloaded elsewhere"),
+    weights_dir: Path = typer.Option(None, "--weights-dir", help="install here instead of the caches"),
+) -> None:
+    """Verify weight files and install them under their canonical names where the methods look."""
+    from myrmb_data.iqa.weights import import_files
+
+    for src, dest in import_files(paths, weights_dir):
+        typer.echo(f"installed {src} -> {dest}")
+
+
 @app.command()
 def card(check: bool = typer.Option(False, "--check", help="fail if DATASET_CARD.md is out of date")) -> None:
     """Rewrite the generated tables of DATASET_CARD.md from the code."""

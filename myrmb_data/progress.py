@@ -42,6 +42,21 @@ class StageTimer:
             ) as bar:
                 task = bar.add_task(name, total=total)
                 yield lambda n=1: bar.advance(task, n)
+        elif total:  # not a terminal (a log file, CI): a line at every tenth of the stage
+            done = [0, 0]
+
+            def advance(n: int = 1) -> None:
+                done[0] += n
+                tenth = done[0] * 10 // total
+                if tenth > done[1]:
+                    done[1] = tenth
+                    print(
+                        f"{name}: {done[0]}/{total} ({time.perf_counter() - start:.0f} s)",
+                        file=sys.stderr,
+                        flush=True,
+                    )
+
+            yield advance
         else:
             yield lambda n=1: None
         self.times.append((name, time.perf_counter() - start))

@@ -1,12 +1,22 @@
 """The HDF5 files MyRMB writes, and their schema. This module is the only one that knows the layout.
 
-A *references* file (``myrmb references``) holds clean reference samples only: one group per task
-with one dataset per feature of ``myrmb_data.tasks`` plus the provenance (episode, step).
+Two kinds of file:
+
+- a *references* file (``myrmb references``): clean samples only, one group per task;
+- a *dataset* file (``myrmb build-dataset``): per task group ``high`` and ``low``, N rows each (every
+  reference followed by its distorted versions), one HDF5 dataset per field of ``fields(task)``.
+
+``FIELDS`` is the single table of dataset fields: the writer, ``validate``, the PyTorch Dataset and
+DATASET_CARD.md all read it.
 """
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import json
+from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import h5py
@@ -16,35 +26,119 @@ from myrmb_data import __version__
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import atomic_target
 from myrmb_data.sources.base import PROVENANCE, ReferenceBatch
-from myrmb_data.tasks import task_spec
+from myrmb_data.tasks import IMAGE_SIZE, TASKS, task_spec
 
 SCHEMA_VERSION = 1
 KIND_REFERENCES = "myrmb-references"
+KIND_DATASET = "myrmb-dataset"
+DISTORTION_NONE = "none"
+SPLITS = ("train", "val", "test")
+PARAM_NAMES = ("noise_sigma", "blur_sigma", "motion_length", "motion_angle", "jpeg_quality")
+COMPRESSION = "lzf"  # measured against gzip in benchmarks/store.py: same size class, ~4x faster to read
+STRING = {"sample_id": 32, "distortion": 8, "split": 8}
 
 
-def _create(group: h5py.Group, name: str, data: np.ndarray, per_sample: bool = True) -> None:
-    chunks = None
-    if per_sample and data.ndim >= 3 and len(data):  # images: one sample per chunk
-        chunks = (1, *data.shape[1:])
+@dataclass(frozen=True)
+class Field:
+    path: str  # inside the task group
+    dtype: np.dtype
+    shape: tuple[int, ...]  # per row
+    description: str
+    tasks: tuple[str, ...] = ("high", "low")
+    nullable: bool = False  # NaN allowed (parameters a distortion did not use; q in an un-merged shard)
+
+
+def _f(path, dtype, shape, description, tasks=("high", "low"), nullable=False) -> Field:
+    return Field(path, np.dtype(dtype), shape, description, tasks, nullable)
+
+
+def _build_fields() -> tuple[Field, ...]:
+    out: list[Field] = []
+    for name, spec in TASKS.items():
+        for feat in spec.all_features:
+            out.append(Field(feat.name, feat.dtype, feat.shape, feat.description, (name,)))
+    merged: dict[str, Field] = {}
+    for f in out:  # features common to both tasks (z, shared views) become one field
+        if f.path in merged:
+            merged[f.path] = Field(f.path, f.dtype, f.shape, f.description, merged[f.path].tasks + f.tasks)
+        else:
+            merged[f.path] = f
+    rest = [
+        _f("sample_id", f"S{STRING['sample_id']}", (), "unique, stable id: task-ref-type-level"),
+        _f("ref_id", np.int32, (), "reference index within the task"),
+        _f("distortion", f"S{STRING['distortion']}", (), "none, agn, gb, mb, jpeg or md"),
+        _f("level", np.int8, (), "distortion level 1..5; 0 for references"),
+        _f(
+            "ed",
+            np.float32,
+            (),
+            "Euclidean distance between the frozen policy's embeddings of the "
+            "reference and this sample; 0 for references",
+        ),
+        _f("q", np.float32, (), "normalised quality (max - ed) / (max - min) over the task", nullable=True),
+        _f("split", f"S{STRING['split']}", (), "train, val or test, by reference"),
+        _f("episode", np.int32, (), "source episode the reference came from"),
+        _f("step", np.int32, (), "step within that episode"),
+        _f("high_policy_skill", np.int8, (), "frozen policy's predicted skill", ("high",)),
+        _f("high_policy_correct", np.bool_, (), "predicted skill equals the expert's", ("high",)),
+        _f("low_policy_action", np.float32, (4,), "frozen policy's action mean tanh(mu)", ("low",)),
+        _f("low_policy_mae", np.float32, (), "mean absolute error of the policy's action", ("low",)),
+    ]
+    rest += [
+        _f(f"params/{p}", np.float32, (), f"distortion parameter {p}; NaN if unused", nullable=True)
+        for p in PARAM_NAMES
+    ]
+    return tuple(merged.values()) + tuple(rest)
+
+
+FIELDS: tuple[Field, ...] = _build_fields()
+# The policy fields are stored as <task>/policy_skill etc.; the prefix only keeps FIELDS flat.
+_POLICY_PREFIX = {"high": "high_", "low": "low_"}
+
+
+def stored_path(field: Field, task: str) -> str:
+    prefix = _POLICY_PREFIX[task]
+    return field.path[len(prefix) :] if field.path.startswith(prefix) else field.path
+
+
+def fields(task: str) -> list[tuple[str, Field]]:
+    """(path inside the task group, field) for every field of ``task``."""
+    task_spec(task)
+    return [(stored_path(f, task), f) for f in FIELDS if task in f.tasks]
+
+
+def sample_id(task: str, ref_id: int, distortion: str, level: int) -> str:
+    return f"{task}-{ref_id:05d}-{distortion}-{level}"
+
+
+# --- references files ------------------------------------------------------------------------------
+
+
+def _create(group: h5py.Group, name: str, data: np.ndarray) -> None:
+    chunks = (1, *data.shape[1:]) if data.ndim >= 3 and len(data) else None
     group.create_dataset(
-        name,
-        data=data,
-        chunks=chunks,
-        compression="gzip" if chunks else None,
-        compression_opts=4 if chunks else None,
-        track_times=False,
+        name, data=data, chunks=chunks, compression=COMPRESSION if chunks else None, track_times=False
     )
+
+
+def _set_attrs(obj, attrs: dict) -> None:
+    for k, v in attrs.items():
+        obj.attrs[k] = json.dumps(v, sort_keys=True) if isinstance(v, (dict, list, tuple)) else v
 
 
 def write_references(path: Path, batch: ReferenceBatch, attrs: dict, force: bool = False) -> None:
     """Write one task's reference samples to ``path`` atomically."""
     batch.check()
     with atomic_target(Path(path), force) as tmp, h5py.File(tmp, "w", track_order=True) as f:
-        f.attrs["kind"] = KIND_REFERENCES
-        f.attrs["schema_version"] = SCHEMA_VERSION
-        f.attrs["toolkit_version"] = __version__
-        for k, v in attrs.items():
-            f.attrs[k] = json.dumps(v) if isinstance(v, (dict, list)) else v
+        _set_attrs(
+            f,
+            {
+                "kind": KIND_REFERENCES,
+                "schema_version": SCHEMA_VERSION,
+                "toolkit_version": __version__,
+                **attrs,
+            },
+        )
         g = f.create_group(batch.task, track_order=True)
         g.attrs["count"] = len(batch)
         for feat in batch.spec.all_features:
@@ -54,23 +148,204 @@ def write_references(path: Path, batch: ReferenceBatch, attrs: dict, force: bool
                 _create(g, key, batch.provenance[key])
 
 
-def read_references(path: Path) -> ReferenceBatch:
-    """Read a references file back; a file of another kind or a damaged one is a MyRMBError."""
+def open_file(path: Path, kind: str) -> h5py.File:
+    """Open a MyRMB file for reading, checking its kind and schema version; errors are one line."""
     path = Path(path)
+    if not path.is_file():
+        raise MyRMBError(f"{path}: no such file")
     try:
-        with h5py.File(path, "r") as f:
-            if f.attrs.get("kind") != KIND_REFERENCES:
-                raise MyRMBError(f"{path}: not a MyRMB references file (kind={f.attrs.get('kind')!r})")
-            version = int(f.attrs.get("schema_version", -1))
-            if version != SCHEMA_VERSION:
-                raise MyRMBError(f"{path}: schema version {version}, this toolkit reads {SCHEMA_VERSION}")
+        f = h5py.File(path, "r")
+    except OSError as exc:
+        raise MyRMBError(f"{path}: not a readable HDF5 file ({exc})") from None
+    found = f.attrs.get("kind")
+    if found != kind:
+        f.close()
+        raise MyRMBError(f"{path}: not a MyRMB {kind.split('-')[1]} file (kind={found!r})")
+    version = int(f.attrs.get("schema_version", -1))
+    if version != SCHEMA_VERSION:
+        f.close()
+        raise MyRMBError(
+            f"{path}: schema version {version}, but this toolkit reads schema version {SCHEMA_VERSION}"
+        )
+    return f
+
+
+def read_references(path: Path) -> ReferenceBatch:
+    with open_file(path, KIND_REFERENCES) as f:
+        try:
             (task,) = list(f.keys())
             spec = task_spec(task)
             g = f[task]
             arrays = {feat.name: g[feat.name][()] for feat in spec.all_features}
             prov = {k: g[k][()] for k in PROVENANCE if k in g}
-    except OSError as exc:
-        raise MyRMBError(f"{path}: cannot read HDF5 ({exc})") from None
-    except KeyError as exc:
-        raise MyRMBError(f"{path}: missing dataset {exc}") from None
+        except (KeyError, ValueError) as exc:
+            raise MyRMBError(f"{path}: missing or malformed dataset ({exc})") from None
     return ReferenceBatch(task, arrays, prov).check(str(path))
+
+
+# --- dataset files -----------------------------------------------------------------------------------
+
+
+class DatasetWriter:
+    """Creates every field of a dataset file at its final size and writes rows in slices."""
+
+    def __init__(self, f: h5py.File, counts: dict[str, int], attrs: dict) -> None:
+        self.f = f
+        _set_attrs(
+            f,
+            {
+                "kind": KIND_DATASET,
+                "schema_version": SCHEMA_VERSION,
+                "toolkit_version": __version__,
+                "complete": False,
+                **attrs,
+            },
+        )
+        for task, n in counts.items():
+            g = f.create_group(task, track_order=True)
+            g.attrs["count"] = n
+            for path, field in fields(task):
+                shape = (n, *field.shape)
+                per_row = int(np.prod(field.shape, dtype=np.int64)) * field.dtype.itemsize
+                if per_row >= 10_000:  # images: one row per chunk, compressed
+                    kw = {"chunks": (1, *field.shape), "compression": COMPRESSION}
+                else:
+                    kw = {"chunks": (min(max(n, 1), 4096), *field.shape)} if n else {}
+                fill = np.nan if field.nullable else None
+                g.create_dataset(
+                    path, shape=shape, dtype=field.dtype, track_times=False, fillvalue=fill, **kw
+                )
+
+    def write(self, task: str, start: int, rows: dict[str, np.ndarray]) -> None:
+        g = self.f[task]
+        n = None
+        for path, field in fields(task):
+            if path not in rows:
+                if field.nullable:
+                    continue
+                raise KeyError(f"row block is missing {task}/{path}")
+            data = rows[path]
+            n = len(data) if n is None else n
+            if len(data) != n:
+                raise ValueError(f"{task}/{path}: {len(data)} rows, expected {n}")
+            g[path][start : start + n] = data.astype(field.dtype, copy=False)
+
+
+def normalise_q(f: h5py.File) -> dict[str, tuple[float, float]]:
+    """q = (max - ed) / (max - min) over each task's rows, as in the paper; returns (min, max) per task."""
+    out = {}
+    for task in f:
+        ed = f[task]["ed"][()].astype(np.float64)
+        lo, hi = float(ed.min()), float(ed.max())
+        q = (hi - ed) / (hi - lo) if hi > lo else np.ones_like(ed)
+        f[task]["q"][()] = q.astype(np.float32)
+        f[task].attrs["ed_min"], f[task].attrs["ed_max"] = lo, hi
+        out[task] = (lo, hi)
+    return out
+
+
+def iter_datasets(f: h5py.File) -> Iterator[tuple[str, h5py.Dataset]]:
+    found: list[tuple[str, h5py.Dataset]] = []
+    f.visititems(lambda name, obj: found.append((name, obj)) if isinstance(obj, h5py.Dataset) else None)
+    return iter(sorted(found))
+
+
+def content_digest(f: h5py.File, block_rows: int = 2048) -> str:
+    """SHA-256 over every dataset's path, dtype, shape and values, in path order.
+
+    It ignores attributes, chunking and compression, so two files with the same content agree whatever
+    wrote them (one machine, or merged shards).
+    """
+    h = hashlib.sha256()
+    for name, ds in iter_datasets(f):
+        h.update(f"{name}|{ds.dtype.str}|{ds.shape}\n".encode())
+        for a in range(0, ds.shape[0] if ds.shape else 1, block_rows):
+            block = ds[a : a + block_rows] if ds.shape else ds[()]
+            h.update(np.ascontiguousarray(block).tobytes())
+    return h.hexdigest()
+
+
+def read_attrs(f: h5py.File) -> dict:
+    out = {}
+    for k, v in f.attrs.items():
+        if isinstance(v, bytes):
+            v = v.decode()
+        if isinstance(v, str) and v[:1] in "{[":
+            with contextlib.suppress(json.JSONDecodeError):
+                v = json.loads(v)
+        out[k] = v.item() if isinstance(v, np.generic) else v
+    return out
+
+
+def decode(a: np.ndarray) -> np.ndarray:
+    """Fixed-length byte strings -> str array."""
+    return a.astype(str) if a.dtype.kind == "S" else a
+
+
+def validate(path: Path) -> dict:
+    """Check a dataset file against the schema; raise MyRMBError with a one-line reason, else a summary."""
+    with open_file(path, KIND_DATASET) as f:
+        attrs = read_attrs(f)
+        if not attrs.get("complete"):
+            raise MyRMBError(f"{path}: incomplete file (the build did not finish)")
+        summary: dict = {"tasks": {}}
+        for task in TASKS:
+            if task not in f:
+                raise MyRMBError(f"{path}: missing task group {task!r}")
+            g = f[task]
+            n = int(g.attrs.get("count", -1))
+            for p, field in fields(task):
+                if p not in g:
+                    raise MyRMBError(f"{path}: missing dataset {task}/{p}")
+                ds = g[p]
+                if ds.dtype != field.dtype or ds.shape != (n, *field.shape):
+                    raise MyRMBError(
+                        f"{path}: {task}/{p} is {ds.dtype} {ds.shape}, "
+                        f"expected {field.dtype} {(n, *field.shape)}"
+                    )
+                if ds.dtype.kind == "f" and not field.nullable:
+                    bad = _count_nonfinite(ds)
+                    if bad:
+                        raise MyRMBError(f"{path}: {task}/{p} has {bad} NaN or infinite values")
+            _check_task(path, task, g, n)
+            summary["tasks"][task] = n
+        digest = content_digest(f)
+        if attrs.get("content_digest") and attrs["content_digest"] != digest:
+            raise MyRMBError(
+                f"{path}: content digest {digest[:12]} does not match the recorded "
+                f"{attrs['content_digest'][:12]} (the file was changed or damaged)"
+            )
+        summary["content_digest"] = digest
+    return summary
+
+
+def _count_nonfinite(ds: h5py.Dataset) -> int:
+    bad = 0
+    for a in range(0, len(ds), 4096):
+        bad += int((~np.isfinite(ds[a : a + 4096])).sum())
+    return bad
+
+
+def _check_task(path: Path, task: str, g: h5py.Group, n: int) -> None:
+    ids = g["sample_id"][()]
+    if len(np.unique(ids)) != n:
+        raise MyRMBError(f"{path}: {task}/sample_id has duplicates")
+    dist, level, ref = decode(g["distortion"][()]), g["level"][()], g["ref_id"][()]
+    if np.any((dist == DISTORTION_NONE) != (level == 0)):
+        raise MyRMBError(f"{path}: {task}: level 0 must mark exactly the references")
+    if np.any((level < 0) | (level > 5)):
+        raise MyRMBError(f"{path}: {task}/level outside 0..5")
+    ed, q = g["ed"][()], g["q"][()]
+    if np.any(ed < 0) or np.any(ed[level == 0] != 0):
+        raise MyRMBError(f"{path}: {task}/ed must be >= 0 and 0 for references")
+    if np.any(~np.isfinite(q)) or np.any((q < 0) | (q > 1)):
+        raise MyRMBError(f"{path}: {task}/q outside [0, 1] or not finite")
+    split = decode(g["split"][()])
+    if not set(np.unique(split)) <= set(SPLITS):
+        raise MyRMBError(f"{path}: {task}/split has values other than {', '.join(SPLITS)}")
+    for r in np.unique(ref):
+        if len(np.unique(split[ref == r])) != 1:
+            raise MyRMBError(f"{path}: {task}: reference {r} appears in more than one split")
+    for v in task_spec(task).views:
+        if g[f"images/{v}"].shape[1:] != (IMAGE_SIZE, IMAGE_SIZE, 3):
+            raise MyRMBError(f"{path}: {task}/images/{v} is not {IMAGE_SIZE}x{IMAGE_SIZE} RGB")

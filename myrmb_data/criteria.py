@@ -1,0 +1,87 @@
+"""Agreement criteria between predicted and ground-truth quality: PLCC, SRCC, KRCC and RMSE.
+
+The correlations are scipy.stats' (Pearson, Spearman with average ranks for ties, Kendall's tau-b);
+RMSE is between the normalised prediction and ``q``. ``fit="logistic4"`` first maps the prediction through
+the VQEG four-parameter logistic (VQEG FR-TV Phase II, 2003) fitted to ``q``, as is usual before PLCC and
+RMSE; SRCC and KRCC are rank criteria and are unchanged by a monotonic map.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Sequence
+
+import numpy as np
+from scipy import optimize, stats
+
+from myrmb_data.errors import MyRMBError
+
+CRITERIA = ("plcc", "srcc", "krcc", "rmse")
+FITS = ("none", "logistic4")
+
+
+def logistic4(x: np.ndarray, b1: float, b2: float, b3: float, b4: float) -> np.ndarray:
+    """VQEG's 4-parameter logistic: (b1 - b2) / (1 + exp(-(x - b3) / |b4|)) + b2."""
+    return (b1 - b2) / (1.0 + np.exp(-(x - b3) / (abs(b4) + 1e-12))) + b2
+
+
+def fit_logistic4(pred: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """``pred`` mapped through the logistic fitted to ``q`` by least squares."""
+    p0 = [float(q.max()), float(q.min()), float(np.median(pred)), float(pred.std() + 1e-6)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            params, _ = optimize.curve_fit(logistic4, pred, q, p0=p0, maxfev=20000)
+        except RuntimeError:  # no convergence: keep the identity (documented, rare)
+            return pred
+    return logistic4(pred, *params)
+
+
+def criteria(pred: np.ndarray, q: np.ndarray, fit: str = "none") -> dict[str, float]:
+    """PLCC, SRCC, KRCC and RMSE of ``pred`` (already normalised, higher = better) against ``q``."""
+    pred, q = np.asarray(pred, np.float64), np.asarray(q, np.float64)
+    if fit not in FITS:
+        raise MyRMBError(f"unknown fit {fit!r}; valid: {', '.join(FITS)}")
+    if pred.shape != q.shape or pred.ndim != 1 or len(pred) < 3:
+        raise MyRMBError(f"criteria need two 1-D arrays of one length >= 3, got {pred.shape} and {q.shape}")
+    fitted = fit_logistic4(pred, q) if fit == "logistic4" else pred
+    return {
+        "plcc": float(stats.pearsonr(fitted, q).statistic),
+        "srcc": float(stats.spearmanr(pred, q).statistic),
+        "krcc": float(stats.kendalltau(pred, q).statistic),
+        "rmse": float(np.sqrt(np.mean((fitted - q) ** 2))),
+    }
+
+
+def minmax(scores: np.ndarray, higher_is_better: bool) -> np.ndarray:
+    """The paper's normalisation: min-max to [0, 1] over the evaluated samples, flipped if lower is better."""
+    s = np.asarray(scores, np.float64)
+    lo, hi = s.min(), s.max()
+    if hi == lo:
+        return np.full_like(s, 0.5)
+    n = (s - lo) / (hi - lo)
+    return n if higher_is_better else 1.0 - n
+
+
+def bootstrap(
+    pred: np.ndarray,
+    q: np.ndarray,
+    groups: np.ndarray,
+    n: int = 1000,
+    seed: int = 0,
+    fit: str = "none",
+    level: float = 0.95,
+) -> dict[str, tuple[float, float]]:
+    """Percentile intervals of each criterion, resampling whole references (``groups``) with replacement."""
+    rng = np.random.default_rng(seed)
+    uniq, inverse = np.unique(groups, return_inverse=True)
+    members: Sequence[np.ndarray] = [np.flatnonzero(inverse == g) for g in range(len(uniq))]
+    draws = {c: [] for c in CRITERIA}
+    for _ in range(n):
+        pick = rng.integers(0, len(uniq), len(uniq))
+        idx = np.concatenate([members[g] for g in pick])
+        res = criteria(pred[idx], q[idx], fit)
+        for c in CRITERIA:
+            draws[c].append(res[c])
+    a = (1 - level) / 2
+    return {c: (float(np.quantile(v, a)), float(np.quantile(v, 1 - a))) for c, v in draws.items()}

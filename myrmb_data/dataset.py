@@ -1,0 +1,110 @@
+"""``MyRMBDataset``: a PyTorch Dataset over one task and split of a MyRMB file.
+
+Like robomimic's HDF5 dataset, it opens the file lazily, once per worker process, on the first
+``__getitem__``, and holds no open handle when a DataLoader forks its workers.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import h5py
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from myrmb_data.errors import MyRMBError
+from myrmb_data.store import KIND_DATASET, SPLITS, decode, fields, open_file
+from myrmb_data.tasks import task_spec
+
+
+class MyRMBDataset(Dataset):
+    """Samples of ``task`` in ``split`` (or all rows with ``split=None``) as dicts of tensors.
+
+    ``keys`` picks the fields (default: the views, z, the task's label, ed and q); strings (sample_id,
+    distortion, split) come back as Python strings.
+    """
+
+    DEFAULT_KEYS = (
+        "z",
+        "history",
+        "skill",
+        "action",
+        "ed",
+        "q",
+        "level",
+        "ref_id",
+        "sample_id",
+        "distortion",
+    )
+
+    def __init__(
+        self,
+        path: str | Path,
+        task: str,
+        split: str | None = "train",
+        keys: tuple[str, ...] | None = None,
+        include_references: bool = True,
+    ) -> None:
+        self.path = Path(path)
+        self.task = task_spec(task).name
+        if split is not None and split not in SPLITS:
+            raise MyRMBError(f"unknown split {split!r}; valid splits: {', '.join(SPLITS)}")
+        available = {p for p, _ in fields(self.task)}
+        if keys is None:
+            keys = tuple(f"images/{v}" for v in task_spec(task).views) + tuple(
+                k for k in self.DEFAULT_KEYS if k in available
+            )
+        unknown = [k for k in keys if k not in available]
+        if unknown:
+            raise MyRMBError(f"{self.path}: task {task!r} has no field(s) {', '.join(unknown)}")
+        self.keys = keys
+        with open_file(self.path, KIND_DATASET) as f:
+            g = f[self.task]
+            mask = np.ones(len(g["level"]), bool)
+            if split is not None:
+                mask &= decode(g["split"][()]) == split
+            if not include_references:
+                mask &= g["level"][()] > 0
+        self.rows = np.flatnonzero(mask)
+        self._file: h5py.File | None = None
+        self._columns: dict[str, np.ndarray] = {}
+        self._arrays: dict[str, h5py.Dataset] = {}
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def _open(self) -> None:
+        """Open the file in this process; small per-row fields are read whole, images stay on disk."""
+        self._file = h5py.File(self.path, "r")
+        g = self._file[self.task]
+        for k in self.keys:
+            ds = g[k]
+            if ds.ndim >= 3:
+                self._arrays[k] = ds
+            else:
+                col = ds[()][self.rows]
+                self._columns[k] = decode(col) if col.dtype.kind == "S" else col
+
+    def __getitem__(self, i: int) -> dict:
+        if self._file is None:
+            self._open()
+        row = int(self.rows[i])
+        out: dict = {}
+        for k in self.keys:
+            if k in self._arrays:
+                out[k] = torch.from_numpy(self._arrays[k][row])
+            else:
+                v = self._columns[k][i]
+                out[k] = str(v) if isinstance(v, str) else torch.from_numpy(np.asarray(v))
+        return out
+
+    def __getstate__(self) -> dict:  # never send an open handle to a worker
+        state = self.__dict__.copy()
+        state.update(_file=None, _columns={}, _arrays={})
+        return state
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.close()
+        self._file, self._columns, self._arrays = None, {}, {}

@@ -1,0 +1,1 @@
+"""IQA methods (registry, weights, implementations) and their evaluation on MyRMB."""

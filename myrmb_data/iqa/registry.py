@@ -1,0 +1,144 @@
+"""The IQA method registry: a name maps to its implementation and its facts (pyiqa's habit).
+
+A method is full-reference (``fr``: scores each view against the same view of its reference) or
+no-reference (``nr``: scores each view alone); ``higher_is_better`` says which way its raw score runs,
+and ``weights`` names the files it needs (``myrmb weights status``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from myrmb_data.errors import MyRMBError
+
+
+@dataclass(frozen=True)
+class MethodOptions:
+    device: str = "cpu"
+    weights_dir: Path | None = None
+    net: str = "alex"  # LPIPS backbone
+    checkpoint: Path | None = None  # learned methods
+
+
+class FRScorer(Protocol):
+    def score_group(self, ref: np.ndarray, dist: np.ndarray) -> np.ndarray: ...
+
+
+class NRScorer(Protocol):
+    def score(self, images: np.ndarray) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class Method:
+    name: str
+    kind: str  # "fr" or "nr"
+    higher_is_better: bool
+    make: Callable[[MethodOptions], FRScorer | NRScorer]
+    weights: Callable[[MethodOptions], tuple[str, ...]] = lambda opts: ()
+    description: str = ""
+
+
+METHODS: dict[str, Method] = {}
+
+
+def register_method(method: Method, replace: bool = False) -> Method:
+    if method.kind not in ("fr", "nr"):
+        raise MyRMBError(f"method {method.name!r}: kind must be 'fr' or 'nr', got {method.kind!r}")
+    if method.name in METHODS and not replace:
+        raise MyRMBError(f"method {method.name!r} is already registered")
+    METHODS[method.name] = method
+    return method
+
+
+def get_method(name: str) -> Method:
+    try:
+        return METHODS[name]
+    except KeyError:
+        raise MyRMBError(f"unknown method {name!r}; valid methods: {', '.join(METHODS)}") from None
+
+
+class _Classic:
+    def __init__(self, fn) -> None:
+        self.fn = fn
+
+    def score_group(self, ref: np.ndarray, dist: np.ndarray) -> np.ndarray:
+        return self.fn(ref, dist)
+
+
+def _lpips_weights(opts: MethodOptions) -> tuple[str, ...]:
+    from myrmb_data.iqa.deep import LPIPS_BACKBONES
+
+    if opts.net not in LPIPS_BACKBONES:
+        raise MyRMBError(f"unknown LPIPS net {opts.net!r}; valid: {', '.join(LPIPS_BACKBONES)}")
+    return (LPIPS_BACKBONES[opts.net][0],)
+
+
+def _register_builtins() -> None:
+    from myrmb_data.iqa import classic, deep
+
+    register_method(
+        Method(
+            "psnr",
+            "fr",
+            True,
+            lambda o: _Classic(classic.psnr),
+            description="peak signal-to-noise ratio over RGB, dB",
+        )
+    )
+    register_method(
+        Method(
+            "ssim",
+            "fr",
+            True,
+            lambda o: _Classic(classic.ssim),
+            description="SSIM, 11x11 Gaussian (sigma 1.5), per RGB channel, valid region",
+        )
+    )
+    register_method(
+        Method(
+            "lpips",
+            "fr",
+            False,
+            lambda o: deep.LPIPSScorer(o.net, o.weights_dir, o.device),
+            _lpips_weights,
+            "LPIPS v0.1 (lpips package), AlexNet by default",
+        )
+    )
+    register_method(
+        Method(
+            "dists",
+            "fr",
+            False,
+            lambda o: deep.DISTSScorer(o.weights_dir, o.device),
+            lambda o: ("vgg16", "dists"),
+            "DISTS (piq)",
+        )
+    )
+    register_method(
+        Method(
+            "clipiqa+",
+            "nr",
+            True,
+            lambda o: deep.CLIPIQAScorer(o.weights_dir, o.device),
+            lambda o: ("clip_rn50", "clipiqa_plus_prompts"),
+            "CLIP-IQA+ (RN50, pyiqa's prompts)",
+        )
+    )
+    for name, (fn, hib) in deep.PIQ_FR.items():
+        register_method(
+            Method(
+                name,
+                "fr",
+                hib,
+                lambda o, n=name: deep.PiqScorer(n, o.device),
+                description=f"piq.{fn} (extra baseline)",
+            )
+        )
+
+
+_register_builtins()

@@ -1,0 +1,144 @@
+"""Luo et al.'s decision-making architectures, used as the frozen reference policies of MyRMB.
+
+Luo, Xu, Wu, Levine, "Multi-Stage Cable Routing through Hierarchical Imitation Learning", T-RO 2024:
+one ResNet-18 with GroupNorm (32 groups) per camera view, not shared, global average pooling;
+
+- high level: the views' 512-d features averaged, z -> Dense(64), the 6-step skill history ->
+  Embedding(5, 4) flattened to 24; concatenated -> MLP (256, 256) -> 4 skill logits;
+- low level: the two wrist views' features concatenated, z -> Dense(64); concatenated -> MLP (256, 256)
+  -> a tanh-squashed diagonal Gaussian over [vx, vy, vz, wz] (log-std clipped to [-20, 2]).
+
+The label embedding of MyRMB is the output of the MLP's second hidden layer (256-d, after its ReLU): the
+last representation before the skill or action head, so its change is the change that reaches the decision.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import torch
+import torchvision
+from torch import nn
+from torch.nn import functional as F
+
+from myrmb_data.tasks import HISTORY_LEN, SKILLS, task_spec
+
+FEATURE_DIM = 512
+Z_DIM = 64
+HIST_EMB = 4
+HIDDEN = (256, 256)
+LOG_STD_RANGE = (-20.0, 2.0)
+ACTION_DIM = 4
+# Images are uint8 RGB; the encoders see (x / 255 - 0.5) / 0.25.
+PIXEL_MEAN, PIXEL_STD = 0.5, 0.25
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    task: str
+    views: tuple[str, ...]
+    fusion: str  # "mean" (high level) or "concat" (low level)
+    history: bool  # whether the skill history is an input
+
+    @classmethod
+    def for_task(cls, task: str) -> PolicyConfig:
+        spec = task_spec(task)
+        return cls(task, spec.views, "mean" if task == "high" else "concat", task == "high")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def resnet18_gn() -> nn.Module:
+    """ResNet-18 with GroupNorm(32) in place of BatchNorm, global average pooling, no classifier."""
+    net = torchvision.models.resnet18(weights=None, norm_layer=lambda c: nn.GroupNorm(32, c))
+    net.fc = nn.Identity()
+    return net
+
+
+def images_to_input(x: torch.Tensor) -> torch.Tensor:
+    """(N, H, W, 3) uint8 -> (N, 3, H, W) float32 normalised, channels-last in memory."""
+    x = x.permute(0, 3, 1, 2).float().div_(255.0).sub_(PIXEL_MEAN).div_(PIXEL_STD)
+    return x.contiguous(memory_format=torch.channels_last)
+
+
+class MultiViewEncoder(nn.Module):
+    """One ResNet-18-GN per view, fused by mean or concatenation."""
+
+    def __init__(self, views: tuple[str, ...], fusion: str) -> None:
+        super().__init__()
+        if fusion not in ("mean", "concat"):
+            raise ValueError(f"fusion must be mean or concat, got {fusion!r}")
+        self.views, self.fusion = views, fusion
+        self.nets = nn.ModuleDict({v: resnet18_gn() for v in views})
+        self.out_dim = FEATURE_DIM * (len(views) if fusion == "concat" else 1)
+
+    def forward(self, images: dict[str, torch.Tensor]) -> torch.Tensor:
+        feats = [self.nets[v](images_to_input(images[v])) for v in self.views]
+        return torch.stack(feats).mean(0) if self.fusion == "mean" else torch.cat(feats, dim=1)
+
+
+class Policy(nn.Module):
+    """A reference policy; ``forward`` returns (head output, 256-d decision embedding)."""
+
+    def __init__(self, cfg: PolicyConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.encoder = MultiViewEncoder(cfg.views, cfg.fusion)
+        self.z_fc = nn.Linear(1, Z_DIM)
+        width = self.encoder.out_dim + Z_DIM
+        if cfg.history:
+            self.hist_emb = nn.Embedding(len(SKILLS) + 1, HIST_EMB)
+            width += HIST_EMB * HISTORY_LEN
+        layers: list[nn.Module] = []
+        for h in HIDDEN:
+            layers += [nn.Linear(width, h), nn.ReLU()]
+            width = h
+        self.mlp = nn.Sequential(*layers)
+        self.head = nn.Linear(width, len(SKILLS) if cfg.task == "high" else 2 * ACTION_DIM)
+
+    @property
+    def input_keys(self) -> tuple[str, ...]:
+        return (
+            tuple(f"images/{v}" for v in self.cfg.views) + ("z",) + (("history",) if self.cfg.history else ())
+        )
+
+    def embed(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        parts = [
+            self.encoder({v: batch[f"images/{v}"] for v in self.cfg.views}),
+            self.z_fc(batch["z"].float().unsqueeze(1)),
+        ]
+        if self.cfg.history:
+            parts.append(self.hist_emb(batch["history"].long()).flatten(1))
+        return self.mlp(torch.cat(parts, dim=1))
+
+    def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        emb = self.embed(batch)
+        return self.head(emb), emb
+
+
+def gaussian_params(out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    mean, log_std = out.float().chunk(2, dim=1)
+    return mean, log_std.clamp(*LOG_STD_RANGE)
+
+
+def tanh_gaussian_log_prob(out: torch.Tensor, action: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
+    """log pi(a) of the tanh-squashed diagonal Gaussian, per sample; actions are clipped into (-1, 1)."""
+    mean, log_std = gaussian_params(out)
+    a = action.float().clamp(-1 + eps, 1 - eps)
+    u = torch.atanh(a)
+    normal = -0.5 * ((u - mean) / log_std.exp()) ** 2 - log_std - 0.5 * math.log(2 * math.pi)
+    return (normal - torch.log1p(-a.pow(2))).sum(dim=1)
+
+
+def action_mean(out: torch.Tensor) -> torch.Tensor:
+    """The squashed mean tanh(mu): the policy's deterministic action."""
+    return torch.tanh(gaussian_params(out)[0])
+
+
+def neg_log_likelihood(cfg: PolicyConfig, out: torch.Tensor, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+    """Per-sample -log pi(a* | obs): cross-entropy (high) or tanh-Gaussian NLL (low)."""
+    if cfg.task == "high":
+        return F.cross_entropy(out.float(), batch["skill"].long(), reduction="none")
+    return -tanh_gaussian_log_prob(out, batch["action"])

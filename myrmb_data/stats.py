@@ -1,0 +1,127 @@
+"""Summaries of a built dataset: ``myrmb info`` and ``myrmb stats`` (the paper's statistics figures)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from scipy import stats as sps
+
+from myrmb_data.store import KIND_DATASET, decode, open_file, read_attrs
+from myrmb_data.tasks import TASKS
+
+
+def dataset_info(path: Path) -> dict:
+    with open_file(path, KIND_DATASET) as f:
+        attrs = read_attrs(f)
+        rep = {
+            k: attrs.get(k)
+            for k in (
+                "schema_version",
+                "toolkit_version",
+                "source",
+                "seed",
+                "precision",
+                "content_digest",
+                "versions",
+                "jpeg_encoder",
+                "complete",
+            )
+        }
+        rep["preset"] = (attrs.get("preset") or {}).get("name")
+        rep["tasks"] = {}
+        for task in TASKS:
+            if task not in f:
+                continue
+            g = f[task]
+            dist, level, split = decode(g["distortion"][()]), g["level"][()], decode(g["split"][()])
+            pol = (attrs.get("policies") or {}).get(task, {})
+            rep["tasks"][task] = {
+                "samples": int(len(level)),
+                "references": int((level == 0).sum()),
+                "splits": {s: int((split == s).sum()) for s in np.unique(split)},
+                "types": {d: int((dist == d).sum()) for d in dict.fromkeys(dist)},
+                "levels": {int(v): int((level == v).sum()) for v in np.unique(level)},
+                "policy_sha256": pol.get("sha256"),
+                "policy_metrics": pol.get("metrics"),
+            }
+    return rep
+
+
+def cell_table(path: Path, task: str) -> pd.DataFrame:
+    """One row per (type, level) and for the references: mean ED, and accuracy (high) or MAE (low)."""
+    with open_file(path, KIND_DATASET) as f:
+        g = f[task]
+        df = pd.DataFrame(
+            {"distortion": decode(g["distortion"][()]), "level": g["level"][()], "ed": g["ed"][()]}
+        )
+        if task == "high":
+            df["accuracy"] = g["policy_correct"][()].astype(float)
+        else:
+            df["mae"] = g["policy_mae"][()]
+    table = df.groupby(["distortion", "level"], sort=False).mean().reset_index()
+    table.insert(2, "n", df.groupby(["distortion", "level"], sort=False).size().values)
+    return table
+
+
+def label_checks(table: pd.DataFrame, task: str) -> dict:
+    """Spearman(mean ED, accuracy drop or MAE rise) over the distorted cells; ED monotonic within types."""
+    ref = table[table.level == 0].iloc[0]
+    cells = table[table.level > 0]
+    metric = "accuracy" if task == "high" else "mae"
+    harm = (ref[metric] - cells[metric]) if task == "high" else (cells[metric] - ref[metric])
+    rho = float(sps.spearmanr(cells["ed"], harm).statistic)
+    mono = {}
+    for name, grp in cells.groupby("distortion", sort=False):
+        ed = grp.sort_values("level")["ed"].to_numpy()
+        mono[name] = bool(np.all(np.diff(ed) > 0))
+    return {
+        "metric": metric,
+        "reference": float(ref[metric]),
+        "spearman_ed_vs_harm": rho,
+        "ed_rises_with_level": mono,
+    }
+
+
+def plot_cells(table: pd.DataFrame, task: str, column: str, ylabel: str, path: Path) -> None:
+    """One line per distortion type over levels 0 (the references) to 5."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ref = table[table.level == 0][column].iloc[0]
+    fig, ax = plt.subplots(figsize=(5, 3.4), dpi=120)
+    for name, grp in table[table.level > 0].groupby("distortion", sort=False):
+        grp = grp.sort_values("level")
+        ax.plot([0, *grp.level], [ref, *grp[column]], marker="o", label=name)
+    ax.set_xlabel("distortion level (0 = reference)")
+    ax.set_ylabel(ylabel)
+    ax.set_title(f"{TASKS[task].description}")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    tmp = path.with_name(path.name + ".partial.png")
+    fig.savefig(tmp)
+    plt.close(fig)
+    tmp.replace(path)
+
+
+def write_stats(path: Path, out_dir: Path) -> dict:
+    """The paper's statistics figures (policy accuracy or MAE, and mean ED, per type and level): PNG, CSV."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    report = {}
+    for task in TASKS:
+        table = cell_table(path, task)
+        table.to_csv(out_dir / f"{task}_cells.csv", index=False, float_format="%.6g")
+        metric, label = (
+            ("accuracy", "frozen-policy accuracy") if task == "high" else ("mae", "frozen-policy MAE")
+        )
+        plot_cells(table, task, metric, label, out_dir / f"{task}_{metric}.png")
+        plot_cells(table, task, "ed", "mean Euclidean distance (ED)", out_dir / f"{task}_ed.png")
+        report[task] = label_checks(table, task)
+    (out_dir / "stats.json").write_text(json.dumps(report, indent=2))
+    return report

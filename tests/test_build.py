@@ -1,0 +1,328 @@
+import json
+
+import h5py
+import numpy as np
+import pytest
+import torch
+from scipy import stats as sps
+from torch.utils.data import DataLoader
+
+from myrmb_data import build as B
+from myrmb_data.build import BuildConfig, assign_splits, build_dataset, run_policy
+from myrmb_data.dataset import MyRMBDataset
+from myrmb_data.errors import MyRMBError
+from myrmb_data.presets import get_preset
+from myrmb_data.reference_policy import load_checkpoint
+from myrmb_data.store import SCHEMA_VERSION, content_digest, decode, fields, validate
+from myrmb_data.tasks import TASKS
+
+TINY = get_preset("tiny")
+
+
+def _policy(path, task):
+    with h5py.File(path) as f:
+        sha = json.loads(f.attrs["policies"])[task]["sha256"]
+    from myrmb_data.reference_policy import cache_dir
+
+    for ckpt in cache_dir().glob(f"{task}-*.pt"):
+        policy, _, digest = load_checkpoint(ckpt, task)
+        if digest == sha:
+            return policy
+    raise AssertionError("checkpoint not in the cache")
+
+
+def test_counts_ids_and_layout(tiny_build):
+    path, summary = tiny_build
+    assert summary["counts"] == {"high": 260, "low": 260}
+    with h5py.File(path) as f:
+        for task in TASKS:
+            g = f[task]
+            for p, field in fields(task):
+                assert g[p].shape == (260, *field.shape) and g[p].dtype == field.dtype
+            ids = decode(g["sample_id"][()])
+            assert (
+                len(set(ids)) == 260 and ids[0] == f"{task}-00000-none-0" and ids[1] == f"{task}-00000-agn-1"
+            )
+            dist, level = decode(g["distortion"][()]), g["level"][()]
+            for name in ("agn", "gb", "mb", "jpeg", "md"):
+                assert (dist == name).sum() == 50
+                assert sorted(set(level[dist == name])) == [1, 2, 3, 4, 5]
+            assert (level == 0).sum() == 10
+
+
+def test_references_have_zero_ed_and_q_is_the_paper_normalisation(tiny_build):
+    path, _ = tiny_build
+    with h5py.File(path) as f:
+        for task in TASKS:
+            ed, q, level = f[task]["ed"][()], f[task]["q"][()], f[task]["level"][()]
+            assert np.all(ed[level == 0] == 0) and np.all(ed[level > 0] > 0)
+            np.testing.assert_allclose(q, (ed.max() - ed) / (ed.max() - ed.min()), atol=1e-6)
+            assert q.min() == 0 and q.max() == 1
+
+
+def test_reference_images_are_the_sources_and_distortions_regenerate(tiny_build):
+    from myrmb_data import distortions as D
+    from myrmb_data.sources import get_source
+
+    path, _ = tiny_build
+    refs = get_source().references("low", [3], seed=0)
+    with h5py.File(path) as f:
+        g = f["low"]
+        row = 3 * 26
+        np.testing.assert_array_equal(g["images/wrist45"][row], refs.arrays["images/wrist45"][0])
+        agn3 = row + 1 + 2  # agn level 3
+        again = D.distort(refs.arrays["images/wrist225"], "agn", 3, 0, [("low", 3, "wrist225")]).images[0]
+        np.testing.assert_array_equal(g["images/wrist225"][agn3], again)
+        assert g["params/noise_sigma"][agn3] == pytest.approx(D.AGN_SIGMA[2])
+        assert np.isnan(g["params/blur_sigma"][agn3])
+
+
+def test_ed_is_the_distance_between_frozen_policy_embeddings(tiny_build):
+    path, _ = tiny_build
+    for task in TASKS:
+        policy = _policy(path, task)
+        with h5py.File(path) as f:
+            g = f[task]
+            rows = [26, 27, 40, 51]  # reference 1 and three of its distorted versions
+            arrays = {k: g[k][rows] for k in policy.input_keys}
+            stored = g["ed"][rows]
+        _, emb = run_policy(policy, arrays, "fp32")
+        ed = np.linalg.norm(emb - emb[0], axis=1)
+        np.testing.assert_allclose(ed[1:], stored[1:], rtol=1e-4, atol=1e-5)
+
+
+def test_policy_outputs_are_stored_consistently(tiny_build):
+    path, _ = tiny_build
+    with h5py.File(path) as f:
+        h, lo = f["high"], f["low"]
+        np.testing.assert_array_equal(h["policy_correct"][()], h["policy_skill"][()] == h["skill"][()])
+        mae = np.abs(lo["policy_action"][()] - lo["action"][()]).mean(1)
+        np.testing.assert_allclose(lo["policy_mae"][()], mae, atol=1e-6)
+        assert np.all(np.abs(lo["policy_action"][()]) <= 1)
+
+
+def test_splits_are_by_reference_and_seeded(tiny_build):
+    path, _ = tiny_build
+    with h5py.File(path) as f:
+        for task in TASKS:
+            split, ref = decode(f[task]["split"][()]), f[task]["ref_id"][()]
+            for r in np.unique(ref):
+                assert len(set(split[ref == r])) == 1
+            assert (split == "train").sum() == 6 * 26 and (split == "test").sum() == 2 * 26
+    s = assign_splits(1192, 0, "high")
+    assert [(s == k).sum() for k in ("train", "val", "test")] == [715, 238, 239]
+    np.testing.assert_array_equal(s, assign_splits(1192, 0, "high"))
+    assert not np.array_equal(s, assign_splits(1192, 1, "high"))
+
+
+def test_same_seed_same_digest_and_bytes(tiny_build, tmp_path):
+    path, summary = tiny_build
+    again = tmp_path / "again.h5"
+    second = build_dataset(again, BuildConfig("synthetic", TINY, seed=0), log=lambda *_: None)
+    assert second["content_digest"] == summary["content_digest"]
+    assert again.read_bytes() == path.read_bytes()
+
+
+def test_validate_accepts_the_build_and_info_counts(tiny_build, run_cli):
+    path, summary = tiny_build
+    assert validate(path)["content_digest"] == summary["content_digest"]
+    code, out, err = run_cli("info", path, "--json")
+    assert code == 0, err
+    rep = json.loads(out)
+    assert rep["tasks"]["high"]["types"] == {"none": 10, "agn": 50, "gb": 50, "mb": 50, "jpeg": 50, "md": 50}
+    assert rep["tasks"]["low"]["splits"] == {"test": 52, "train": 156, "val": 52}
+    assert rep["content_digest"] == summary["content_digest"]
+
+
+def _corrupt(src, dst, fn):
+    dst.write_bytes(src.read_bytes())
+    with h5py.File(dst, "r+") as f:
+        fn(f)
+
+
+def test_validate_rejects_damaged_files(tiny_build, tmp_path, run_cli):
+    path, _ = tiny_build
+    cases = {
+        "changed": lambda f: f["high"]["ed"].__setitem__(5, 9.0),
+        "nan": lambda f: f["low"]["z"].__setitem__(0, np.nan),
+        "split": lambda f: f["high"]["split"].__setitem__(
+            1, b"test" if f["high"]["split"][0] != b"test" else b"val"
+        ),
+        "schema": lambda f: f.attrs.__setitem__("schema_version", SCHEMA_VERSION + 1),
+        "incomplete": lambda f: f.attrs.__setitem__("complete", False),
+        "missing": lambda f: f["low"].__delitem__("q"),
+    }
+    expected = {
+        "changed": "content digest",
+        "nan": "NaN",
+        "split": "more than one split",
+        "schema": f"schema version {SCHEMA_VERSION + 1}, but this toolkit reads schema version 1",
+        "incomplete": "incomplete",
+        "missing": "missing dataset low/q",
+    }
+    for name, fn in cases.items():
+        bad = tmp_path / f"{name}.h5"
+        _corrupt(path, bad, fn)
+        code, _, err = run_cli("validate", bad)
+        assert code == 2 and expected[name] in err and len(err.strip().splitlines()) == 1, (name, err)
+    truncated = tmp_path / "truncated.h5"
+    truncated.write_bytes(path.read_bytes()[:100_000])
+    code, _, err = run_cli("validate", truncated)
+    assert code == 2 and "truncated.h5" in err
+    foreign = tmp_path / "foreign.h5"
+    with h5py.File(foreign, "w") as f:
+        f["x"] = np.arange(3)
+    code, _, err = run_cli("validate", foreign)
+    assert code == 2 and "not a MyRMB dataset file" in err
+
+
+def test_an_interrupted_build_leaves_nothing(tmp_path, policy_cache, monkeypatch):
+    calls = {"n": 0}
+    real = B.label_chunk
+
+    def flaky(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(B, "label_chunk", flaky)
+    out = tmp_path / "x.h5"
+    with pytest.raises(KeyboardInterrupt):
+        build_dataset(out, BuildConfig("synthetic", TINY, seed=0), log=lambda *_: None)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_existing_output_needs_force(tiny_build, run_cli):
+    path, _ = tiny_build
+    before = path.read_bytes()
+    code, _, err = run_cli("build-dataset", "--preset", "tiny", "--out", path)
+    assert code == 2 and "--force" in err
+    assert path.read_bytes() == before
+
+
+def test_bad_build_arguments(tmp_path, run_cli):
+    for args, msg in (
+        (("--preset", "huge"), "valid presets: paper, tiny"),
+        (("--precision", "fp8"), "valid: fp32, bf16"),
+        (("--source", "nowhere"), "valid sources: synthetic"),
+        (("--policy-high", tmp_path / "missing.pt"), "no such checkpoint"),
+    ):
+        code, _, err = run_cli("build-dataset", "--out", tmp_path / "o.h5", *args)
+        assert code == 2 and msg in err, (args, err)
+    assert not (tmp_path / "o.h5").exists()
+
+
+def test_given_checkpoints_are_used_and_wrong_ones_refused(tiny_build, tmp_path, run_cli):
+    from myrmb_data.reference_policy import cache_dir
+
+    path, summary = tiny_build
+    high = next(cache_dir().glob("high-*.pt"))
+    low = next(cache_dir().glob("low-*.pt"))
+    out = tmp_path / "given.h5"
+    code, _, err = run_cli(
+        "build-dataset", "--preset", "tiny", "--out", out, "--policy-high", high, "--policy-low", low
+    )
+    assert code == 0, err
+    with h5py.File(out) as f:
+        assert f.attrs["content_digest"] == summary["content_digest"]
+    code, _, err = run_cli(
+        "build-dataset", "--preset", "tiny", "--out", tmp_path / "w.h5", "--policy-high", low
+    )
+    assert code == 2 and "low-level policy, but a high-level one is needed" in err
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint")
+    code, _, err = run_cli(
+        "build-dataset", "--preset", "tiny", "--out", tmp_path / "j.h5", "--policy-low", junk
+    )
+    assert code == 2 and "not a MyRMB reference-policy checkpoint" in err
+
+
+def test_checkpoint_loads_without_pickle_and_records_what_it_saw(policy_cache):
+    from myrmb_data.reference_policy import cache_dir
+
+    ckpt = next(cache_dir().glob("low-*.pt"))
+    payload = torch.load(ckpt, weights_only=True)
+    info = json.loads(payload["info_json"])
+    assert info["data"]["stream"] == "policy" and info["data"]["n_train"] == TINY.policy_low.n_train
+    assert info["training"]["steps"] == TINY.policy_low.steps and "mae" in info["metrics"]
+
+
+def test_dataset_with_two_workers(tiny_build):
+    path, _ = tiny_build
+    ds = MyRMBDataset(path, "high", "val")
+    assert len(ds) == 52
+    loader = DataLoader(ds, batch_size=8, num_workers=2, shuffle=False)
+    seen = []
+    for batch in loader:
+        assert batch["images/side"].shape[1:] == (128, 128, 3) and batch["images/side"].dtype == torch.uint8
+        seen += batch["sample_id"]
+    with h5py.File(path) as f:
+        g = f["high"]
+        rows = np.flatnonzero(decode(g["split"][()]) == "val")
+        assert seen == list(decode(g["sample_id"][rows]))
+        np.testing.assert_array_equal(ds[5]["images/wrist45"].numpy(), g["images/wrist45"][rows[5]])
+        assert float(ds[5]["q"]) == pytest.approx(g["q"][rows[5]])
+    with pytest.raises(MyRMBError, match="unknown split"):
+        MyRMBDataset(path, "high", "dev")
+    with pytest.raises(MyRMBError, match="no field"):
+        MyRMBDataset(path, "low", "train", keys=("images/side",))
+
+
+def test_stats_figures_and_label_checks(tiny_build, tmp_path, run_cli):
+    path, _ = tiny_build
+    code, out, err = run_cli("stats", path, "--out", tmp_path / "stats")
+    assert code == 0, err
+    for name in (
+        "high_accuracy.png",
+        "high_ed.png",
+        "low_mae.png",
+        "low_ed.png",
+        "high_cells.csv",
+        "low_cells.csv",
+    ):
+        assert (tmp_path / "stats" / name).stat().st_size > 0
+    import pandas as pd
+
+    cells = pd.read_csv(tmp_path / "stats" / "low_cells.csv")
+    assert len(cells) == 26 and set(cells.columns) >= {"distortion", "level", "n", "ed", "mae"}
+    with h5py.File(path) as f:
+        g = f["low"]
+        sel = (decode(g["distortion"][()]) == "gb") & (g["level"][()] == 4)
+        row = cells[(cells.distortion == "gb") & (cells.level == 4)].iloc[0]
+        assert row.ed == pytest.approx(g["ed"][()][sel].mean(), rel=1e-5)
+        assert row.mae == pytest.approx(g["policy_mae"][()][sel].mean(), rel=1e-5)
+    rep = json.loads((tmp_path / "stats" / "stats.json").read_text())
+    assert -1 <= rep["low"]["spearman_ed_vs_harm"] <= 1
+    assert "Spearman" in out
+
+
+def test_label_checks_against_scipy():
+    import pandas as pd
+
+    from myrmb_data.stats import label_checks
+
+    rng = np.random.default_rng(0)
+    rows = [{"distortion": "none", "level": 0, "ed": 0.0, "mae": 0.3}]
+    for t in ("agn", "gb"):
+        for lv in range(1, 6):
+            rows.append({"distortion": t, "level": lv, "ed": lv + rng.random(), "mae": 0.3 + lv * 0.05})
+    table = pd.DataFrame(rows)
+    rep = label_checks(table, "low")
+    cells = table[table.level > 0]
+    assert rep["spearman_ed_vs_harm"] == pytest.approx(sps.spearmanr(cells.ed, cells.mae - 0.3).statistic)
+    assert rep["ed_rises_with_level"] == {"agn": True, "gb": True}
+
+
+def test_content_digest_ignores_storage_layout(tiny_build, tmp_path):
+    path, summary = tiny_build
+    copy = tmp_path / "recompressed.h5"
+    with h5py.File(path) as src, h5py.File(copy, "w") as dst:
+
+        def visit(name, obj):
+            if isinstance(obj, h5py.Dataset):
+                dst.create_dataset(name, data=obj[()], compression="gzip")
+
+        src.visititems(visit)
+    with h5py.File(copy) as f:
+        assert content_digest(f) == summary["content_digest"]
