@@ -49,8 +49,8 @@ PRESETS: dict[str, Preset] = {
         "tiny",
         10,
         10,
-        policy_high=PolicyTraining(64, 32, 6, 16, 1e-3),
-        policy_low=PolicyTraining(64, 32, 6, 16, 1e-3),
+        policy_high=PolicyTraining(48, 24, 4, 8, 1e-3),
+        policy_low=PolicyTraining(48, 24, 4, 8, 1e-3),
         chunk=4,
     ),
 }

@@ -140,6 +140,7 @@ DT = 0.1  # s per control step
 GAIN = 2.5  # 1/s, proportional gain on position error
 YAW_GAIN = 2.0
 ACTION_NOISE = 0.05
+SPEED_CAP = 0.9  # of the action range
 
 
 @dataclass(frozen=True)
@@ -165,20 +166,21 @@ def route_target(rel: np.ndarray) -> tuple[np.ndarray, int]:
 
 
 def route_action(rel: np.ndarray, rng: np.random.Generator | None = None) -> tuple[np.ndarray, int]:
-    """The expert's action [vx, vy, vz, wz] in the tool frame for clip-frame pose ``rel``."""
+    """The expert's action [vx, vy, vz, wz] in the tool frame for clip-frame pose ``rel``.
+
+    A proportional controller whose translational velocity is capped at ``SPEED_CAP`` of the action range
+    along its own direction (so the command keeps pointing at the target instead of saturating per
+    axis), plus demonstrator noise.
+    """
     target, phase = route_target(rel)
     err = target - rel
     c, s = np.cos(rel[3]), np.sin(rel[3])  # clip frame -> tool frame: rotate by -dyaw
-    v_clip = GAIN * err[:2]
-    v_tool = np.array([c * v_clip[0] + s * v_clip[1], -s * v_clip[0] + c * v_clip[1]])
-    action = np.array(
-        [
-            v_tool[0] / MAX_SPEED,
-            v_tool[1] / MAX_SPEED,
-            GAIN * err[2] / MAX_SPEED,
-            YAW_GAIN * err[3] / MAX_YAW_RATE,
-        ]
-    )
+    v = GAIN * np.array([c * err[0] + s * err[1], -s * err[0] + c * err[1], err[2]]) / MAX_SPEED
+    norm = np.linalg.norm(v)
+    if norm > SPEED_CAP:
+        v *= SPEED_CAP / norm
+    wz = float(np.clip(YAW_GAIN * err[3] / MAX_YAW_RATE, -SPEED_CAP, SPEED_CAP))
+    action = np.append(v, wz)
     if rng is not None:
         action = action + rng.normal(0.0, ACTION_NOISE, size=4)
     return np.clip(action, -1.0, 1.0), phase
