@@ -18,7 +18,7 @@ import torch
 
 from myrmb_data import __version__
 from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import atomic_target
+from myrmb_data.fileio import atomic_target, file_sha256
 from myrmb_data.policy import Policy, PolicyConfig, action_mean, neg_log_likelihood
 from myrmb_data.presets import PolicyTraining
 from myrmb_data.sources.base import ReferenceSource
@@ -107,14 +107,6 @@ def save_checkpoint(path: Path, policy: Policy, info: dict, force: bool = True) 
     with atomic_target(Path(path), force) as tmp:
         torch.save(payload, tmp)
     return file_sha256(path)
-
-
-def file_sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def load_checkpoint(path: Path, task: str | None = None) -> tuple[Policy, dict, str]:

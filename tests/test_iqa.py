@@ -13,6 +13,7 @@ from skimage.metrics import peak_signal_noise_ratio, structural_similarity
 from myrmb_data import distortions as D
 from myrmb_data.criteria import bootstrap, criteria, fit_logistic4, minmax
 from myrmb_data.errors import MyRMBError
+from myrmb_data.fileio import file_sha256
 from myrmb_data.iqa import classic, weights
 from myrmb_data.iqa.evaluate import evaluate, per_sample_scores
 from myrmb_data.sources import get_source
@@ -119,9 +120,7 @@ def weight_home(tmp_path, monkeypatch):
         path = folder / w.filename
         torch.save(obj, path)
         if w.sha256 is not None:  # the test's random file stands in for the published one
-            monkeypatch.setitem(
-                weights.WEIGHTS, key, dataclasses.replace(w, sha256=weights.sha256_of(path)[:8])
-            )
+            monkeypatch.setitem(weights.WEIGHTS, key, dataclasses.replace(w, sha256=file_sha256(path)[:8]))
         return path
 
     return put
@@ -227,7 +226,7 @@ def test_weights_import_and_status(weight_home, tmp_path, run_cli, monkeypatch):
     code, _, err = run_cli("weights", "import", f)
     assert code == 2 and "SHA-256 does not match" in err  # a random file is not the published one
     w = weights.WEIGHTS["alexnet"]
-    monkeypatch.setitem(weights.WEIGHTS, "alexnet", dataclasses.replace(w, sha256=weights.sha256_of(f)[:8]))
+    monkeypatch.setitem(weights.WEIGHTS, "alexnet", dataclasses.replace(w, sha256=file_sha256(f)[:8]))
     code, out, err = run_cli("weights", "import", f)
     assert code == 0, err
     installed = weights.cache_dirs()["torch_hub"] / w.filename

@@ -11,7 +11,6 @@ naming the file and the command that fixes it; there is never a fallback to rand
 
 from __future__ import annotations
 
-import hashlib
 import os
 import shutil
 from dataclasses import dataclass
@@ -20,6 +19,7 @@ from pathlib import Path
 import torch
 
 from myrmb_data.errors import MyRMBError
+from myrmb_data.fileio import file_sha256
 
 
 @dataclass(frozen=True)
@@ -104,19 +104,11 @@ def search_path(w: WeightFile, weights_dir: Path | None = None) -> list[Path]:
     return [d / w.filename for d in dirs]
 
 
-def sha256_of(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def checksum_ok(w: WeightFile, path: Path) -> bool | None:
     """True or False; None where the publisher gives no checksum."""
     if w.sha256 is None:
         return None
-    return sha256_of(path).startswith(w.sha256)
+    return file_sha256(path).startswith(w.sha256)
 
 
 def locate(key: str, weights_dir: Path | None = None) -> Path:
@@ -169,7 +161,7 @@ def import_files(paths: list[Path], weights_dir: Path | None = None) -> list[tup
             raise MyRMBError(f"{src}: no such file")
         w = by_name.get(src.name)
         if w is None:
-            digest = sha256_of(src)
+            digest = file_sha256(src)
             w = next((x for x in WEIGHTS.values() if x.sha256 and digest.startswith(x.sha256)), None)
         if w is None:
             raise MyRMBError(f"{src}: not a known weight file (known: {', '.join(sorted(by_name))})")
