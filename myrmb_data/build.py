@@ -37,6 +37,8 @@ from myrmb_data.seeding import rng as make_rng
 from myrmb_data.sources import get_source
 from myrmb_data.sources.base import ReferenceSource
 from myrmb_data.store import (
+    COMPRESSIONS,
+    DEFAULT_COMPRESSION,
     DISTORTION_NONE,
     PARAM_NAMES,
     SPLITS,
@@ -56,10 +58,13 @@ class BuildConfig:
     preset: Preset
     seed: int = 0
     precision: str = "fp32"  # of the label embeddings; bf16 only after measuring agreement
+    compression: str = DEFAULT_COMPRESSION  # of the images in the file
 
     def __post_init__(self) -> None:
         if self.precision not in PRECISIONS:
             raise MyRMBError(f"unknown precision {self.precision!r}; valid: {', '.join(PRECISIONS)}")
+        if self.compression not in COMPRESSIONS:
+            raise MyRMBError(f"unknown compression {self.compression!r}; valid: {', '.join(COMPRESSIONS)}")
 
     @property
     def per_reference(self) -> int:
@@ -235,6 +240,7 @@ def build_dataset(
         "preset": cfg.preset.to_dict(),
         "seed": cfg.seed,
         "precision": cfg.precision,
+        "compression": cfg.compression,
         "distortion_table": {n: [dict(lv) for lv in D.get_distortion(n).levels] for n in cfg.preset.types},
         "jpeg_encoder": D.jpeg_encoder(),
         "versions": versions(),
@@ -251,7 +257,7 @@ def build_dataset(
         "references": {t: cfg.preset.count(t) for t in TASKS},
     }
     with atomic_target(out, force) as tmp, h5py.File(tmp, "w", track_order=True) as f:
-        writer = DatasetWriter(f, counts, attrs)
+        writer = DatasetWriter(f, counts, attrs, cfg.compression)
         for task in TASKS:
             n_refs = cfg.preset.count(task)
             splits = assign_splits(n_refs, cfg.seed, task, cfg.preset.split)

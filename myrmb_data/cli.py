@@ -156,6 +156,7 @@ def build_dataset_cmd(
     policy_high: Path = typer.Option(None, "--policy-high", help="high-level reference policy checkpoint"),
     policy_low: Path = typer.Option(None, "--policy-low", help="low-level reference policy checkpoint"),
     precision: str = typer.Option("fp32", "--precision", help="label embedding precision: fp32 or bf16"),
+    compression: str = typer.Option("none", "--compression", help="image compression: none, gzip or lzf"),
     force: bool = typer.Option(False, "--force", help="overwrite an existing --out"),
     workers: int = typer.Option(None, "--workers", help="processes for rendering (default: up to 2)"),
 ) -> None:
@@ -165,7 +166,7 @@ def build_dataset_cmd(
     from myrmb_data.presets import get_preset
     from myrmb_data.progress import StageTimer
 
-    cfg = BuildConfig(source, get_preset(preset), seed, precision)
+    cfg = BuildConfig(source, get_preset(preset), seed, precision, compression)
     check_writable(out, force)
     timer = StageTimer()
     summary = build_dataset(

@@ -6,6 +6,7 @@ Like robomimic's HDF5 dataset, it opens the file lazily, once per worker process
 
 from __future__ import annotations
 
+import zlib
 from pathlib import Path
 
 import h5py
@@ -16,6 +17,13 @@ from torch.utils.data import Dataset
 from myrmb_data.errors import MyRMBError
 from myrmb_data.store import KIND_DATASET, SPLITS, decode, fields, open_file
 from myrmb_data.tasks import task_spec
+
+
+def _direct_codec(ds: h5py.Dataset) -> str | None:
+    """The codec ("none" or "gzip") when each row is one chunk that can be read raw, else None."""
+    if ds.chunks != (1, *ds.shape[1:]) or ds.shuffle or ds.fletcher32 or ds.scaleoffset:
+        return None
+    return {None: "none", "gzip": "gzip"}.get(ds.compression)
 
 
 class MyRMBDataset(Dataset):
@@ -70,6 +78,7 @@ class MyRMBDataset(Dataset):
         self._file: h5py.File | None = None
         self._columns: dict[str, np.ndarray] = {}
         self._arrays: dict[str, h5py.Dataset] = {}
+        self._direct: dict[str, str | None] = {}
 
     def __len__(self) -> int:
         return len(self.rows)
@@ -82,6 +91,7 @@ class MyRMBDataset(Dataset):
             ds = g[k]
             if ds.ndim >= 3:
                 self._arrays[k] = ds
+                self._direct[k] = _direct_codec(ds)
             else:
                 col = ds[()][self.rows]
                 self._columns[k] = decode(col) if col.dtype.kind == "S" else col
@@ -93,18 +103,27 @@ class MyRMBDataset(Dataset):
         out: dict = {}
         for k in self.keys:
             if k in self._arrays:
-                out[k] = torch.from_numpy(self._arrays[k][row])
+                out[k] = torch.from_numpy(self._read_image(k, row))
             else:
                 v = self._columns[k][i]
                 out[k] = str(v) if isinstance(v, str) else torch.from_numpy(np.asarray(v))
         return out
 
+    def _read_image(self, key: str, row: int) -> np.ndarray:
+        ds, codec = self._arrays[key], self._direct[key]
+        if codec is not None:  # one row per chunk: read the chunk's bytes, skipping h5py's selection path
+            mask, raw = ds.id.read_direct_chunk((row,) + (0,) * (ds.ndim - 1))
+            if mask == 0:
+                data = raw if codec == "none" else zlib.decompress(raw)
+                return np.frombuffer(data, ds.dtype).reshape(ds.shape[1:])
+        return ds[row]
+
     def __getstate__(self) -> dict:  # never send an open handle to a worker
         state = self.__dict__.copy()
-        state.update(_file=None, _columns={}, _arrays={})
+        state.update(_file=None, _columns={}, _arrays={}, _direct={})
         return state
 
     def close(self) -> None:
         if self._file is not None:
             self._file.close()
-        self._file, self._columns, self._arrays = None, {}, {}
+        self._file, self._columns, self._arrays, self._direct = None, {}, {}, {}

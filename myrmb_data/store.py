@@ -34,7 +34,16 @@ KIND_DATASET = "myrmb-dataset"
 DISTORTION_NONE = "none"
 SPLITS = ("train", "val", "test")
 PARAM_NAMES = ("noise_sigma", "blur_sigma", "motion_length", "motion_angle", "jpeg_quality")
-COMPRESSION = "lzf"  # measured against gzip in benchmarks/store.py: same size class, ~4x faster to read
+# Image compression (benchmarks/store.py, 128x128 views, one per chunk): none reads ~57k img/s at 1.0 of raw
+# size; lzf ~8k img/s at 0.60 but its output is not byte-stable between runs (liblzf leaves its hash table
+# uninitialised); gzip-1 ~4.5k img/s at 0.48, byte-stable. The default keeps files byte-identical and
+# reads fastest; `--compression gzip` halves the file.
+COMPRESSIONS = {
+    "none": {},
+    "gzip": {"compression": "gzip", "compression_opts": 1},
+    "lzf": {"compression": "lzf"},
+}
+DEFAULT_COMPRESSION = "none"
 STRING = {"sample_id": 32, "distortion": 8, "split": 8}
 
 
@@ -117,7 +126,7 @@ def sample_id(task: str, ref_id: int, distortion: str, level: int) -> str:
 def _create(group: h5py.Group, name: str, data: np.ndarray) -> None:
     chunks = (1, *data.shape[1:]) if data.ndim >= 3 and len(data) else None
     group.create_dataset(
-        name, data=data, chunks=chunks, compression=COMPRESSION if chunks else None, track_times=False
+        name, data=data, chunks=chunks, track_times=False, **(COMPRESSIONS["gzip"] if chunks else {})
     )
 
 
@@ -189,7 +198,11 @@ def read_references(path: Path) -> ReferenceBatch:
 class DatasetWriter:
     """Creates every field of a dataset file at its final size and writes rows in slices."""
 
-    def __init__(self, f: h5py.File, counts: dict[str, int], attrs: dict) -> None:
+    def __init__(
+        self, f: h5py.File, counts: dict[str, int], attrs: dict, compression: str = DEFAULT_COMPRESSION
+    ) -> None:
+        if compression not in COMPRESSIONS:
+            raise MyRMBError(f"unknown compression {compression!r}; valid: {', '.join(COMPRESSIONS)}")
         self.f = f
         _set_attrs(
             f,
@@ -207,8 +220,8 @@ class DatasetWriter:
             for path, field in fields(task):
                 shape = (n, *field.shape)
                 per_row = int(np.prod(field.shape, dtype=np.int64)) * field.dtype.itemsize
-                if per_row >= 10_000:  # images: one row per chunk, compressed
-                    kw = {"chunks": (1, *field.shape), "compression": COMPRESSION}
+                if per_row >= 10_000:  # images: one row per chunk
+                    kw = {"chunks": (1, *field.shape), **COMPRESSIONS[compression]}
                 else:
                     kw = {"chunks": (min(max(n, 1), 4096), *field.shape)} if n else {}
                 fill = np.nan if field.nullable else None

@@ -179,7 +179,8 @@ def test_dists_equals_piq_with_the_same_weights(weight_home, no_hash_check, pair
     ours = DISTSScorer().score_group(pairs[0][0], pairs[1][:4])
     package = piq.DISTS(reduction="none")
     with torch.no_grad():
-        ref = package(_chw(pairs[1][:4]).float() / 255, _chw(pairs[0][:4]).float() / 255).numpy()
+        same_ref = np.repeat(pairs[0][:1], 4, axis=0)
+        ref = package(_chw(pairs[1][:4]).float() / 255, _chw(same_ref).float() / 255).numpy()
     np.testing.assert_allclose(ours, ref, atol=1e-5)
 
 
