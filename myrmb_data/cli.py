@@ -396,7 +396,7 @@ def weights_status(
             r = rows[k]
             typer.echo(
                 f"    {r['file']}  sha256 {WEIGHTS[k].sha256 or '(none published)'}  {r['state']}  "
-                f"{r['path']}"
+                f"{r['path']}\n      from {WEIGHTS[k].url}"
             )
 
 
