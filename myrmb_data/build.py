@@ -42,6 +42,7 @@ from myrmb_data.store import (
     DISTORTION_NONE,
     PARAM_NAMES,
     SPLITS,
+    STRING,
     DatasetWriter,
     content_digest,
     normalise_q,
@@ -156,10 +157,10 @@ def label_chunk(
             rows[key] = value[rep]
     images = {v: np.empty((n, *refs.arrays[f"images/{v}"].shape[1:]), np.uint8) for v in spec.views}
     rows["ref_id"] = np.asarray(ref_ids, np.int32)[rep]
-    rows["distortion"] = np.empty(n, dtype="S8")
+    rows["distortion"] = np.empty(n, dtype=f"S{STRING['distortion']}")
     rows["level"] = np.zeros(n, np.int8)
-    rows["sample_id"] = np.empty(n, dtype="S32")
-    rows["split"] = splits[np.asarray(ref_ids)][rep].astype("S8")
+    rows["sample_id"] = np.empty(n, dtype=f"S{STRING['sample_id']}")
+    rows["split"] = splits[np.asarray(ref_ids)][rep].astype(f"S{STRING['split']}")
     params = {p: np.full(n, np.nan, np.float32) for p in PARAM_NAMES}
     base = np.arange(len(ref_ids)) * per
     for v in spec.views:
