@@ -105,7 +105,6 @@ def main() -> None:
 
 def lpips_benchmark(ref, dist, idx, device) -> None:
     import lpips
-    import torchvision
 
     from myrmb_data.errors import MyRMBError
     from myrmb_data.iqa.deep import LPIPSScorer
@@ -140,7 +139,6 @@ def lpips_benchmark(ref, dist, idx, device) -> None:
         f"lpips ours {n / t_ours:7.0f} img/s  lpips package pair by pair {n / t_pkg:7.0f} img/s  "
         f"ratio {t_pkg / t_ours:5.2f}  max |diff| {np.abs(v_ours - v_pkg).max():.1e}{note}"
     )
-    del torchvision
 
 
 if __name__ == "__main__":

@@ -188,7 +188,7 @@ def label_chunk(
     for v in spec.views:
         rows[f"images/{v}"] = images[v]
     out, emb = run_policy(policy, rows, cfg.precision)
-    ed = np.linalg.norm(emb - emb[base][np.repeat(np.arange(len(ref_ids)), per)], axis=1).astype(np.float32)
+    ed = np.linalg.norm(emb - emb[base[rep]], axis=1).astype(np.float32)
     ed[base] = 0.0
     rows["ed"] = ed
     for p, values in params.items():
