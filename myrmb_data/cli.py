@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import sys
@@ -288,6 +289,9 @@ def eval_iqa(
     n_boot: int = typer.Option(1000, "--bootstrap", help="bootstrap resamples over references (0: none)"),
     include_references: bool = typer.Option(False, "--include-references", help="score the references too"),
     weights_dir: Path = typer.Option(None, "--weights-dir", help="extra folder to look for weight files in"),
+    checkpoint: list[Path] = typer.Option(
+        None, "--checkpoint", help="with --method learned: an IQA checkpoint (once per task)"
+    ),
     device: str = typer.Option(None, "--device", help="cpu or cuda (default: cuda when present)"),
     as_json: bool = typer.Option(False, "--json", help="print the result as JSON"),
     out: Path = typer.Option(None, "--out", help="write the result JSON here"),
@@ -312,9 +316,19 @@ def eval_iqa(
     if out is not None:
         check_writable(out, force=True)
     opts = MethodOptions(device or ("cuda" if torch.cuda.is_available() else "cpu"), weights_dir, net)
+    by_task = _checkpoints_by_task(checkpoint or [])
+    if method == "learned":
+        tasks = [t for t in tasks if t in by_task] if task == "both" else tasks
+        missing = [t for t in tasks if t not in by_task]
+        if missing or not tasks:
+            raise MyRMBError(
+                f"--method learned needs --checkpoint of a {(missing or ['high or low'])[0]}-level IQA model"
+            )
     timer = StageTimer()
     results = []
     for t in tasks:
+        if t in by_task:
+            opts = dataclasses.replace(opts, checkpoint=by_task[t])
         with timer.stage(f"{method or 'predictions'} {t}") as step:
             results.append(
                 evaluate(
@@ -343,6 +357,113 @@ def eval_iqa(
         typer.echo(format_result(r))
     if out is not None:
         typer.echo(f"wrote {out}")
+
+
+@app.command("train-iqa")
+def train_iqa_cmd(
+    task: str = TaskOpt,
+    dataset: Path = typer.Option(Path("myrmb.h5"), "--dataset", help="a MyRMB dataset file"),
+    out: Path = typer.Option(..., "--out", help="checkpoint to write (best validation loss)"),
+    model: str = typer.Option("mviqa", "--model", help="mviqa (the paper's model) or clipiqa+ (fine-tune)"),
+    multimodal: bool = typer.Option(False, "--multimodal", help="also feed z (and the skill history)"),
+    preset: str = typer.Option("cpu", "--preset", help="paper, cpu (< 20 min on 2 cores) or tiny"),
+    seed: int = SeedOpt,
+    resume: bool = typer.Option(False, "--resume", help="continue an interrupted run from <stem>.last.pt"),
+    force: bool = typer.Option(False, "--force", help="overwrite --out and start over"),
+    weights_dir: Path = typer.Option(None, "--weights-dir", help="where the CLIP weights are (clipiqa+)"),
+) -> None:
+    """Train the learned IQA model on the train split; keep the best-validation checkpoint."""
+    import math
+
+    from myrmb_data.iqa.learned import IQAConfig
+    from myrmb_data.iqa.train import side_files, train_iqa
+    from myrmb_data.presets import get_iqa_preset
+    from myrmb_data.progress import StageTimer
+    from myrmb_data.tasks import task_spec
+
+    cfg = IQAConfig(task_spec(task).name, model, multimodal)
+    tr = get_iqa_preset(preset, cfg.task)
+    if model == "clipiqa+":
+        from myrmb_data.iqa.weights import locate
+
+        for key in ("clip_rn50", "clipiqa_plus_prompts"):
+            locate(key, weights_dir)
+    timer = StageTimer()
+    steps = None
+    if tr.samples_per_epoch:
+        steps = tr.epochs * math.ceil(tr.samples_per_epoch / tr.batch)
+    with timer.stage(f"train-iqa {task}", steps) as step:
+        info = train_iqa(
+            dataset, cfg, tr, out, seed, preset, resume, force, weights_dir, progress=step, log=typer.echo
+        )
+    typer.echo(
+        f"wrote {out}: best val loss {info['best_val_loss']:.5f} at epoch {info['best_epoch']}; "
+        f"log {side_files(out)[1]}"
+    )
+    typer.echo(timer.summary())
+
+
+@app.command("predict-iqa")
+def predict_iqa_cmd(
+    checkpoint: Path = typer.Argument(..., help="an IQA checkpoint from `myrmb train-iqa`"),
+    dataset: Path = typer.Option(Path("myrmb.h5"), "--dataset", help="a MyRMB dataset file"),
+    split: str = typer.Option("test", "--split", help="train, val, test or all"),
+    out: Path = typer.Option(..., "--out", help="CSV to write: sample_id,score"),
+    include_references: bool = typer.Option(False, "--include-references", help="score the references too"),
+    weights_dir: Path = typer.Option(None, "--weights-dir", help="where the CLIP weights are (clipiqa+)"),
+    force: bool = typer.Option(False, "--force", help="overwrite an existing --out"),
+) -> None:
+    """Predict the quality of every sample of a split (a predictions file for eval-iqa and submit)."""
+    import pandas as pd
+
+    from myrmb_data.fileio import atomic_target, check_writable
+    from myrmb_data.iqa.evaluate import select_rows
+    from myrmb_data.iqa.learned import IQAConfig, load_iqa, predict_rows
+    from myrmb_data.progress import StageTimer
+    from myrmb_data.store import KIND_DATASET, open_file
+
+    check_writable(out, force)
+    model, info, _ = load_iqa(checkpoint, weights_dir=weights_dir)
+    cfg = IQAConfig(**info["config"])
+    with open_file(dataset, KIND_DATASET) as f:
+        rows = select_rows(f, cfg.task, None if split == "all" else split, include_references)
+    timer = StageTimer()
+    with timer.stage(f"predict {cfg.task}", len(rows.index)) as step:
+        scores = predict_rows(model, cfg, dataset, rows.index, progress=step)
+    with atomic_target(out, force=True) as tmp:
+        pd.DataFrame({"sample_id": rows.sample_id, "score": scores}).to_csv(
+            tmp, index=False, float_format="%.8g"
+        )
+    typer.echo(f"wrote {len(scores)} {cfg.task}-level predictions to {out}")
+
+
+@app.command("gradient-maps")
+def gradient_maps_cmd(
+    checkpoint: Path = typer.Argument(..., help="an IQA checkpoint from `myrmb train-iqa`"),
+    dataset: Path = typer.Option(Path("myrmb.h5"), "--dataset", help="a MyRMB dataset file"),
+    out: Path = typer.Option(Path("gradient_maps"), "--out", help="folder for the PNG files"),
+    ref: int = typer.Option(None, "--ref", help="reference index (default: the first of --split)"),
+    level: int = typer.Option(3, "--level", help="distortion level shown, 1..5"),
+    split: str = typer.Option("test", "--split", help="split to take the default reference from"),
+    weights_dir: Path = typer.Option(None, "--weights-dir", help="where the CLIP weights are (clipiqa+)"),
+) -> None:
+    """Input-gradient saliency of the predicted score on every view, one reference, each distortion type."""
+    from myrmb_data.iqa.saliency import gradient_maps
+
+    paths = gradient_maps(checkpoint, dataset, out, ref, level, split, weights_dir)
+    typer.echo(f"wrote {len(paths)} PNG files to {out} ({paths[-1].name} shows them all)")
+
+
+def _checkpoints_by_task(paths: list[Path]) -> dict[str, Path]:
+    from myrmb_data.iqa.learned import read_iqa_checkpoint
+
+    out: dict[str, Path] = {}
+    for p in paths:
+        t = read_iqa_checkpoint(p)[0]["config"]["task"]
+        if t in out:
+            raise MyRMBError(f"{p}: a second {t}-level checkpoint (the first: {out[t]})")
+        out[t] = p
+    return out
 
 
 def format_result(r: dict) -> str:

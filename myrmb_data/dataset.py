@@ -115,7 +115,8 @@ class MyRMBDataset(Dataset):
             mask, raw = ds.id.read_direct_chunk((row,) + (0,) * (ds.ndim - 1))
             if mask == 0:
                 data = raw if codec == "none" else zlib.decompress(raw)
-                return np.frombuffer(data, ds.dtype).reshape(ds.shape[1:])
+                # bytearray: a writable buffer, so torch.from_numpy needs no warning (one 49 KB copy)
+                return np.frombuffer(bytearray(data), ds.dtype).reshape(ds.shape[1:])
         return ds[row]
 
     def __getstate__(self) -> dict:  # never send an open handle to a worker

@@ -58,9 +58,19 @@ def resnet18_gn() -> nn.Module:
 
 
 def images_to_input(x: torch.Tensor) -> torch.Tensor:
-    """(N, H, W, 3) uint8 -> (N, 3, H, W) float32 normalised, channels-last in memory."""
-    x = x.permute(0, 3, 1, 2).float().div_(255.0).sub_(PIXEL_MEAN).div_(PIXEL_STD)
+    """(N, H, W, 3) uint8 (or float on the same 0..255 scale) -> (N, 3, H, W) float32 normalised,
+    channels-last in memory; differentiable in a float input (gradient maps)."""
+    x = (x.permute(0, 3, 1, 2).float() / 255.0 - PIXEL_MEAN) / PIXEL_STD
     return x.contiguous(memory_format=torch.channels_last)
+
+
+def mlp(width: int, hidden: tuple[int, ...] = HIDDEN) -> nn.Sequential:
+    """Fully-connected layers with ReLU, as in Luo et al.'s heads: width -> hidden[0] -> ... -> hidden[-1]."""
+    layers: list[nn.Module] = []
+    for h in hidden:
+        layers += [nn.Linear(width, h), nn.ReLU()]
+        width = h
+    return nn.Sequential(*layers)
 
 
 class MultiViewEncoder(nn.Module):
@@ -91,12 +101,8 @@ class Policy(nn.Module):
         if cfg.history:
             self.hist_emb = nn.Embedding(len(SKILLS) + 1, HIST_EMB)
             width += HIST_EMB * HISTORY_LEN
-        layers: list[nn.Module] = []
-        for h in HIDDEN:
-            layers += [nn.Linear(width, h), nn.ReLU()]
-            width = h
-        self.mlp = nn.Sequential(*layers)
-        self.head = nn.Linear(width, len(SKILLS) if cfg.task == "high" else 2 * ACTION_DIM)
+        self.mlp = mlp(width)
+        self.head = nn.Linear(HIDDEN[-1], len(SKILLS) if cfg.task == "high" else 2 * ACTION_DIM)
 
     @property
     def input_keys(self) -> tuple[str, ...]:

@@ -61,3 +61,46 @@ def get_preset(name: str) -> Preset:
         return PRESETS[name]
     except KeyError:
         raise MyRMBError(f"unknown preset {name!r}; valid presets: {', '.join(PRESETS)}") from None
+
+
+# --- learned IQA training (``myrmb train-iqa``) ------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class IQATraining:
+    """How a learned IQA model is trained on a MyRMB build (train split; best val loss is kept)."""
+
+    epochs: int
+    batch: int
+    lr: float
+    weight_decay: float = 1e-4
+    samples_per_epoch: int | None = None  # None: the whole train split each epoch; else a seeded subset
+    val_samples: int | None = None  # None: the whole val split; else a fixed seeded subset
+    bf16: bool = False  # bf16 autocast (CPU AMX / GPU); the paper's settings train in fp32
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+# The paper (section on implementation details): 100 epochs; batch 128, lr 3e-4 high level; 256, 1e-3 low.
+# ``cpu`` is sized to train in under 20 minutes on a 2-core CPU with AMX (27 high / 40 low samples/s at
+# batch 32, bf16): batch 32 and lr 3e-4 for both; 6 epochs, each a fresh seeded subset of the train split
+# (3,072 high / 4,096 low samples, about a sixth / a quarter of it); validation on a fixed subset.
+IQA_PRESETS: dict[str, dict[str, IQATraining]] = {
+    "paper": {"high": IQATraining(100, 128, 3e-4), "low": IQATraining(100, 256, 1e-3)},
+    "cpu": {
+        "high": IQATraining(6, 32, 3e-4, samples_per_epoch=3072, val_samples=768, bf16=True),
+        "low": IQATraining(6, 32, 3e-4, samples_per_epoch=4096, val_samples=1024, bf16=True),
+    },
+    "tiny": {
+        "high": IQATraining(3, 8, 1e-3, samples_per_epoch=24, val_samples=16),
+        "low": IQATraining(3, 8, 1e-3, samples_per_epoch=24, val_samples=16),
+    },
+}
+
+
+def get_iqa_preset(name: str, task: str) -> IQATraining:
+    try:
+        return IQA_PRESETS[name][task]
+    except KeyError:
+        raise MyRMBError(f"unknown IQA preset {name!r}; valid presets: {', '.join(IQA_PRESETS)}") from None

@@ -1,4 +1,10 @@
+import dataclasses
+
 import pytest
+import torch
+
+from myrmb_data.fileio import file_sha256
+from myrmb_data.iqa import weights
 
 
 @pytest.fixture()
@@ -42,3 +48,25 @@ def tiny_build(tmp_path_factory, policy_cache):
     out = tmp_path_factory.mktemp("build") / "tiny.h5"
     summary = build_dataset(out, BuildConfig("synthetic", get_preset("tiny"), seed=0), log=lambda *_: None)
     return out, summary
+
+
+@pytest.fixture()
+def weight_home(tmp_path, monkeypatch):
+    """A temporary TORCH_HOME and CLIP cache, with our registry trusting the files the test writes."""
+    monkeypatch.setenv("TORCH_HOME", str(tmp_path / "torch"))
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    monkeypatch.delenv("MYRMB_WEIGHTS", raising=False)
+    hub = tmp_path / "torch" / "hub" / "checkpoints"
+    hub.mkdir(parents=True)
+
+    def put(key, obj, cache="torch_hub"):
+        w = weights.WEIGHTS[key]
+        folder = weights.cache_dirs()[w.cache]
+        folder.mkdir(parents=True, exist_ok=True)
+        path = folder / w.filename
+        torch.save(obj, path)
+        if w.sha256 is not None:  # the test's random file stands in for the published one
+            monkeypatch.setitem(weights.WEIGHTS, key, dataclasses.replace(w, sha256=file_sha256(path)[:8]))
+        return path
+
+    return put

@@ -105,28 +105,6 @@ def test_bootstrap_is_seeded_and_resamples_references():
 
 
 @pytest.fixture()
-def weight_home(tmp_path, monkeypatch):
-    """A temporary TORCH_HOME and CLIP cache, with our registry trusting the files the test writes."""
-    monkeypatch.setenv("TORCH_HOME", str(tmp_path / "torch"))
-    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
-    monkeypatch.delenv("MYRMB_WEIGHTS", raising=False)
-    hub = tmp_path / "torch" / "hub" / "checkpoints"
-    hub.mkdir(parents=True)
-
-    def put(key, obj, cache="torch_hub"):
-        w = weights.WEIGHTS[key]
-        folder = weights.cache_dirs()[w.cache]
-        folder.mkdir(parents=True, exist_ok=True)
-        path = folder / w.filename
-        torch.save(obj, path)
-        if w.sha256 is not None:  # the test's random file stands in for the published one
-            monkeypatch.setitem(weights.WEIGHTS, key, dataclasses.replace(w, sha256=file_sha256(path)[:8]))
-        return path
-
-    return put
-
-
-@pytest.fixture()
 def no_hash_check(monkeypatch):
     """Let torchvision/piq load the test's random files from the hub cache (their names carry a hash)."""
     real = torch.hub.load_state_dict_from_url

@@ -82,6 +82,8 @@ def method_scores(
     if view_pool not in VIEW_POOLS:
         raise MyRMBError(f"unknown view pool {view_pool!r}; valid: {', '.join(VIEW_POOLS)}")
     scorer = method.make(opts)
+    if method.scope == "sample":
+        return scorer.score_samples(Path(f.filename), task, rows.index, progress)
     g = f[task]
     views = task_spec(task).views
     all_level, all_ref = g["level"][()], g["ref_id"][()]

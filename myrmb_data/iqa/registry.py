@@ -2,7 +2,8 @@
 
 A method is full-reference (``fr``: scores each view against the same view of its reference) or
 no-reference (``nr``: scores each view alone); ``higher_is_better`` says which way its raw score runs,
-and ``weights`` names the files it needs (``myrmb weights status``).
+``weights`` names the files it needs (``myrmb weights status``), and ``scope`` says whether it scores
+each view (pooled over the views afterwards) or whole multi-view samples (the learned models).
 """
 
 from __future__ import annotations
@@ -33,14 +34,21 @@ class NRScorer(Protocol):
     def score(self, images: np.ndarray) -> np.ndarray: ...
 
 
+class SampleScorer(Protocol):
+    """Scores whole samples (all views, and z / history where the model takes them) at once."""
+
+    def score_samples(self, dataset: Path, task: str, rows: np.ndarray, progress=None) -> np.ndarray: ...
+
+
 @dataclass(frozen=True)
 class Method:
     name: str
     kind: str  # "fr" or "nr"
     higher_is_better: bool
-    make: Callable[[MethodOptions], FRScorer | NRScorer]
+    make: Callable[[MethodOptions], FRScorer | NRScorer | SampleScorer]
     weights: Callable[[MethodOptions], tuple[str, ...]] = lambda opts: ()
     description: str = ""
+    scope: str = "view"  # "view": scored per view and pooled; "sample": a SampleScorer sees whole samples
 
 
 METHODS: dict[str, Method] = {}
@@ -79,7 +87,7 @@ def _lpips_weights(opts: MethodOptions) -> tuple[str, ...]:
 
 
 def _register_builtins() -> None:
-    from myrmb_data.iqa import classic, deep
+    from myrmb_data.iqa import classic, deep, learned
 
     register_method(
         Method(
@@ -127,6 +135,16 @@ def _register_builtins() -> None:
             lambda o: deep.CLIPIQAScorer(o.weights_dir, o.device),
             lambda o: ("clip_rn50", "clipiqa_plus_prompts"),
             "CLIP-IQA+ (RN50, pyiqa's prompts)",
+        )
+    )
+    register_method(
+        Method(
+            "learned",
+            "nr",
+            True,
+            lambda o: learned.LearnedScorer(o.checkpoint, o.weights_dir, o.device),
+            description="a model trained by `myrmb train-iqa` (mviqa or fine-tuned clipiqa+), --checkpoint",
+            scope="sample",
         )
     )
     for name, (fn, hib) in deep.PIQ_FR.items():

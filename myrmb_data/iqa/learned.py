@@ -1,0 +1,254 @@
+"""The paper's learned IQA model, trained on MyRMB: multi-view quality regression to ``q``.
+
+Model (``mviqa``): one ResNet-18 per view with GroupNorm(32), as in the reference policies (the same
+``MultiViewEncoder``, not a copy), global average pooling; the views' 512-d features are *concatenated*
+(a distortion may hit one view only, and averaging would blur which); fully-connected (256, 256, 1); MSE
+to ``q``. The multi-modal variant (the paper's exploration) adds z -> Dense(64) and, for the high-level
+task, the skill history -> Embedding(5, 4) flattened to 24, concatenated before the MLP.
+
+``clipiqa+``: CLIP-IQA+ fine-tuned on MyRMB as pyiqa's recipe trains it: CLIP stays frozen and only the
+prompt context is learned; a sample's score is the mean of its views' "good photo" probabilities.
+
+A checkpoint (``torch.load(weights_only=True)``) holds the trainable weights and an ``info`` record: the
+format, the model, the task, whether multi-modal, the dataset's schema version and content digest, the
+training settings and the per-epoch history. Loading refuses another task, model or schema version.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from myrmb_data import __version__
+from myrmb_data.errors import MyRMBError
+from myrmb_data.fileio import atomic_target, file_sha256
+from myrmb_data.policy import HIDDEN, HIST_EMB, Z_DIM, MultiViewEncoder, mlp
+from myrmb_data.store import SCHEMA_VERSION
+from myrmb_data.tasks import HISTORY_LEN, SKILLS, task_spec
+
+IQA_FORMAT = "myrmb-iqa/1"
+MODELS = ("mviqa", "clipiqa+")
+
+
+@dataclass(frozen=True)
+class IQAConfig:
+    task: str
+    model: str = "mviqa"
+    multimodal: bool = False
+
+    def __post_init__(self) -> None:
+        task_spec(self.task)
+        if self.model not in MODELS:
+            raise MyRMBError(f"unknown IQA model {self.model!r}; valid models: {', '.join(MODELS)}")
+        if self.model == "clipiqa+" and self.multimodal:
+            raise MyRMBError("--multimodal applies to the mviqa model only, not clipiqa+")
+
+    @property
+    def views(self) -> tuple[str, ...]:
+        return task_spec(self.task).views
+
+    @property
+    def input_keys(self) -> tuple[str, ...]:
+        keys = tuple(f"images/{v}" for v in self.views)
+        if self.multimodal:
+            keys += ("z",) + (("history",) if self.task == "high" else ())
+        return keys
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+class MultiViewIQA(nn.Module):
+    """``forward(batch)`` -> (predicted q (N,), 256-d quality embedding (N, 256))."""
+
+    def __init__(self, cfg: IQAConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.encoder = MultiViewEncoder(cfg.views, "concat")
+        width = self.encoder.out_dim
+        if cfg.multimodal:
+            self.z_fc = nn.Linear(1, Z_DIM)
+            width += Z_DIM
+            if cfg.task == "high":
+                self.hist_emb = nn.Embedding(len(SKILLS) + 1, HIST_EMB)
+                width += HIST_EMB * HISTORY_LEN
+        self.mlp = mlp(width)
+        self.head = nn.Linear(HIDDEN[-1], 1)
+
+    def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        parts = [self.encoder({v: batch[f"images/{v}"] for v in self.cfg.views})]
+        if self.cfg.multimodal:
+            parts.append(self.z_fc(batch["z"].float().unsqueeze(1)))
+            if self.cfg.task == "high":
+                parts.append(self.hist_emb(batch["history"].long()).flatten(1))
+        emb = self.mlp(torch.cat(parts, dim=1))
+        return self.head(emb).squeeze(1), emb
+
+
+class CLIPIQAFineTune(nn.Module):
+    """CLIP-IQA+ over a sample's views with a trainable prompt context (CLIP itself frozen)."""
+
+    def __init__(
+        self, cfg: IQAConfig, weights_dir: Path | None = None, ctx: torch.Tensor | None = None
+    ) -> None:
+        super().__init__()
+        from myrmb_data.iqa.deep import CLIPIQAPlus
+        from myrmb_data.iqa.weights import locate
+
+        self.cfg = cfg
+        if ctx is None:  # start from the released CLIP-IQA+ prompts, as pyiqa's fine-tuning does
+            ctx = torch.load(
+                locate("clipiqa_plus_prompts", weights_dir), map_location="cpu", weights_only=True
+            )
+            if isinstance(ctx, dict):
+                ctx = next(v for k, v in ctx.items() if k.endswith("ctx"))
+        self.clip_iqa = CLIPIQAPlus(weights_dir, prompts=ctx.detach().clone().float())
+        for p in self.clip_iqa.clip.parameters():
+            p.requires_grad_(False)
+
+    def train(self, mode: bool = True) -> CLIPIQAFineTune:
+        super().train(mode)
+        self.clip_iqa.clip.eval()  # frozen: no BatchNorm statistics updates
+        return self
+
+    def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        scores = []
+        for v in self.cfg.views:
+            x = batch[f"images/{v}"].permute(0, 3, 1, 2).float() / 255.0
+            scores.append(self.clip_iqa(x))
+        s = torch.stack(scores, 1)
+        return s.mean(1), s  # the "embedding" of CLIP-IQA+ is its per-view scores
+
+    def trainable_state(self) -> dict[str, torch.Tensor]:
+        return {"ctx": self.clip_iqa.ctx.detach().clone()}
+
+
+def build_model(cfg: IQAConfig, weights_dir: Path | None = None, state: dict | None = None) -> nn.Module:
+    if cfg.model == "mviqa":
+        model = MultiViewIQA(cfg).to(memory_format=torch.channels_last)
+        if state is not None:
+            model.load_state_dict(state)
+        return model
+    return CLIPIQAFineTune(cfg, weights_dir, None if state is None else state["ctx"])
+
+
+def trainable_state(model: nn.Module) -> dict[str, torch.Tensor]:
+    """What a checkpoint stores: all weights of mviqa; only the prompt context of clipiqa+."""
+    if isinstance(model, CLIPIQAFineTune):
+        return model.trainable_state()
+    return {k: v.detach().clone() for k, v in model.state_dict().items()}
+
+
+def save_iqa(path: Path, model: nn.Module, info: dict) -> str:
+    """Write an IQA checkpoint atomically; returns its SHA-256."""
+    payload = {"info_json": json.dumps(info, sort_keys=True), "state_dict": trainable_state(model)}
+    with atomic_target(Path(path), force=True) as tmp:
+        torch.save(payload, tmp)
+    return file_sha256(path)
+
+
+def read_iqa_checkpoint(path: Path) -> tuple[dict, dict]:
+    """(info, state) of an IQA checkpoint, refusing files that are not one."""
+    path = Path(path)
+    if not path.is_file():
+        raise MyRMBError(f"{path}: no such checkpoint")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+        info = json.loads(payload["info_json"])
+        state = payload["state_dict"]
+    except Exception as exc:  # damaged, truncated or foreign
+        raise MyRMBError(f"{path}: not a MyRMB IQA checkpoint ({type(exc).__name__}: {exc})") from None
+    if not isinstance(info, dict) or info.get("format") != IQA_FORMAT:
+        got = info.get("format") if isinstance(info, dict) else None
+        raise MyRMBError(f"{path}: checkpoint format {got!r}, expected {IQA_FORMAT!r}")
+    return info, state
+
+
+def load_iqa(
+    path: Path,
+    task: str | None = None,
+    model: str | None = None,
+    weights_dir: Path | None = None,
+) -> tuple[nn.Module, dict, str]:
+    """Load an IQA checkpoint for inference; refuses another task, model or dataset schema version."""
+    info, state = read_iqa_checkpoint(path)
+    cfg = IQAConfig(**info["config"])
+    if task is not None and cfg.task != task:
+        raise MyRMBError(f"{path}: a {cfg.task}-level IQA model, but the {task}-level task was asked for")
+    if model is not None and cfg.model != model:
+        raise MyRMBError(f"{path}: a {cfg.model!r} checkpoint, but model {model!r} was asked for")
+    if info.get("schema_version") != SCHEMA_VERSION:
+        raise MyRMBError(
+            f"{path}: trained on dataset schema version {info.get('schema_version')}, "
+            f"this toolkit reads schema version {SCHEMA_VERSION}; retrain with `myrmb train-iqa`"
+        )
+    net = build_model(cfg, weights_dir, state).eval()
+    return net, info, file_sha256(path)
+
+
+def new_info(cfg: IQAConfig, training: dict, data: dict) -> dict:
+    return {
+        "format": IQA_FORMAT,
+        "toolkit_version": __version__,
+        "torch_version": torch.__version__,
+        "schema_version": SCHEMA_VERSION,
+        "config": cfg.to_dict(),
+        "training": training,
+        "data": data,
+        "history": [],
+    }
+
+
+def to_batch(items: list[dict], keys: tuple[str, ...]) -> dict[str, torch.Tensor]:
+    return {k: torch.stack([it[k] for it in items]) for k in keys}
+
+
+def numpy_batch(arrays: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+    return {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in arrays.items()}
+
+
+def load_trainable(model: nn.Module, state: dict) -> None:
+    """Load what ``trainable_state`` saved back into ``model``."""
+    if isinstance(model, CLIPIQAFineTune):
+        with torch.no_grad():
+            model.clip_iqa.ctx.copy_(state["ctx"])
+    else:
+        model.load_state_dict(state)
+
+
+@torch.no_grad()
+def predict_rows(
+    model: nn.Module, cfg: IQAConfig, dataset: Path, rows: np.ndarray, batch: int = 64, progress=None
+) -> np.ndarray:
+    """Predicted q (fp32) of the given file rows of ``cfg.task``."""
+    from myrmb_data.dataset import MyRMBDataset
+
+    ds = MyRMBDataset(dataset, cfg.task, split=None, keys=cfg.input_keys)
+    model.eval()
+    out = []
+    for a in range(0, len(rows), batch):
+        b = to_batch([ds[int(i)] for i in rows[a : a + batch]], cfg.input_keys)
+        out.append(model(b)[0].double().numpy())
+        if progress:
+            progress(len(b[cfg.input_keys[0]]))
+    ds.close()
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+class LearnedScorer:
+    """The registry's scorer for ``--method learned``: whole samples in, predicted q out."""
+
+    def __init__(self, checkpoint: Path | None, weights_dir: Path | None = None, device: str = "cpu") -> None:
+        if checkpoint is None:
+            raise MyRMBError("--method learned needs --checkpoint CKPT (from `myrmb train-iqa`)")
+        self.checkpoint, self.weights_dir = Path(checkpoint), weights_dir
+        self.info, _ = read_iqa_checkpoint(self.checkpoint)
+
+    def score_samples(self, dataset: Path, task: str, rows: np.ndarray, progress=None) -> np.ndarray:
+        model, info, _ = load_iqa(self.checkpoint, task, weights_dir=self.weights_dir)
+        return predict_rows(model, IQAConfig(**info["config"]), dataset, rows, progress=progress)

@@ -1,0 +1,109 @@
+"""``myrmb gradient-maps``: where a learned IQA model looks (the paper's gradient-map figure).
+
+For one reference and each distortion type (at one level), the saliency of a view is the absolute
+gradient of the predicted score with respect to that view's input pixels, maximised over the colour
+channels, smoothed lightly and scaled to its 99th percentile; it is drawn over the view in a jet colour map.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from myrmb_data.errors import MyRMBError
+from myrmb_data.fileio import atomic_target
+from myrmb_data.iqa.learned import IQAConfig, load_iqa
+from myrmb_data.store import KIND_DATASET, decode, open_file
+
+
+def saliency(model: torch.nn.Module, cfg: IQAConfig, sample: dict[str, np.ndarray]) -> tuple[float, dict]:
+    """(predicted score, {view: (H, W) saliency in [0, 1]}) of one sample."""
+    batch = {}
+    for k, v in sample.items():
+        t = torch.from_numpy(np.array(v))[None]  # np.array keeps a scalar 0-d
+        if k.startswith("images/"):
+            t = t.float().requires_grad_(True)
+        batch[k] = t
+    model.eval()
+    score, _ = model(batch)
+    score.sum().backward()
+    maps = {}
+    for v in cfg.views:
+        g = batch[f"images/{v}"].grad[0].abs().amax(-1).numpy()
+        g = cv2.GaussianBlur(g, (0, 0), 1.0)
+        top = np.percentile(g, 99)
+        maps[v] = np.clip(g / top, 0, 1) if top > 0 else np.zeros_like(g)
+    return float(score.detach()[0]), maps
+
+
+def overlay(image: np.ndarray, sal: np.ndarray, alpha: float = 0.5) -> np.ndarray:
+    heat = cv2.applyColorMap((sal * 255).astype(np.uint8), cv2.COLORMAP_JET)[..., ::-1]
+    return (image * (1 - alpha) + heat * alpha).astype(np.uint8)
+
+
+def gradient_maps(
+    checkpoint: Path,
+    dataset: Path,
+    out_dir: Path,
+    ref_id: int | None = None,
+    level: int = 3,
+    split: str = "test",
+    weights_dir: Path | None = None,
+) -> list[Path]:
+    """Write one PNG per distortion type (and the reference) plus ``overview.png``; returns the paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib import pyplot as plt
+
+    if not 1 <= level <= 5:
+        raise MyRMBError(f"--level must be 1..5, got {level}")
+    model, info, _ = load_iqa(checkpoint, weights_dir=weights_dir)
+    cfg = IQAConfig(**info["config"])
+    with open_file(dataset, KIND_DATASET) as f:
+        g = f[cfg.task]
+        refs, lv, splits = g["ref_id"][()], g["level"][()], decode(g["split"][()])
+        if ref_id is None:
+            candidates = refs[(splits == split) & (lv == 0)]
+            if not len(candidates):
+                raise MyRMBError(f"{dataset}: no {cfg.task}-level reference in split {split!r}")
+            ref_id = int(candidates[0])
+        rows = np.flatnonzero((refs == ref_id) & ((lv == 0) | (lv == level)))
+        if not len(rows):
+            raise MyRMBError(f"{dataset}: no {cfg.task}-level reference {ref_id}")
+        dist = decode(g["distortion"][()])
+        samples = [(str(dist[r]), float(g["q"][r]), {k: g[k][r] for k in cfg.input_keys}) for r in rows]
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written, grid = [], []
+    for name, q, sample in samples:
+        score, maps = saliency(model, cfg, sample)
+        tiles = [overlay(sample[f"images/{v}"], maps[v]) for v in cfg.views]
+        grid.append((name, q, score, [sample[f"images/{v}"] for v in cfg.views], tiles))
+        path = out_dir / f"{cfg.task}-{ref_id:05d}-{name}-{0 if name == 'none' else level}.png"
+        with atomic_target(path, force=True) as tmp:
+            tmp.write_bytes(cv2.imencode(".png", np.concatenate(tiles, 1)[..., ::-1])[1].tobytes())
+        written.append(path)
+    nv = len(cfg.views)
+    fig, axes = plt.subplots(len(grid), 2 * nv, figsize=(2 * 2 * nv, 2 * len(grid)), squeeze=False)
+    for r, (name, q, score, images, tiles) in enumerate(grid):
+        for c in range(nv):
+            axes[r, 2 * c].imshow(images[c])
+            axes[r, 2 * c + 1].imshow(tiles[c])
+            if r == 0:
+                axes[r, 2 * c].set_title(cfg.views[c], fontsize=8)
+                axes[r, 2 * c + 1].set_title(f"{cfg.views[c]} saliency", fontsize=8)
+        axes[r, 0].set_ylabel(f"{name}\nq {q:.2f} pred {score:.2f}", fontsize=8)
+    for ax in axes.flat:
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.suptitle(f"{cfg.task}-level reference {ref_id}, level {level}: input-gradient saliency", fontsize=9)
+    fig.tight_layout()
+    overview = out_dir / "overview.png"
+    with atomic_target(overview, force=True) as tmp:
+        fig.savefig(tmp, format="png", dpi=100)
+    plt.close(fig)
+    return written + [overview]
