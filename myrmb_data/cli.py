@@ -533,6 +533,79 @@ def weights_import(
         typer.echo(f"installed {src} -> {dest}")
 
 
+BoardOpt = typer.Option(Path("leaderboard"), "--board", help="the leaderboard folder")
+
+
+@app.command()
+def submit(
+    predictions: Path = typer.Argument(..., help="CSV sample_id,score over the test split of one task"),
+    meta: Path = typer.Option(..., "--meta", help="metadata JSON (see `myrmb leaderboard template`)"),
+    dataset: Path = typer.Option(Path("myrmb.h5"), "--dataset", help="the build the scores were made on"),
+    board: Path = BoardOpt,
+    replace: bool = typer.Option(False, "--replace", help="replace a submission of the same name and task"),
+) -> None:
+    """Validate and score a leaderboard submission, store it, and re-render the board."""
+    from myrmb_data.leaderboard import submit as do_submit
+
+    path = do_submit(predictions, meta, dataset, board, replace)
+    rec = json.loads(path.read_text())
+    typer.echo(format_result({**rec["result"], "method": rec["meta"]["method"], "task": rec["meta"]["task"]}))
+    typer.echo(f"stored {path}; rendered {board / 'README.md'} and {board / 'index.html'}")
+
+
+board_app = typer.Typer(help="The leaderboard: render it, check it against its data.", no_args_is_help=True)
+app.add_typer(board_app, name="leaderboard")
+
+
+@board_app.command("render")
+def board_render(board: Path = BoardOpt) -> None:
+    """Rewrite README.md and index.html of the board from its stored submissions."""
+    from myrmb_data.leaderboard import render
+
+    md, page = render(board)
+    typer.echo(f"wrote {md} and {page}")
+
+
+@board_app.command("check")
+def board_check(
+    dataset: Path = typer.Option(Path("myrmb.h5"), "--dataset", help="the build the board was scored on"),
+    board: Path = BoardOpt,
+) -> None:
+    """Rescore every stored submission; fail if any stored number differs."""
+    from myrmb_data.leaderboard import check, load_submissions
+
+    problems = check(board, dataset)
+    if problems:
+        raise MyRMBError(f"{len(problems)} problem(s): " + "; ".join(problems))
+    typer.echo(f"{board}: all {len(load_submissions(board))} submissions rescore identically on {dataset}")
+
+
+@board_app.command("template")
+def board_template(
+    dataset: Path = typer.Option(Path("myrmb.h5"), "--dataset", help="the build you scored"),
+    task: str = TaskOpt,
+) -> None:
+    """Print a metadata JSON to fill in, with the build's digest and the task set."""
+    from myrmb_data.store import KIND_DATASET, open_file
+    from myrmb_data.tasks import task_spec
+
+    with open_file(dataset, KIND_DATASET) as f:
+        digest = str(f.attrs.get("content_digest"))
+    meta = {
+        "method": "My method",
+        "authors": ["A. Author"],
+        "paper": "",
+        "code": "",
+        "task": task_spec(task).name,
+        "reference": "no",
+        "higher_is_better": True,
+        "dataset_digest": digest,
+        "split": "test",
+        "notes": "",
+    }
+    typer.echo(json.dumps(meta, indent=2))
+
+
 @app.command()
 def card(check: bool = typer.Option(False, "--check", help="fail if DATASET_CARD.md is out of date")) -> None:
     """Rewrite the generated tables of DATASET_CARD.md from the code."""

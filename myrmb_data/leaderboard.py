@@ -1,0 +1,371 @@
+"""The MyRMB leaderboard: validate, score and store submissions; render and check the board.
+
+A submission is a predictions CSV (``sample_id,score``, one row per test sample of one task) and a
+metadata JSON (``SubmissionMeta``). ``submit`` refuses anything malformed with one ``MyRMBError`` line and
+writes nothing; a valid one is scored by ``iqa.evaluate`` exactly as ``myrmb eval-iqa --predictions``, and
+stored as ``<board>/submissions/<slug>.json`` (metadata + result) beside ``<slug>.csv`` (the predictions,
+so that ``check`` can rescore it). The board is rendered from the stored files only:
+``<board>/README.md`` and a static, sortable ``<board>/index.html``.
+
+Nothing from a submission is executed or unpickled: the CSV is parsed by pandas as text, the metadata by
+``json`` and pydantic, and every string is HTML-escaped when rendered.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import re
+import shutil
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import pandas as pd
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from myrmb_data import __version__
+from myrmb_data.errors import MyRMBError
+from myrmb_data.fileio import atomic_target, file_sha256
+from myrmb_data.iqa.evaluate import MAX_PREDICTIONS_BYTES, evaluate, select_rows
+from myrmb_data.store import KIND_DATASET, decode, open_file
+from myrmb_data.tasks import TASKS
+
+BOARD_SPLIT = "test"
+MAX_META_BYTES = 64 << 10
+N_BOOT = 1000
+CRITERIA = ("srcc", "plcc", "krcc", "rmse")
+SUBMISSION_FORMAT = "myrmb-submission/1"
+_UNSAFE = re.compile(r"[/\\\x00-\x1f\x7f]|\.\.")
+
+
+class SubmissionMeta(BaseModel):
+    """The metadata of a submission (``META.json``); unknown keys are refused."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    method: str = Field(min_length=1, max_length=64, description="method name, shown on the board")
+    authors: list[str] = Field(min_length=1, description="who made the submission")
+    paper: str = Field("", max_length=300, description="paper URL (http or https), or empty")
+    code: str = Field("", max_length=300, description="code URL (http or https), or empty")
+    task: Literal["high", "low"]
+    reference: Literal["full", "no"] = Field(description="full-reference or no-reference method")
+    higher_is_better: bool
+    dataset_digest: str = Field(pattern=r"^[0-9a-f]{64}$", description="content digest of the build")
+    split: Literal["test"] = "test"
+    notes: str = Field("", max_length=500)
+
+    @field_validator("method")
+    @classmethod
+    def _safe_name(cls, v: str) -> str:
+        if _UNSAFE.search(v) or v.strip() != v or v.startswith("."):
+            raise ValueError("must not contain path separators, '..', control characters, or edge spaces")
+        if not slugify(v):
+            raise ValueError("must contain a letter or digit")
+        return v
+
+    @field_validator("authors")
+    @classmethod
+    def _authors(cls, v: list[str]) -> list[str]:
+        if any(not a.strip() or len(a) > 100 or _UNSAFE.search(a) for a in v):
+            raise ValueError("each author must be a non-empty name of at most 100 characters")
+        return v
+
+    @field_validator("paper", "code")
+    @classmethod
+    def _url(cls, v: str) -> str:
+        if v and not re.fullmatch(r"https?://[^\s<>\"']+", v):
+            raise ValueError("must be an http(s) URL or empty")
+        return v
+
+
+def slugify(name: str) -> str:
+    return re.sub(r"[^a-z0-9]+", "-", name.lower()).strip("-")[:48]
+
+
+def parse_meta(path: Path) -> SubmissionMeta:
+    """Read and validate a metadata file; any problem is one MyRMBError naming the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise MyRMBError(f"{path}: no such file")
+    if path.stat().st_size > MAX_META_BYTES:
+        raise MyRMBError(f"{path}: larger than {MAX_META_BYTES >> 10} KiB")
+    return parse_meta_text(path.read_bytes(), str(path))
+
+
+def parse_meta_text(data: bytes, name: str = "metadata") -> SubmissionMeta:
+    try:
+        obj = json.loads(data.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raise MyRMBError(f"{name}: not valid UTF-8 JSON ({type(exc).__name__})") from None
+    if not isinstance(obj, dict):
+        raise MyRMBError(f"{name}: must be a JSON object, got {type(obj).__name__}")
+    try:
+        return SubmissionMeta.model_validate(obj)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        where = ".".join(map(str, err["loc"])) or "(top level)"
+        what = "missing" if err["type"] == "missing" else err["msg"]
+        raise MyRMBError(f"{name}: field {where!r}: {what}") from None
+
+
+def _few(items) -> str:
+    items = list(items)
+    return ", ".join(map(str, items[:5])) + (" ..." if len(items) > 5 else "")
+
+
+def check_ids_belong(preds: Path, dataset: Path, task: str) -> None:
+    """Name the wrong task or split when a predictions file's ids come from another one."""
+    try:
+        ids = pd.read_csv(preds, usecols=["sample_id"], dtype=str, keep_default_na=False)["sample_id"]
+    except (ValueError, pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError):
+        return  # read_predictions gives the precise error
+    with open_file(dataset, KIND_DATASET) as f:
+        for t in TASKS:
+            g = f[t]
+            split = pd.Series(decode(g["split"][()]), index=decode(g["sample_id"][()]))
+            mine = ids[ids.isin(split.index)]
+            if len(mine) and t != task:
+                raise MyRMBError(
+                    f"{preds}: {len(mine)} sample ids are of the {t}-level task, but the metadata says "
+                    f"task {task!r} (first: {_few(mine)})"
+                )
+            if t == task:
+                other = mine[split[mine].to_numpy() != BOARD_SPLIT]
+                if len(other):
+                    raise MyRMBError(
+                        f"{preds}: {len(other)} sample ids are of split "
+                        f"{split[other.iloc[0]]!r}; submissions are scored on the {BOARD_SPLIT!r} split "
+                        f"(first: {_few(other)})"
+                    )
+
+
+def score(preds: Path, meta: SubmissionMeta, dataset: Path) -> dict:
+    """The eval-iqa result of a predictions file (criteria, bootstrap intervals, per type)."""
+    return evaluate(
+        dataset,
+        meta.task,
+        predictions=preds,
+        split=BOARD_SPLIT,
+        n_boot=N_BOOT,
+        higher_is_better=meta.higher_is_better,
+    )
+
+
+def _stable(result: dict) -> dict:
+    """The numbers a rescore must reproduce exactly (timing and host fields left out)."""
+    keep = ("n", "criteria", "intervals", "per_type", "split", "fit", "higher_is_better", "dataset_digest")
+    return json.loads(json.dumps({k: result[k] for k in keep}))
+
+
+def submit(preds: Path, meta_path: Path, dataset: Path, board: Path, replace: bool = False) -> Path:
+    """Validate, score and store a submission; returns the stored JSON's path. Re-renders the board."""
+    preds, board = Path(preds), Path(board)
+    meta = parse_meta(meta_path)
+    if not preds.is_file():
+        raise MyRMBError(f"{preds}: no such file")
+    if preds.stat().st_size > MAX_PREDICTIONS_BYTES:
+        raise MyRMBError(f"{preds}: larger than the {MAX_PREDICTIONS_BYTES >> 20} MiB limit")
+    with open_file(dataset, KIND_DATASET) as f:
+        digest = str(f.attrs.get("content_digest"))
+    if meta.dataset_digest != digest:
+        raise MyRMBError(
+            f"{meta_path}: dataset_digest {meta.dataset_digest[:16]}... does not match {dataset} "
+            f"({digest[:16]}...); score the build the predictions were made on"
+        )
+    check_ids_belong(preds, dataset, meta.task)
+    result = score(preds, meta, dataset)
+    slug = f"{slugify(meta.method)}-{meta.task}"
+    folder = board / "submissions"
+    target = folder / f"{slug}.json"
+    if target.exists() and not replace:
+        raise MyRMBError(f"{target}: a submission with this method name and task exists (pass --replace)")
+    folder.mkdir(parents=True, exist_ok=True)
+    record = {
+        "format": SUBMISSION_FORMAT,
+        "meta": meta.model_dump(),
+        "result": _stable(result),
+        "predictions": f"{slug}.csv",
+        "predictions_sha256": file_sha256(preds),
+        "toolkit_version": __version__,
+    }
+    with atomic_target(folder / f"{slug}.csv", force=True) as tmp:
+        shutil.copyfile(preds, tmp)
+    with atomic_target(target, force=True) as tmp:
+        tmp.write_text(json.dumps(record, indent=1, sort_keys=True) + "\n")
+    render(board)
+    return target
+
+
+def load_submissions(board: Path) -> list[dict]:
+    out = []
+    for p in sorted((Path(board) / "submissions").glob("*.json")):
+        try:
+            rec = json.loads(p.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise MyRMBError(f"{p}: not a readable submission record ({exc})") from None
+        if rec.get("format") != SUBMISSION_FORMAT:
+            raise MyRMBError(f"{p}: format {rec.get('format')!r}, expected {SUBMISSION_FORMAT!r}")
+        rec["_path"] = p
+        out.append(rec)
+    return out
+
+
+def check(board: Path, dataset: Path) -> list[str]:
+    """Rescore every stored submission; returns the problems found (empty: the board matches its data)."""
+    problems = []
+    for rec in load_submissions(board):
+        p = rec["_path"]
+        preds = p.with_name(rec["predictions"])
+        if not preds.is_file() or file_sha256(preds) != rec["predictions_sha256"]:
+            problems.append(f"{p.name}: predictions file {preds.name} is missing or changed")
+            continue
+        meta = SubmissionMeta.model_validate(rec["meta"])
+        try:
+            fresh = _stable(score(preds, meta, dataset))
+        except MyRMBError as exc:
+            problems.append(f"{p.name}: {exc}")
+            continue
+        for key in fresh:
+            if fresh[key] != rec["result"].get(key):
+                problems.append(f"{p.name}: stored {key} differs from a rescore on {dataset}")
+    return problems
+
+
+def _rows(recs: list[dict], task: str) -> list[dict]:
+    rows = [r for r in recs if r["meta"]["task"] == task]
+    return sorted(rows, key=lambda r: (-r["result"]["criteria"]["srcc"], r["meta"]["method"]))
+
+
+def _cell(rec: dict, k: str) -> str:
+    v = rec["result"]["criteria"][k]
+    ci = rec["result"].get("intervals", {}).get(k)
+    return f"{v:.4f}" + (f" [{ci[0]:.3f}, {ci[1]:.3f}]" if ci else "")
+
+
+def _md_escape(s: str) -> str:
+    return html.escape(s).replace("|", "\\|").replace("[", "\\[").replace("]", "\\]")
+
+
+def render_markdown(recs: list[dict]) -> str:
+    lines = [
+        "# MyRMB leaderboard",
+        "",
+        "Generated by `myrmb leaderboard render` from `submissions/`; do not edit by hand. Test split,",
+        f"ranked by SRCC; brackets are 95% bootstrap intervals over references ({N_BOOT} resamples).",
+        "Submit with `myrmb submit PREDS.csv --meta META.json --dataset myrmb.h5`.",
+    ]
+    digests = sorted({r["result"]["dataset_digest"] for r in recs})
+    if digests:
+        lines += ["", "Dataset content digest: " + ", ".join(f"`{d}`" for d in digests)]
+    for task in TASKS:
+        rows = _rows(recs, task)
+        lines += ["", f"## {task}-level task", ""]
+        if not rows:
+            lines.append("No submissions yet.")
+            continue
+        lines += [
+            "| # | method | type | SRCC | PLCC | KRCC | RMSE | n | authors | links |",
+            "|---|---|---|---|---|---|---|---|---|---|",
+        ]
+        for i, r in enumerate(rows, 1):
+            m = r["meta"]
+            links = " ".join(f"[{k}]({m[k]})" for k in ("paper", "code") if m[k])
+            lines.append(
+                f"| {i} | {_md_escape(m['method'])} | {m['reference'].upper()}-R | "
+                + " | ".join(_cell(r, k) for k in CRITERIA)
+                + f" | {r['result']['n']} | {_md_escape(', '.join(m['authors']))} | {links} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+_HTML = """<!doctype html>
+<html lang="en"><head><meta charset="utf-8"><title>MyRMB leaderboard</title>
+<style>
+body {{ font-family: system-ui, sans-serif; margin: 2em; color: #222; }}
+table {{ border-collapse: collapse; margin-bottom: 2em; }}
+th, td {{ border: 1px solid #ccc; padding: 4px 8px; text-align: left; }}
+th {{ background: #eee; cursor: pointer; user-select: none; }}
+th[aria-sort=descending]::after {{ content: " \\25BC"; }}
+th[aria-sort=ascending]::after {{ content: " \\25B2"; }}
+td.num {{ text-align: right; font-variant-numeric: tabular-nums; }}
+small {{ color: #666; }}
+</style></head><body>
+<h1>MyRMB leaderboard</h1>
+<p>Test split; 95% bootstrap intervals over references. Click a column header to sort.</p>
+{tables}
+<script>
+function sortTable(th) {{
+  const table = th.closest("table"), body = table.tBodies[0], col = th.cellIndex;
+  const desc = th.getAttribute("aria-sort") !== "descending";
+  for (const h of table.tHead.rows[0].cells) h.removeAttribute("aria-sort");
+  th.setAttribute("aria-sort", desc ? "descending" : "ascending");
+  const key = td => td.dataset.v !== undefined ? parseFloat(td.dataset.v) : td.textContent.toLowerCase();
+  const rows = Array.from(body.rows);
+  rows.sort((a, b) => {{
+    const x = key(a.cells[col]), y = key(b.cells[col]);
+    return (x < y ? -1 : x > y ? 1 : 0) * (desc ? -1 : 1);
+  }});
+  for (const r of rows) body.appendChild(r);
+}}
+for (const th of document.querySelectorAll("th")) th.addEventListener("click", () => sortTable(th));
+</script>
+</body></html>
+"""
+
+
+def render_html(recs: list[dict]) -> str:
+    e = html.escape
+    parts = []
+    for task in TASKS:
+        rows = _rows(recs, task)
+        parts.append(f"<h2>{task}-level task</h2>")
+        if not rows:
+            parts.append("<p>No submissions yet.</p>")
+            continue
+        head = "".join(
+            f"<th{' aria-sort=descending' if h == 'SRCC' else ''}>{h}</th>"
+            for h in ("method", "type", "SRCC", "PLCC", "KRCC", "RMSE", "n", "authors")
+        )
+        body = []
+        for r in rows:
+            m, c = r["meta"], r["result"]["criteria"]
+            ci = r["result"].get("intervals", {})
+            name = e(m["method"])
+            for k in ("paper", "code"):
+                if m[k]:
+                    name += f' <small><a href="{e(m[k])}">{k}</a></small>'
+            nums = "".join(
+                f'<td class="num" data-v="{c[k]!r}">{c[k]:.4f}'
+                + (f" <small>[{ci[k][0]:.3f}, {ci[k][1]:.3f}]</small>" if k in ci else "")
+                + "</td>"
+                for k in CRITERIA
+            )
+            body.append(
+                f"<tr><td>{name}</td><td>{m['reference'].upper()}-R</td>{nums}"
+                f'<td class="num" data-v="{r["result"]["n"]}">{r["result"]["n"]}</td>'
+                f"<td>{e(', '.join(m['authors']))}</td></tr>"
+            )
+        parts.append(
+            f'<table id="board-{task}"><thead><tr>{head}</tr></thead><tbody>{"".join(body)}</tbody></table>'
+        )
+    return _HTML.format(tables="\n".join(parts))
+
+
+def render(board: Path) -> tuple[Path, Path]:
+    """Write ``README.md`` and ``index.html`` of the board from its stored submissions."""
+    board = Path(board)
+    board.mkdir(parents=True, exist_ok=True)
+    recs = load_submissions(board)
+    md, page = board / "README.md", board / "index.html"
+    with atomic_target(md, force=True) as tmp:
+        tmp.write_text(render_markdown(recs))
+    with atomic_target(page, force=True) as tmp:
+        tmp.write_text(render_html(recs))
+    return md, page
+
+
+def required_ids(dataset: Path, task: str) -> np.ndarray:
+    """The sample ids a submission of ``task`` must cover (the test split, references excluded)."""
+    with open_file(dataset, KIND_DATASET) as f:
+        return select_rows(f, task, BOARD_SPLIT, False).sample_id

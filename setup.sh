@@ -1,0 +1,20 @@
+#!/usr/bin/env bash
+# Sets up everything on a fresh machine: the package with its test tools, and (where the machine has
+# Debian's apt and we may use it) Chromium + ChromeDriver for the leaderboard page's browser test.
+set -euo pipefail
+cd "$(dirname "$0")"
+pip install -e '.[dev]'
+if command -v chromium >/dev/null && command -v chromedriver >/dev/null; then
+    exit 0
+fi
+if command -v apt-get >/dev/null; then
+    SUDO=""
+    [ "$(id -u)" -eq 0 ] || SUDO="sudo -n"
+    if $SUDO true 2>/dev/null; then
+        $SUDO apt-get install -y --no-install-recommends chromium chromium-driver \
+            || { $SUDO apt-get update && $SUDO apt-get install -y --no-install-recommends chromium chromium-driver; } \
+            || echo "setup.sh: could not install chromium; the browser test will be skipped" >&2
+        exit 0
+    fi
+fi
+echo "setup.sh: no apt-get (or no root): install Chromium and ChromeDriver yourself for the browser test" >&2

@@ -1,0 +1,270 @@
+"""The leaderboard: validation, scoring equal to eval-iqa, check, rendering, the page in Chromium."""
+
+import contextlib
+import json
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from myrmb_data import leaderboard as lb
+from myrmb_data.errors import MyRMBError
+from myrmb_data.iqa.evaluate import per_sample_scores, read_predictions, select_rows
+from myrmb_data.store import KIND_DATASET, decode, open_file
+
+
+@pytest.fixture(scope="module")
+def subs(tiny_build, tmp_path_factory):
+    """A predictions CSV (PSNR scores of the high-level test split) and its valid metadata."""
+    path, summary = tiny_build
+    d = tmp_path_factory.mktemp("subs")
+    df = per_sample_scores(path, "high", "psnr")
+    df.to_csv(d / "psnr.csv", index=False)
+    meta = {
+        "method": "PSNR (test)",
+        "authors": ["A. Tester"],
+        "paper": "https://example.org/psnr",
+        "code": "",
+        "task": "high",
+        "reference": "full",
+        "higher_is_better": True,
+        "dataset_digest": summary["content_digest"],
+    }
+    return path, d, df, meta
+
+
+def _write(folder: Path, meta: dict, df: pd.DataFrame | None = None, text: str | None = None):
+    m, p = folder / "meta.json", folder / "preds.csv"
+    m.write_text(json.dumps(meta))
+    if text is not None:
+        p.write_text(text)
+    else:
+        df.to_csv(p, index=False)
+    return p, m
+
+
+def test_valid_submission_scores_exactly_like_eval_iqa(subs, tmp_path, run_cli):
+    path, d, df, meta = subs
+    preds, m = _write(tmp_path, meta, df)
+    board = tmp_path / "board"
+    code, out, err = run_cli("submit", preds, "--meta", m, "--dataset", path, "--board", board)
+    assert code == 0, err
+    rec = json.loads((board / "submissions" / "psnr-test-high.json").read_text())
+    code, out, err = run_cli(
+        "eval-iqa", "--predictions", preds, "--dataset", path, "--task", "high", "--json"
+    )
+    direct = json.loads(out)
+    for k in ("criteria", "intervals", "per_type", "n"):
+        assert rec["result"][k] == json.loads(json.dumps(direct[k]))
+    assert (board / "submissions" / "psnr-test-high.csv").read_bytes() == preds.read_bytes()
+    md = (board / "README.md").read_text()
+    assert "| 1 | PSNR (test) | FULL-R |" in md and "No submissions yet." in md  # low task is empty
+    assert f"{rec['result']['criteria']['srcc']:.4f}" in md
+    # a second submission under the same name is refused unless replaced
+    code, _, err = run_cli("submit", preds, "--meta", m, "--dataset", path, "--board", board)
+    assert code == 2 and "pass --replace" in err
+    # the board cannot drift from its data
+    code, out, err = run_cli("leaderboard", "check", "--dataset", path, "--board", board)
+    assert code == 0 and "all 1 submissions rescore identically" in out
+    stored = board / "submissions" / "psnr-test-high.json"
+    rec["result"]["criteria"]["srcc"] += 1e-9
+    stored.write_text(json.dumps(rec))
+    code, _, err = run_cli("leaderboard", "check", "--dataset", path, "--board", board)
+    assert code == 2 and "psnr-test-high.json: stored criteria differs" in err
+    (board / "submissions" / "psnr-test-high.csv").write_text("sample_id,score\n")
+    code, _, err = run_cli("leaderboard", "check", "--dataset", path, "--board", board)
+    assert code == 2 and "missing or changed" in err
+
+
+def _cases(df: pd.DataFrame, meta: dict, low_ids, val_ids):
+    s = df.copy()
+    nan = s.copy()
+    nan.loc[3, "score"] = np.nan
+    inf = s.copy()
+    inf["score"] = inf["score"].astype(object)
+    inf.loc[4, "score"] = "inf"
+    word = s.copy()
+    word["score"] = word["score"].astype(object)
+    word.loc[1, "score"] = "high"
+    extra = pd.concat([s, pd.DataFrame({"sample_id": ["high-99999-agn-1"], "score": [1.0]})])
+    low = s.copy()
+    low.loc[: len(low_ids) - 1, "sample_id"] = low_ids
+    val = s.copy()
+    val.loc[0, "sample_id"] = val_ids[0]
+    return {
+        "missing ids": (s.iloc[5:], meta, "5 sample ids missing (first: high-"),
+        "duplicates": (pd.concat([s, s.iloc[:2]]), meta, "2 duplicated sample ids"),
+        "unknown ids": (
+            extra,
+            meta,
+            "1 unknown sample ids for this task and split (first: high-99999-agn-1)",
+        ),
+        "nan": (nan, meta, "1 non-numeric or non-finite scores"),
+        "infinite": (inf, meta, "1 non-numeric or non-finite scores"),
+        "non-numeric": (word, meta, "1 non-numeric or non-finite scores"),
+        "wrong task": (low, meta, "are of the low-level task, but the metadata says task 'high'"),
+        "wrong split": (val, meta, "of split 'val'; submissions are scored on the 'test' split"),
+        "wrong digest": (s, {**meta, "dataset_digest": "0" * 64}, "does not match"),
+        "missing field": (s, {k: v for k, v in meta.items() if k != "authors"}, "field 'authors': missing"),
+        "task in meta": (s, {**meta, "task": "middle"}, "field 'task'"),
+        "unknown field": (s, {**meta, "run": "rm -rf /"}, "field 'run'"),
+        "slash": (s, {**meta, "method": "a/b"}, "must not contain path separators"),
+        "backslash": (s, {**meta, "method": "a\\b"}, "must not contain path separators"),
+        "dotdot": (s, {**meta, "method": ".."}, "must not contain path separators"),
+        "control": (s, {**meta, "method": "a\x07b"}, "must not contain path separators"),
+        "bad url": (s, {**meta, "code": "javascript:alert(1)"}, "must be an http(s) URL"),
+    }
+
+
+def test_bad_submissions_are_refused_and_write_nothing(subs, tmp_path, run_cli, monkeypatch):
+    path, d, df, meta = subs
+    with open_file(path, KIND_DATASET) as f:
+        low_ids = decode(f["low/sample_id"][()])[:3]
+        high = f["high"]
+        val_ids = decode(high["sample_id"][()])[
+            (decode(high["split"][()]) == "val") & (high["level"][()] > 0)
+        ]
+    board = tmp_path / "board"
+    for name, (frame, m, message) in _cases(df, meta, low_ids, val_ids).items():
+        folder = tmp_path / name.replace(" ", "_")
+        folder.mkdir()
+        preds, mp = _write(folder, m, frame)
+        code, _, err = run_cli("submit", preds, "--meta", mp, "--dataset", path, "--board", board)
+        assert code == 2 and message in err, (name, err)
+        assert err.count("\n") == 1, (name, err)  # one line
+        assert not board.exists(), name
+    preds, mp = _write(tmp_path, meta, df)
+    monkeypatch.setattr(lb, "MAX_PREDICTIONS_BYTES", 100)
+    code, _, err = run_cli("submit", preds, "--meta", mp, "--dataset", path, "--board", board)
+    assert code == 2 and "larger than" in err and not board.exists()
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.binary(max_size=300))
+def test_meta_parser_accepts_or_refuses_arbitrary_bytes(data):
+    with contextlib.suppress(MyRMBError):
+        assert isinstance(lb.parse_meta_text(data), lb.SubmissionMeta)
+
+
+_json = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=20),
+    lambda c: st.lists(c, max_size=3) | st.dictionaries(st.text(max_size=8), c, max_size=3),
+    max_leaves=8,
+)
+_KEYS = ("method", "authors", "paper", "code", "task", "reference", "higher_is_better", "dataset_digest")
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.fixed_dictionaries(
+        {},
+        optional={
+            "method": st.text(max_size=70) | _json,
+            "authors": st.lists(st.text(max_size=10), max_size=3) | _json,
+            "paper": st.sampled_from(["", "https://a.b/c", "ftp://x"]) | _json,
+            "code": st.text(max_size=10),
+            "task": st.sampled_from(["high", "low", "mid"]) | _json,
+            "reference": st.sampled_from(["full", "no", "maybe"]),
+            "higher_is_better": st.booleans() | _json,
+            "dataset_digest": st.sampled_from(["a" * 64, "xyz"]) | _json,
+            "split": st.sampled_from(["test", "val"]),
+            "extra": _json,
+        },
+    )
+)
+def test_meta_parser_on_structured_input(obj):
+    try:
+        meta = lb.parse_meta_text(json.dumps(obj).encode())
+    except MyRMBError:
+        return
+    assert set(_KEYS) <= set(obj) and meta.task in ("high", "low") and "/" not in meta.method
+
+
+@pytest.fixture(scope="module")
+def test_rows(tiny_build):
+    with open_file(tiny_build[0], KIND_DATASET) as f:
+        return select_rows(f, "high", "test", False)
+
+
+_ids = st.sampled_from(["high-00001-agn-1", "high-00001-gb-2", "x", "", "sample_id", "1e5"])
+_cells = st.sampled_from(["0.5", "nan", "inf", "-1e308", "abc", "", '"', "1,2", "\x00", "é"]) | st.text(
+    max_size=6
+)
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    st.one_of(
+        st.binary(max_size=200).map(lambda b: b.decode("latin-1")),
+        st.lists(st.tuples(_ids | st.text(max_size=5), _cells), max_size=6).map(
+            lambda rows: "sample_id,score\n" + "".join(f"{a},{b}\n" for a, b in rows)
+        ),
+    )
+)
+def test_predictions_parser_accepts_or_refuses_arbitrary_text(test_rows, text):
+    with tempfile.TemporaryDirectory() as d:
+        p = Path(d) / "p.csv"
+        p.write_text(text, encoding="utf-8", errors="surrogateescape")
+        try:
+            out = read_predictions(p, test_rows)
+        except MyRMBError:
+            return
+        assert out.shape == test_rows.q.shape and np.isfinite(out).all()
+
+
+def _chrome():
+    chromium, driver = shutil.which("chromium"), shutil.which("chromedriver")
+    if not (chromium and driver):
+        pytest.skip("no Chromium/ChromeDriver: ./setup.sh installs Debian's chromium and chromium-driver")
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = chromium
+    for a in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage"):
+        opts.add_argument(a)
+    return webdriver.Chrome(service=Service(executable_path=driver), options=opts)
+
+
+def test_html_board_sorts_in_a_headless_browser(subs, tmp_path):
+    from selenium.webdriver.common.by import By
+
+    path, d, df, meta = subs
+    board = tmp_path / "board"
+    rng = np.random.default_rng(0)
+    for i, noise in enumerate((0.0, 5.0, 30.0)):
+        noisy = df.assign(score=df["score"] + noise * rng.standard_normal(len(df)))
+        folder = tmp_path / f"s{i}"
+        folder.mkdir()
+        preds, m = _write(folder, {**meta, "method": f"m{i} <b>x", "paper": ""}, noisy)
+        lb.submit(preds, m, path, board)
+    recs = {r["meta"]["method"]: r["result"]["criteria"] for r in lb.load_submissions(board)}
+    assert "<b>x" not in (board / "index.html").read_text().split("<table", 1)[1]  # names are escaped
+    browser = _chrome()
+    try:
+        browser.get((board / "index.html").as_uri())
+        table = browser.find_element(By.ID, "board-high")
+
+        def names():
+            return [
+                r.find_elements(By.TAG_NAME, "td")[0].text
+                for r in table.find_elements(By.CSS_SELECTOR, "tbody tr")
+            ]
+
+        by = lambda k, rev: [n for n, _ in sorted(recs.items(), key=lambda x: x[1][k], reverse=rev)]  # noqa: E731
+        assert names() == by("srcc", True)  # as rendered: ranked by SRCC
+        headers = {h.text.strip(" ▲▼"): h for h in table.find_elements(By.TAG_NAME, "th")}
+        headers["RMSE"].click()
+        assert names() == by("rmse", True)
+        assert headers["RMSE"].get_attribute("aria-sort") == "descending"
+        headers["RMSE"].click()
+        assert names() == by("rmse", False)
+        headers["method"].click()
+        assert names() == sorted(recs, reverse=True)
+    finally:
+        browser.quit()
