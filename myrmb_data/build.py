@@ -7,6 +7,7 @@ be built alone (a shard) and merged.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import platform
 import time
@@ -40,6 +41,8 @@ from myrmb_data.store import (
     COMPRESSIONS,
     DEFAULT_COMPRESSION,
     DISTORTION_NONE,
+    KIND_DATASET,
+    KIND_SHARD,
     PARAM_NAMES,
     SPLITS,
     STRING,
@@ -60,12 +63,15 @@ class BuildConfig:
     seed: int = 0
     precision: str = "fp32"  # of the label embeddings; bf16 only after measuring agreement
     compression: str = DEFAULT_COMPRESSION  # of the images in the file
+    label_threads: int = 2  # torch threads of the label embeddings (their last bits depend on it)
 
     def __post_init__(self) -> None:
         if self.precision not in PRECISIONS:
             raise MyRMBError(f"unknown precision {self.precision!r}; valid: {', '.join(PRECISIONS)}")
         if self.compression not in COMPRESSIONS:
             raise MyRMBError(f"unknown compression {self.compression!r}; valid: {', '.join(COMPRESSIONS)}")
+        if self.label_threads < 1:
+            raise MyRMBError(f"--label-threads must be >= 1, got {self.label_threads}")
 
     @property
     def per_reference(self) -> int:
@@ -122,9 +128,31 @@ def resolve_policy(
     return LoadedPolicy(policy, info, sha, str(path))
 
 
+@contextlib.contextmanager
+def torch_threads(n: int):
+    """Run the enclosed torch work on exactly ``n`` intra-op threads."""
+    old = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old)
+
+
 @torch.inference_mode()
-def run_policy(policy: Policy, arrays: dict[str, np.ndarray], precision: str, batch: int = 64):
-    """(head outputs, decision embeddings) of every row, as float32 numpy arrays."""
+def run_policy(
+    policy: Policy, arrays: dict[str, np.ndarray], precision: str, threads: int | None = None, batch: int = 64
+):
+    """(head outputs, decision embeddings) of every row, as float32 numpy arrays.
+
+    oneDNN and MKL split their sums across threads, so the last bits of an embedding depend on the
+    thread count (measured: ED differed by ~1e-6 between 1 and 2 threads, and between 2 and 3). Labels
+    are therefore computed on a fixed ``threads`` (the build's ``label_threads``, recorded in the file):
+    the same bytes on any machine of the same kind; more speed comes from more processes (Dask workers).
+    """
+    if threads is not None:
+        with torch_threads(threads):
+            return run_policy(policy, arrays, precision, None, batch)
     outs, embs = [], []
     n = len(arrays["z"])
     inputs = {k: arrays[k] for k in policy.input_keys}
@@ -187,7 +215,7 @@ def label_chunk(
         ).encode()
     for v in spec.views:
         rows[f"images/{v}"] = images[v]
-    out, emb = run_policy(policy, rows, cfg.precision)
+    out, emb = run_policy(policy, rows, cfg.precision, cfg.label_threads)
     ed = np.linalg.norm(emb - emb[base[rep]], axis=1).astype(np.float32)
     ed[base] = 0.0
     rows["ed"] = ed
@@ -218,29 +246,25 @@ def versions() -> dict[str, str]:
     }
 
 
-def build_dataset(
-    out: Path,
-    cfg: BuildConfig,
-    policies: dict[str, Path | None] | None = None,
-    force: bool = False,
-    workers: int = 1,
-    timer: StageTimer | None = None,
-    log=print,
-) -> dict:
-    """Build the dataset file ``out``; returns a summary (counts, digest, stage timings)."""
-    out = Path(out)
-    check_writable(out, force)
-    timer = timer or StageTimer()
-    source = get_source(cfg.source)
-    policies = policies or {}
-    loaded = {t: resolve_policy(t, cfg, source, policies.get(t), timer, workers, log) for t in TASKS}
-    counts = {t: cfg.preset.count(t) * cfg.per_reference for t in TASKS}
-    attrs = {
+def shard_range(n_refs: int, chunk: int, index: int, count: int) -> range:
+    """References of shard ``index`` (1-based) of ``count``: whole chunks, so every chunk (and every
+    policy batch inside it) is the same as in a single-machine build and the labels agree bit for bit."""
+    if not 1 <= index <= count:
+        raise MyRMBError(f"shard {index}/{count}: the index must be 1..{count}")
+    n_chunks = -(-n_refs // chunk)
+    a, b = (index - 1) * n_chunks // count, index * n_chunks // count
+    return range(min(a * chunk, n_refs), min(b * chunk, n_refs))
+
+
+def build_attrs(cfg: BuildConfig, source: ReferenceSource, loaded: dict[str, LoadedPolicy]) -> dict:
+    """The file attributes that describe a build's configuration (the same in every shard of it)."""
+    return {
         "source": source.describe(),
         "source_spec": cfg.source,
         "preset": cfg.preset.to_dict(),
         "seed": cfg.seed,
         "precision": cfg.precision,
+        "label_threads": cfg.label_threads,
         "compression": cfg.compression,
         "distortion_table": {n: [dict(lv) for lv in D.get_distortion(n).levels] for n in cfg.preset.types},
         "jpeg_encoder": D.jpeg_encoder(),
@@ -254,26 +278,65 @@ def build_dataset(
             }
             for t, p in loaded.items()
         },
-        "counts": counts,
+        "counts": {t: cfg.preset.count(t) * cfg.per_reference for t in TASKS},
         "references": {t: cfg.preset.count(t) for t in TASKS},
     }
+
+
+def build_dataset(
+    out: Path,
+    cfg: BuildConfig,
+    policies: dict[str, Path | None] | None = None,
+    force: bool = False,
+    workers: int = 1,
+    timer: StageTimer | None = None,
+    log=print,
+    shard: tuple[int, int] | None = None,
+) -> dict:
+    """Build the dataset file ``out``; returns a summary (counts, digest, stage timings).
+
+    With ``shard=(i, N)`` only the i-th of N reference ranges of each task is built, into a shard file
+    (kind ``myrmb-shard``) holding raw ED and no q yet; ``shards.merge`` joins the N shards.
+    """
+    out = Path(out)
+    check_writable(out, force)
+    timer = timer or StageTimer()
+    source = get_source(cfg.source)
+    policies = policies or {}
+    loaded = {t: resolve_policy(t, cfg, source, policies.get(t), timer, workers, log) for t in TASKS}
+    attrs = build_attrs(cfg, source, loaded)
+    ranges = {
+        t: range(cfg.preset.count(t))
+        if shard is None
+        else shard_range(cfg.preset.count(t), cfg.preset.chunk, *shard)
+        for t in TASKS
+    }
+    counts = {t: len(r) * cfg.per_reference for t, r in ranges.items()}
+    if shard is not None:
+        attrs["shard"] = {
+            "index": shard[0],
+            "count": shard[1],
+            "ranges": {t: [r.start, r.stop] for t, r in ranges.items()},
+        }
     with atomic_target(out, force) as tmp, h5py.File(tmp, "w", track_order=True) as f:
-        writer = DatasetWriter(f, counts, attrs, cfg.compression)
+        writer = DatasetWriter(
+            f, counts, attrs, cfg.compression, KIND_DATASET if shard is None else KIND_SHARD
+        )
         for task in TASKS:
-            n_refs = cfg.preset.count(task)
+            n_refs, r = cfg.preset.count(task), ranges[task]
             splits = assign_splits(n_refs, cfg.seed, task, cfg.preset.split)
-            with timer.stage(f"label {task}", n_refs) as step:
-                for a in range(0, n_refs, cfg.preset.chunk):
-                    ids = np.arange(a, min(n_refs, a + cfg.preset.chunk))
+            with timer.stage(f"label {task}", len(r)) as step:
+                for a in range(r.start, r.stop, cfg.preset.chunk):
+                    ids = np.arange(a, min(r.stop, a + cfg.preset.chunk))
                     rows = label_chunk(task, ids, cfg, source, loaded[task].policy, splits)
-                    writer.write(task, a * cfg.per_reference, rows)
+                    writer.write(task, (a - r.start) * cfg.per_reference, rows)
                     step(len(ids))
-        with timer.stage("normalise q"):
-            ed_range = normalise_q(f)
+        if shard is None:
+            with timer.stage("normalise q"):
+                f.attrs["ed_range"] = json.dumps(normalise_q(f))
         with timer.stage("content digest"):
             digest = content_digest(f)
         f.attrs["content_digest"] = digest
-        f.attrs["ed_range"] = json.dumps(ed_range)
         f.attrs["complete"] = True
     manifest = {
         "file": str(out),
@@ -284,6 +347,7 @@ def build_dataset(
         "threads": torch.get_num_threads(),
         "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
-    side = out.with_name(out.name + ".build.json")
-    side.write_text(json.dumps(manifest, indent=2))
+    if shard is None:
+        side = out.with_name(out.name + ".build.json")
+        side.write_text(json.dumps(manifest, indent=2))
     return manifest

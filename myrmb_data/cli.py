@@ -158,8 +158,14 @@ def build_dataset_cmd(
     policy_low: Path = typer.Option(None, "--policy-low", help="low-level reference policy checkpoint"),
     precision: str = typer.Option("fp32", "--precision", help="label embedding precision: fp32 or bf16"),
     compression: str = typer.Option("none", "--compression", help="image compression: none, gzip or lzf"),
+    label_threads: int = typer.Option(2, "--label-threads", help="torch threads of the label embeddings"),
     force: bool = typer.Option(False, "--force", help="overwrite an existing --out"),
-    workers: int = typer.Option(None, "--workers", help="processes for rendering (default: up to 2)"),
+    workers: int = typer.Option(None, "--workers", help="processes (default: up to 2); Dask workers"),
+    shard: str = typer.Option(None, "--shard", help="build only shard I/N (1-based) into --out"),
+    executor: str = typer.Option("local", "--executor", help="local, or dask (shards as Dask tasks)"),
+    shards: int = typer.Option(None, "--shards", help="with --executor dask: shard count (2 per worker)"),
+    scheduler: str = typer.Option(None, "--scheduler", help="with --executor dask: a scheduler address"),
+    shard_dir: Path = typer.Option(None, "--shard-dir", help="shared folder for shards (<out>.shards)"),
 ) -> None:
     """Build the MyRMB dataset: references, distortions, frozen-policy labels, into one HDF5 file."""
     from myrmb_data.build import BuildConfig, build_dataset
@@ -167,20 +173,64 @@ def build_dataset_cmd(
     from myrmb_data.presets import get_preset
     from myrmb_data.progress import StageTimer
 
-    cfg = BuildConfig(source, get_preset(preset), seed, precision, compression)
+    cfg = BuildConfig(source, get_preset(preset), seed, precision, compression, label_threads)
     check_writable(out, force)
     timer = StageTimer()
-    summary = build_dataset(
-        out,
-        cfg,
-        {"high": policy_high, "low": policy_low},
-        force=force,
-        workers=_workers(workers),
-        timer=timer,
-        log=typer.echo,
-    )
+    given = {"high": policy_high, "low": policy_low}
+    if executor not in ("local", "dask"):
+        raise MyRMBError(f"unknown executor {executor!r}; valid: local, dask")
+    if executor == "dask":
+        if shard is not None:
+            raise MyRMBError("--shard builds one shard by hand; --executor dask builds them all")
+        from myrmb_data.distributed import build_with_dask
+
+        summary = build_with_dask(
+            out, cfg, given, shards, _workers(workers), scheduler, shard_dir, force, timer, typer.echo
+        )
+    else:
+        summary = build_dataset(
+            out,
+            cfg,
+            given,
+            force=force,
+            workers=_workers(workers),
+            timer=timer,
+            log=typer.echo,
+            shard=_parse_shard(shard) if shard else None,
+        )
+    what = f"shard {shard} " if shard else ""
     typer.echo(
-        f"wrote {out}: {sum(summary['counts'].values())} samples, digest {summary['content_digest'][:16]}"
+        f"wrote {what}{out}: {sum(summary['counts'].values())} samples, "
+        f"digest {summary['content_digest'][:16]}"
+    )
+    typer.echo(timer.summary())
+
+
+def _parse_shard(text: str) -> tuple[int, int]:
+    try:
+        i, n = (int(x) for x in text.split("/"))
+    except ValueError:
+        raise MyRMBError(f"--shard must be I/N (e.g. 1/4), got {text!r}") from None
+    if n < 1 or not 1 <= i <= n:
+        raise MyRMBError(f"--shard {text}: need 1 <= I <= N")
+    return i, n
+
+
+@app.command("merge")
+def merge_cmd(
+    shards: list[Path] = typer.Argument(..., help="the shard files of one build, in any order"),
+    out: Path = typer.Option(..., "--out", help="dataset file to write"),
+    force: bool = typer.Option(False, "--force", help="overwrite an existing --out"),
+) -> None:
+    """Merge the shards of a build into the dataset a single machine would have written."""
+    from myrmb_data.progress import StageTimer
+    from myrmb_data.shards import merge
+
+    timer = StageTimer()
+    summary = merge(shards, out, force, timer)
+    typer.echo(
+        f"wrote {out} from {summary['shards']} shards: {sum(summary['counts'].values())} samples, "
+        f"digest {summary['content_digest'][:16]}"
     )
     typer.echo(timer.summary())
 

@@ -110,14 +110,18 @@ class Policy(nn.Module):
             tuple(f"images/{v}" for v in self.cfg.views) + ("z",) + (("history",) if self.cfg.history else ())
         )
 
-    def embed(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+    def features(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The MLP's input: fused view features, z embedding and (high level) history embedding."""
         parts = [
             self.encoder({v: batch[f"images/{v}"] for v in self.cfg.views}),
             self.z_fc(batch["z"].float().unsqueeze(1)),
         ]
         if self.cfg.history:
             parts.append(self.hist_emb(batch["history"].long()).flatten(1))
-        return self.mlp(torch.cat(parts, dim=1))
+        return torch.cat(parts, dim=1)
+
+    def embed(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        return self.mlp(self.features(batch))
 
     def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         emb = self.embed(batch)

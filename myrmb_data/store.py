@@ -31,6 +31,7 @@ from myrmb_data.tasks import IMAGE_SIZE, TASKS, task_spec
 SCHEMA_VERSION = 1
 KIND_REFERENCES = "myrmb-references"
 KIND_DATASET = "myrmb-dataset"
+KIND_SHARD = "myrmb-shard"  # a dataset file of one reference range, raw ed, q not yet normalised
 DISTORTION_NONE = "none"
 SPLITS = ("train", "val", "test")
 PARAM_NAMES = ("noise_sigma", "blur_sigma", "motion_length", "motion_angle", "jpeg_quality")
@@ -199,7 +200,12 @@ class DatasetWriter:
     """Creates every field of a dataset file at its final size and writes rows in slices."""
 
     def __init__(
-        self, f: h5py.File, counts: dict[str, int], attrs: dict, compression: str = DEFAULT_COMPRESSION
+        self,
+        f: h5py.File,
+        counts: dict[str, int],
+        attrs: dict,
+        compression: str = DEFAULT_COMPRESSION,
+        kind: str = KIND_DATASET,
     ) -> None:
         if compression not in COMPRESSIONS:
             raise MyRMBError(f"unknown compression {compression!r}; valid: {', '.join(COMPRESSIONS)}")
@@ -207,7 +213,7 @@ class DatasetWriter:
         _set_attrs(
             f,
             {
-                "kind": KIND_DATASET,
+                "kind": kind,
                 "schema_version": SCHEMA_VERSION,
                 "toolkit_version": __version__,
                 "complete": False,

@@ -1,0 +1,150 @@
+"""``myrmb build-dataset --executor dask``: the shards of a build as Dask tasks, then one merge.
+
+1. The reference policies are resolved once, here (loaded, taken from the cache, or trained), and copied
+   into the shard folder, which every worker must be able to read and write (a shared file system).
+2. Each shard is one task, ``build_shard``, that writes ``shard-i-of-N.h5`` through a temporary name and a
+   rename; Dask retries a task whose worker died, and the retry starts the shard over.
+3. Shards already complete in the folder (an earlier, interrupted run of the same configuration) are
+   kept, not rebuilt.
+4. When every task has finished, ``shards.merge`` writes the dataset.
+
+The client is a ``LocalCluster`` of worker processes on loopback (``--workers K``), or any running
+scheduler (``--scheduler tcp://host:8786``: one started by hand, by dask-jobqueue on SLURM, or by
+dask-kubernetes). Dask is an optional extra: ``pip install 'myrmb[dask]'``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+from pathlib import Path
+
+from myrmb_data.build import BuildConfig, build_attrs, build_dataset, resolve_policy
+from myrmb_data.errors import MyRMBError
+from myrmb_data.fileio import check_writable
+from myrmb_data.progress import StageTimer
+from myrmb_data.shards import config_of, merge, shard_matches
+from myrmb_data.sources import get_source
+from myrmb_data.tasks import TASKS
+
+
+def shard_path(folder: Path, index: int, count: int) -> Path:
+    return Path(folder) / f"shard-{index}-of-{count}.h5"
+
+
+def build_shard(out: str, cfg: BuildConfig, policies: dict[str, str], index: int, count: int) -> str:
+    """One Dask task: build shard ``index``/``count`` at ``out`` (starting over if a half file is there).
+
+    The labels run on ``cfg.label_threads`` torch threads whatever the worker has, so they match the
+    single-machine build bit for bit."""
+    build_dataset(
+        Path(out),
+        cfg,
+        {t: Path(p) for t, p in policies.items()},
+        force=True,
+        timer=StageTimer(show=False),
+        log=lambda *_: None,
+        shard=(index, count),
+    )
+    return out
+
+
+def _client(workers: int, scheduler: str | None):
+    from dask.distributed import Client, LocalCluster
+
+    if scheduler:
+        try:
+            return Client(scheduler, timeout="20s"), None
+        except OSError as exc:
+            raise MyRMBError(f"cannot reach the Dask scheduler at {scheduler} ({exc})") from None
+    cluster = LocalCluster(
+        n_workers=workers,
+        threads_per_worker=1,
+        processes=True,
+        host="127.0.0.1",
+        dashboard_address=None,
+    )
+    return Client(cluster), cluster
+
+
+def build_with_dask(
+    out: Path,
+    cfg: BuildConfig,
+    policies: dict[str, Path | None] | None = None,
+    shards: int | None = None,
+    workers: int = 2,
+    scheduler: str | None = None,
+    shard_dir: Path | None = None,
+    force: bool = False,
+    timer: StageTimer | None = None,
+    log=print,
+    client=None,
+    retries: int = 3,
+) -> dict:
+    """Build ``out`` from ``shards`` Dask tasks (default: 2 per worker) and merge them."""
+    try:
+        from dask.distributed import as_completed
+    except ImportError:
+        raise MyRMBError("--executor dask needs Dask: pip install 'myrmb[dask]'") from None
+
+    out = Path(out)
+    check_writable(out, force)
+    timer = timer or StageTimer()
+    shards = shards or 2 * workers
+    if shards < 1:
+        raise MyRMBError(f"--shards must be >= 1, got {shards}")
+    folder = Path(shard_dir) if shard_dir else out.with_name(out.name + ".shards")
+    folder.mkdir(parents=True, exist_ok=True)
+    source = get_source(cfg.source)
+    policies = policies or {}
+    loaded = {t: resolve_policy(t, cfg, source, policies.get(t), timer, workers, log) for t in TASKS}
+    shipped = {}
+    for t, p in loaded.items():  # the workers read the policies from the shared folder
+        dest = folder / f"policy-{t}-{p.sha256[:16]}.pt"
+        if not dest.exists():
+            shutil.copyfile(p.path, dest)
+        shipped[t] = str(dest)
+    config = config_of(build_attrs(cfg, source, loaded))
+    paths = [shard_path(folder, i, shards) for i in range(1, shards + 1)]
+    todo = [i for i in range(1, shards + 1) if not shard_matches(paths[i - 1], config, i, shards)]
+    if len(todo) < shards:
+        log(f"{shards - len(todo)} of {shards} shards already complete in {folder}; building the rest")
+    own = None
+    if client is None:
+        client, own = _client(workers, scheduler)
+    try:
+        futures = {
+            client.submit(
+                build_shard,
+                str(paths[i - 1]),
+                cfg,
+                shipped,
+                i,
+                shards,
+                key=f"myrmb-shard-{i}-of-{shards}-{config_hash(config)}",
+                retries=retries,
+                pure=False,
+            ): i
+            for i in todo
+        }
+        with timer.stage(f"dask shards ({len(todo)})", len(todo)) as step:
+            for fut in as_completed(futures):
+                i = futures[fut]
+                try:
+                    fut.result()
+                except Exception as exc:
+                    raise MyRMBError(f"shard {i}/{shards} failed after {retries} retries: {exc}") from None
+                log(f"shard {i}/{shards} done")
+                step(1)
+    finally:
+        if own is not None:
+            client.close()
+            own.close()
+    with timer.stage("merge"):
+        summary = merge(paths, out, force=force, timer=timer)
+    return {**summary, "shard_dir": str(folder)}
+
+
+def config_hash(config: dict) -> str:
+    return hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()[:12]
