@@ -64,6 +64,7 @@ class BuildConfig:
     precision: str = "fp32"  # of the label embeddings; bf16 only after measuring agreement
     compression: str = DEFAULT_COMPRESSION  # of the images in the file
     label_threads: int = 2  # torch threads of the label embeddings (their last bits depend on it)
+    trust_pickle: bool = False  # allow sources whose files are pickles (luo-raw)
 
     def __post_init__(self) -> None:
         if self.precision not in PRECISIONS:
@@ -301,7 +302,7 @@ def build_dataset(
     out = Path(out)
     check_writable(out, force)
     timer = timer or StageTimer()
-    source = get_source(cfg.source)
+    source = get_source(cfg.source, cfg.trust_pickle)
     policies = policies or {}
     loaded = {t: resolve_policy(t, cfg, source, policies.get(t), timer, workers, log) for t in TASKS}
     attrs = build_attrs(cfg, source, loaded)

@@ -22,7 +22,12 @@ app = typer.Typer(
 
 TaskOpt = typer.Option("high", "--task", help="high (skill selection) or low (routing)")
 SeedOpt = typer.Option(0, "--seed", help="dataset seed")
-SourceOpt = typer.Option("synthetic", "--source", help="reference source: synthetic, or KIND:PATH")
+SourceOpt = typer.Option(
+    "synthetic", "--source", help="synthetic, luo-raw:PATH, rlds:PATH, or high=SPEC,low=SPEC"
+)
+TrustOpt = typer.Option(
+    False, "--trust-pickle", help="allow pickled source files (luo-raw): they can run code"
+)
 
 
 def _workers(n: int | None) -> int:
@@ -42,6 +47,7 @@ def references(
     seed: int = SeedOpt,
     out: Path = typer.Option(..., "--out", help="HDF5 file to write"),
     source: str = SourceOpt,
+    trust_pickle: bool = TrustOpt,
     force: bool = typer.Option(False, "--force", help="overwrite an existing --out"),
     workers: int = typer.Option(None, "--workers", help="processes (default: up to 2)"),
 ) -> None:
@@ -55,7 +61,7 @@ def references(
     spec = task_spec(task)
     _positive("--count", count)
     check_writable(out, force)
-    src = get_source(source)
+    src = get_source(source, trust_pickle)
     timer = StageTimer()
     with timer.stage(f"render {task}", count) as step:
         batch = src.references(spec.name, range(count), seed, workers=_workers(workers), progress=step)
@@ -72,6 +78,7 @@ def preview(
     count: int = typer.Option(8, "--count", help="samples to show"),
     seed: int = SeedOpt,
     source: str = SourceOpt,
+    trust_pickle: bool = TrustOpt,
 ) -> None:
     """Draw a contact sheet of random reference samples with their labels."""
     from myrmb_data.fileio import check_writable
@@ -82,7 +89,7 @@ def preview(
     spec = task_spec(task)
     _positive("--count", count)
     check_writable(out, force=True)
-    batch = get_source(source).references(spec.name, range(count), seed, stream="preview")
+    batch = get_source(source, trust_pickle).references(spec.name, range(count), seed, stream="preview")
     write_png(out, contact_sheet(batch, list(range(count))))
     typer.echo(f"wrote {out}")
 
@@ -95,6 +102,7 @@ def show_distortions(
     view: str = typer.Option(None, "--view", help="camera view (default: the task's first)"),
     index: int = typer.Option(0, "--index", help="which reference sample"),
     source: str = SourceOpt,
+    trust_pickle: bool = TrustOpt,
 ) -> None:
     """Draw every distortion type (rows) at every level (columns) on one reference view."""
     from myrmb_data.fileio import check_writable
@@ -109,7 +117,7 @@ def show_distortions(
     if index < 0:
         raise MyRMBError(f"--index must be >= 0, got {index}")
     check_writable(out, force=True)
-    batch = get_source(source).references(spec.name, [index], seed)
+    batch = get_source(source, trust_pickle).references(spec.name, [index], seed)
     image = batch.arrays[f"images/{view}"][0]
     write_png(out, distortion_sheet(image, seed, (spec.name, index, view)))
     typer.echo(f"wrote {out}")
@@ -120,6 +128,7 @@ def source_report(
     count: int = typer.Option(4000, "--count", help="samples per task"),
     seed: int = SeedOpt,
     source: str = SourceOpt,
+    trust_pickle: bool = TrustOpt,
     as_json: bool = typer.Option(False, "--json", help="print JSON"),
 ) -> None:
     """How far the labels can be guessed without images: skill balance, majority baseline, z-only R^2."""
@@ -127,7 +136,7 @@ def source_report(
     from myrmb_data.sources.report import report
 
     _positive("--count", count)
-    src = get_source(source)
+    src = get_source(source, trust_pickle)
     kw = {"render_images": False} if src.name == "synthetic" else {}
     high = src.references("high", range(count), seed, **kw).arrays
     low = src.references("low", range(count), seed, **kw).arrays
@@ -152,6 +161,7 @@ def source_report(
 def build_dataset_cmd(
     out: Path = typer.Option(Path("myrmb.h5"), "--out", help="HDF5 file to write"),
     source: str = SourceOpt,
+    trust_pickle: bool = TrustOpt,
     preset: str = typer.Option("paper", "--preset", help="paper (56,992 samples) or tiny"),
     seed: int = SeedOpt,
     policy_high: Path = typer.Option(None, "--policy-high", help="high-level reference policy checkpoint"),
@@ -173,7 +183,7 @@ def build_dataset_cmd(
     from myrmb_data.presets import get_preset
     from myrmb_data.progress import StageTimer
 
-    cfg = BuildConfig(source, get_preset(preset), seed, precision, compression, label_threads)
+    cfg = BuildConfig(source, get_preset(preset), seed, precision, compression, label_threads, trust_pickle)
     check_writable(out, force)
     timer = StageTimer()
     given = {"high": policy_high, "low": policy_low}
@@ -240,6 +250,7 @@ def train_reference_policy_cmd(
     task: str = TaskOpt,
     out: Path = typer.Option(..., "--out", help="checkpoint file to write"),
     source: str = SourceOpt,
+    trust_pickle: bool = TrustOpt,
     preset: str = typer.Option("paper", "--preset", help="whose training settings to use"),
     seed: int = SeedOpt,
     force: bool = typer.Option(False, "--force", help="overwrite an existing --out"),
@@ -259,7 +270,7 @@ def train_reference_policy_cmd(
     timer = StageTimer()
     with timer.stage(f"train policy {task}", train.steps) as step:
         policy, info = train_reference_policy(
-            spec.name, get_source(source), seed, train, workers=_workers(workers), progress=step
+            spec.name, get_source(source, trust_pickle), seed, train, workers=_workers(workers), progress=step
         )
     sha = save_checkpoint(out, policy, info, force=True)
     typer.echo(f"wrote {out} (sha256 {sha}); held-out {info['metrics']}")

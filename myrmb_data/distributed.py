@@ -96,7 +96,7 @@ def build_with_dask(
         raise MyRMBError(f"--shards must be >= 1, got {shards}")
     folder = Path(shard_dir) if shard_dir else out.with_name(out.name + ".shards")
     folder.mkdir(parents=True, exist_ok=True)
-    source = get_source(cfg.source)
+    source = get_source(cfg.source, cfg.trust_pickle)
     policies = policies or {}
     loaded = {t: resolve_policy(t, cfg, source, policies.get(t), timer, workers, log) for t in TASKS}
     shipped = {}

@@ -1,12 +1,21 @@
-"""Reference sources, looked up by name: ``get_source("synthetic")``."""
+"""Reference sources, looked up by a spec string: ``get_source("synthetic")``.
+
+- ``synthetic``: the embedded cable-routing world (the default; no download);
+- ``luo-raw:PATH``: Luo et al.'s release (pickles: needs ``trust_pickle``), both tasks;
+- ``rlds:PATH``: the Open X-Embodiment RLDS copy, low level only;
+- ``high=SPEC,low=SPEC``: a source per task, e.g. ``high=luo-raw:/data/luo,low=rlds:/data/oxe``.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 from myrmb_data.errors import MyRMBError
 from myrmb_data.sources.base import ReferenceBatch, ReferenceSource
+from myrmb_data.tasks import TASKS
 
 
-def _synthetic(arg: str | None) -> ReferenceSource:
+def _synthetic(arg: str | None, trust_pickle: bool = False) -> ReferenceSource:
     from myrmb_data.sources.synthetic import SyntheticSource
 
     if arg:
@@ -14,15 +23,60 @@ def _synthetic(arg: str | None) -> ReferenceSource:
     return SyntheticSource()
 
 
-SOURCES = {"synthetic": _synthetic}
+def _luo(arg: str | None, trust_pickle: bool = False) -> ReferenceSource:
+    from myrmb_data.sources.luo import LuoRawSource
+
+    return LuoRawSource(arg, trust_pickle)
 
 
-def get_source(spec: str = "synthetic") -> ReferenceSource:
-    """The source named by ``spec``: ``NAME`` or ``NAME:PATH``."""
+def _rlds(arg: str | None, trust_pickle: bool = False) -> ReferenceSource:
+    from myrmb_data.sources.rlds import RLDSSource
+
+    return RLDSSource(arg, trust_pickle)
+
+
+SOURCES = {"synthetic": _synthetic, "luo-raw": _luo, "rlds": _rlds}
+
+
+class PerTaskSource:
+    """One source per task (``high=SPEC,low=SPEC``)."""
+
+    name = "per-task"
+
+    def __init__(self, sources: dict[str, ReferenceSource]) -> None:
+        self.sources = sources
+
+    def describe(self) -> dict[str, str]:
+        return {"source": "per-task", **{t: str(s.describe()) for t, s in self.sources.items()}}
+
+    def references(
+        self,
+        task: str,
+        indices: Sequence[int],
+        seed: int,
+        stream: str = "reference",
+        workers: int = 1,
+        progress=None,
+    ) -> ReferenceBatch:
+        if task not in self.sources:
+            raise MyRMBError(f"--source gives no source for the {task}-level task")
+        return self.sources[task].references(task, indices, seed, stream, workers, progress)
+
+
+def get_source(spec: str = "synthetic", trust_pickle: bool = False) -> ReferenceSource:
+    """The source named by ``spec``: ``NAME``, ``NAME:PATH`` or ``high=SPEC,low=SPEC``."""
+    if "=" in spec.split(":", 1)[0]:
+        parts = {}
+        for item in spec.split(","):
+            task, _, sub = item.partition("=")
+            if task not in TASKS or not sub:
+                raise MyRMBError(f"--source {spec!r}: per-task form is high=SPEC,low=SPEC")
+            parts[task] = get_source(sub, trust_pickle)
+        return PerTaskSource(parts)
     name, _, arg = spec.partition(":")
     if name not in SOURCES:
         raise MyRMBError(f"unknown source {name!r}; valid sources: {', '.join(SOURCES)}")
-    return SOURCES[name](arg or None)
+    return SOURCES[name](arg or None, trust_pickle)
 
 
 __all__ = ["ReferenceBatch", "ReferenceSource", "SOURCES", "get_source"]
