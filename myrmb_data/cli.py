@@ -594,6 +594,70 @@ def weights_import(
         typer.echo(f"installed {src} -> {dest}")
 
 
+@app.command("train-policy")
+def train_policy_cmd(
+    task: str = TaskOpt,
+    variant: str = typer.Option("confidence", "--variant", help="baseline, quality or confidence"),
+    quality_embedding: bool = typer.Option(
+        False, "--quality-embedding", help="concatenate the IQA model's embedding into the decision model"
+    ),
+    iqa: Path = typer.Option(None, "--iqa", help="IQA checkpoint of this task (`myrmb train-iqa`)"),
+    dataset: Path = typer.Option(Path("myrmb.h5"), "--dataset", help="a MyRMB dataset file"),
+    preset: str = typer.Option("cpu", "--preset", help="paper, cpu or tiny"),
+    seed: int = SeedOpt,
+    out: Path = typer.Option(..., "--out", help="checkpoint to write (best validation NLL)"),
+    force: bool = typer.Option(False, "--force", help="overwrite an existing --out"),
+) -> None:
+    """Train a decision model with the confidence-based framework (or its baseline variants)."""
+    import math
+
+    from myrmb_data.confidence import DecisionConfig, IQAFeatures, save_decision, train_decision
+    from myrmb_data.fileio import check_writable
+    from myrmb_data.iqa.train import dataset_digest
+    from myrmb_data.presets import get_decision_preset
+    from myrmb_data.progress import StageTimer
+    from myrmb_data.tasks import task_spec
+
+    cfg = DecisionConfig(task_spec(task).name, variant, quality_embedding)
+    tr = get_decision_preset(preset, cfg.task)
+    check_writable(out, force)
+    digest = dataset_digest(dataset)
+    features = IQAFeatures(iqa, dataset, cfg.task) if iqa is not None else None
+    timer = StageTimer()
+    steps = tr.epochs * math.ceil(tr.samples_per_epoch / tr.batch) if tr.samples_per_epoch else None
+    with timer.stage(f"train-policy {task} {variant}", steps) as step:
+        res = train_decision(dataset, cfg, tr, seed, features, progress=step, log=typer.echo)
+    save_decision(out, res, digest)
+    typer.echo(f"wrote {out}: test {res['test']} (best val NLL {res['best_val_nll']:.4f})")
+    typer.echo(timer.summary())
+
+
+experiment_app = typer.Typer(help="The paper's experiments, reproduced on a build.", no_args_is_help=True)
+app.add_typer(experiment_app, name="experiment")
+
+
+@experiment_app.command("decision")
+def experiment_decision(
+    dataset: Path = typer.Option(Path("myrmb.h5"), "--dataset", help="a MyRMB dataset file"),
+    iqa: list[Path] = typer.Option(..., "--iqa", help="IQA checkpoint, once per task to run"),
+    preset: str = typer.Option("cpu", "--preset", help="paper, cpu (< 60 min on 2 cores) or tiny"),
+    seeds: int = typer.Option(3, "--seeds", help="seeds per variant"),
+    out: Path = typer.Option(Path("decision"), "--out", help="folder for the tables and the figure"),
+) -> None:
+    """Train every variant with the same seeds; write the decision tables and the quality-group figure."""
+    from myrmb_data.experiment import run_experiment, runs_plan
+    from myrmb_data.progress import StageTimer
+
+    _positive("--seeds", seeds)
+    by_task = _checkpoints_by_task(iqa)
+    timer = StageTimer()
+    with timer.stage("decision experiment", len(runs_plan(list(by_task))) * seeds) as step:
+        run_experiment(dataset, by_task, out, preset, seeds, log=typer.echo, progress=step)
+    typer.echo((out / "decision_table.md").read_text())
+    typer.echo(f"wrote {out}/: decision_table, quality_embedding, quality_groups (.md/.csv/.png), runs.csv")
+    typer.echo(timer.summary())
+
+
 BoardOpt = typer.Option(Path("leaderboard"), "--board", help="the leaderboard folder")
 
 

@@ -92,12 +92,13 @@ class MultiViewEncoder(nn.Module):
 class Policy(nn.Module):
     """A reference policy; ``forward`` returns (head output, 256-d decision embedding)."""
 
-    def __init__(self, cfg: PolicyConfig) -> None:
+    def __init__(self, cfg: PolicyConfig, extra_dim: int = 0) -> None:
         super().__init__()
         self.cfg = cfg
+        self.extra_dim = extra_dim  # an extra embedding concatenated before the MLP (the IQA model's)
         self.encoder = MultiViewEncoder(cfg.views, cfg.fusion)
         self.z_fc = nn.Linear(1, Z_DIM)
-        width = self.encoder.out_dim + Z_DIM
+        width = self.encoder.out_dim + Z_DIM + extra_dim
         if cfg.history:
             self.hist_emb = nn.Embedding(len(SKILLS) + 1, HIST_EMB)
             width += HIST_EMB * HISTORY_LEN
@@ -118,6 +119,8 @@ class Policy(nn.Module):
         ]
         if self.cfg.history:
             parts.append(self.hist_emb(batch["history"].long()).flatten(1))
+        if self.extra_dim:
+            parts.append(batch["extra"].float())
         return torch.cat(parts, dim=1)
 
     def embed(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:

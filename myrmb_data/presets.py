@@ -104,3 +104,49 @@ def get_iqa_preset(name: str, task: str) -> IQATraining:
         return IQA_PRESETS[name][task]
     except KeyError:
         raise MyRMBError(f"unknown IQA preset {name!r}; valid presets: {', '.join(IQA_PRESETS)}") from None
+
+
+# --- decision models of the confidence framework (``myrmb train-policy``, ``myrmb experiment``) -------
+
+
+@dataclass(frozen=True)
+class DecisionTraining:
+    """How a decision model (and its confidence generator) is trained on the distorted train split."""
+
+    epochs: int
+    batch: int
+    lr: float
+    generator_lr: float = 1e-3
+    weight_decay: float = 1e-4
+    samples_per_epoch: int | None = None  # None: the whole train split each epoch
+    val_samples: int | None = None  # fixed seeded subsets; None: the whole split
+    test_samples: int | None = None
+    bf16: bool = False
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+# The paper: 100 epochs; batch 128, lr 3e-4 high level; 256, 1e-3 low level (its implementation details).
+# ``cpu`` is sized so that `myrmb experiment decision --seeds 3` (3 variants + the quality-embedding run,
+# 2 tasks, 3 seeds: 24 trainings) finishes in under 60 minutes on a 2-core CPU: 3 epochs of 640 samples,
+# batch 32, bf16; validation on 256 and test on 1,200 fixed samples. It cuts the paper's training by
+# about 600x, so its numbers compare the variants at an early stage of training, not at convergence.
+DECISION_PRESETS: dict[str, dict[str, DecisionTraining]] = {
+    "paper": {"high": DecisionTraining(100, 128, 3e-4), "low": DecisionTraining(100, 256, 1e-3)},
+    "cpu": {
+        t: DecisionTraining(3, 32, 1e-3, samples_per_epoch=640, val_samples=256, test_samples=1200, bf16=True)
+        for t in ("high", "low")
+    },
+    "tiny": {
+        t: DecisionTraining(2, 8, 1e-3, samples_per_epoch=16, val_samples=16, test_samples=24)
+        for t in ("high", "low")
+    },
+}
+
+
+def get_decision_preset(name: str, task: str) -> DecisionTraining:
+    try:
+        return DECISION_PRESETS[name][task]
+    except KeyError:
+        raise MyRMBError(f"unknown preset {name!r}; valid presets: {', '.join(DECISION_PRESETS)}") from None

@@ -223,21 +223,33 @@ def load_trainable(model: nn.Module, state: dict) -> None:
 
 @torch.no_grad()
 def predict_rows(
-    model: nn.Module, cfg: IQAConfig, dataset: Path, rows: np.ndarray, batch: int = 64, progress=None
-) -> np.ndarray:
-    """Predicted q (fp32) of the given file rows of ``cfg.task``."""
+    model: nn.Module,
+    cfg: IQAConfig,
+    dataset: Path,
+    rows: np.ndarray,
+    batch: int = 64,
+    progress=None,
+    embeddings: bool = False,
+):
+    """Predicted q (fp32) of the given file rows of ``cfg.task`` (and, with ``embeddings``, the
+    model's quality embeddings, for the confidence framework's ``--quality-embedding``)."""
     from myrmb_data.dataset import MyRMBDataset
 
     ds = MyRMBDataset(dataset, cfg.task, split=None, keys=cfg.input_keys)
     model.eval()
-    out = []
+    out, embs = [], []
     for a in range(0, len(rows), batch):
         b = to_batch([ds[int(i)] for i in rows[a : a + batch]], cfg.input_keys)
-        out.append(model(b)[0].double().numpy())
+        score, emb = model(b)
+        out.append(score.double().numpy())
+        embs.append(emb.float().numpy())
         if progress:
             progress(len(b[cfg.input_keys[0]]))
     ds.close()
-    return np.concatenate(out) if out else np.zeros(0)
+    scores = np.concatenate(out) if out else np.zeros(0)
+    if embeddings:
+        return scores, (np.concatenate(embs) if embs else np.zeros((0, HIDDEN[-1]), np.float32))
+    return scores
 
 
 class LearnedScorer:

@@ -1,0 +1,182 @@
+"""``myrmb experiment decision``: the paper's decision-making comparison, reproduced on a build.
+
+For each task with an IQA checkpoint, each variant (baseline, quality, confidence) and the
+quality-embedding run (confidence + ``--quality-embedding``) is trained with the same seeds; every run is
+scored on the same fixed test subset. Written to ``--out``:
+
+- ``runs.csv``: one row per run (task, variant, embedding, seed, test metric, best val NLL, seconds);
+- ``decision_table.md/.csv``: accuracy (high) and MAE (low) per variant, mean +- std over seeds
+  (the paper's decision table);
+- ``quality_embedding.md/.csv``: the framework with and without the quality embedding;
+- ``quality_groups.csv/.png``: the test samples cut into five equal groups by their stored q (bad, poor,
+  fair, good, excellent), accuracy or MAE per group and variant, mean and std over seeds.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from myrmb_data.confidence import VARIANTS, DecisionConfig, IQAFeatures, train_decision
+from myrmb_data.fileio import atomic_target
+from myrmb_data.presets import get_decision_preset
+
+GROUPS = ("bad", "poor", "fair", "good", "excellent")
+METRIC = {"high": "accuracy", "low": "mae"}
+
+
+def runs_plan(tasks: list[str]) -> list[tuple[str, str, bool]]:
+    return [(t, v, False) for t in tasks for v in VARIANTS] + [(t, "confidence", True) for t in tasks]
+
+
+def quality_groups(q: np.ndarray) -> np.ndarray:
+    """Group 0..4 of each sample: five equal-count groups by q, lowest first (ties by position)."""
+    order = np.argsort(q, kind="stable")
+    groups = np.empty(len(q), np.int64)
+    groups[order] = np.arange(len(q)) * len(GROUPS) // len(q)
+    return groups
+
+
+def _write(path: Path, text: str) -> None:
+    with atomic_target(path, force=True) as tmp:
+        tmp.write_text(text)
+
+
+def _md(df: pd.DataFrame) -> str:
+    cols = list(df.columns)
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    lines += ["| " + " | ".join(str(v) for v in row) + " |" for row in df.itertuples(index=False)]
+    return "\n".join(lines) + "\n"
+
+
+def run_experiment(
+    dataset: Path,
+    checkpoints: dict[str, Path],
+    out: Path,
+    preset: str = "cpu",
+    seeds: int = 3,
+    log=print,
+    progress=None,
+) -> dict:
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    tasks = [t for t in ("high", "low") if t in checkpoints]
+    features = {t: IQAFeatures(checkpoints[t], dataset, t) for t in tasks}
+    records, groups = [], []
+    for task, variant, qe in runs_plan(tasks):
+        tr = get_decision_preset(preset, task)
+        for seed in range(seeds):
+            res = train_decision(
+                dataset, DecisionConfig(task, variant, qe), tr, seed, features[task], log=log
+            )
+            m = METRIC[task]
+            records.append(
+                {
+                    "task": task,
+                    "variant": variant,
+                    "quality_embedding": qe,
+                    "seed": seed,
+                    m: res["test"][m],
+                    "test_nll": res["test"]["nll"],
+                    "best_val_nll": res["best_val_nll"],
+                    "n_test": res["test"]["n"],
+                    "seconds": res["seconds"],
+                }
+            )
+            g = quality_groups(res["test_q"])
+            for k in range(len(GROUPS)):
+                groups.append(
+                    {
+                        "task": task,
+                        "variant": variant + ("+qe" if qe else ""),
+                        "seed": seed,
+                        "group": GROUPS[k],
+                        "value": float(res["per_sample"][g == k].mean()),
+                    }
+                )
+            if progress:
+                progress(1)
+    runs = pd.DataFrame(records)
+    _write(out / "runs.csv", runs.to_csv(index=False))
+    summary = {}
+
+    def cell(sel: pd.DataFrame, m: str) -> str:
+        return f"{sel[m].mean():.4f} ± {sel[m].std(ddof=1) if len(sel) > 1 else 0.0:.4f}"
+
+    table = []
+    for v in VARIANTS:
+        row = {
+            "variant": {
+                "baseline": "Luo et al. (c = 1)",
+                "quality": "quality as c (no generator)",
+                "confidence": "confidence generator (ours)",
+            }[v]
+        }
+        for t in tasks:
+            sel = runs[(runs.task == t) & (runs.variant == v) & ~runs.quality_embedding]
+            row[f"{t} {METRIC[t]}"] = cell(sel, METRIC[t])
+            summary.setdefault(t, {})[v] = {
+                "mean": float(sel[METRIC[t]].mean()),
+                "std": float(sel[METRIC[t]].std(ddof=1)),
+            }
+        table.append(row)
+    head = (
+        f"Test subset, mean ± std over {seeds} seeds (accuracy: higher is better; MAE: lower is better).\n\n"
+    )
+    dt = pd.DataFrame(table)
+    _write(out / "decision_table.csv", dt.to_csv(index=False))
+    _write(out / "decision_table.md", head + _md(dt))
+    qe_rows = []
+    for qe in (False, True):
+        row = {"variant": "confidence" + (" + quality embedding" if qe else "")}
+        for t in tasks:
+            sel = runs[(runs.task == t) & (runs.variant == "confidence") & (runs.quality_embedding == qe)]
+            row[f"{t} {METRIC[t]}"] = cell(sel, METRIC[t])
+        qe_rows.append(row)
+    qt = pd.DataFrame(qe_rows)
+    _write(out / "quality_embedding.csv", qt.to_csv(index=False))
+    _write(out / "quality_embedding.md", head + _md(qt))
+    gdf = pd.DataFrame(groups)
+    agg = gdf.groupby(["task", "variant", "group"], sort=False)["value"].agg(["mean", "std"]).reset_index()
+    _write(out / "quality_groups.csv", agg.to_csv(index=False))
+    _plot_groups(agg, tasks, out / "quality_groups.png")
+    meta = {
+        "dataset": str(dataset),
+        "preset": preset,
+        "seeds": seeds,
+        "iqa_checkpoints": {
+            t: {"path": str(p), "sha256": features[t].sha256} for t, p in checkpoints.items()
+        },
+        "summary": summary,
+    }
+    _write(out / "experiment.json", json.dumps(meta, indent=2) + "\n")
+    return {"runs": runs, "summary": summary}
+
+
+def _plot_groups(agg: pd.DataFrame, tasks: list[str], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib import pyplot as plt
+
+    fig, axes = plt.subplots(1, len(tasks), figsize=(6 * len(tasks), 3.8), squeeze=False)
+    for ax, task in zip(axes[0], tasks):
+        sub = agg[agg.task == task]
+        variants = list(dict.fromkeys(sub.variant))
+        width = 0.8 / len(variants)
+        x = np.arange(len(GROUPS))
+        for i, v in enumerate(variants):
+            s = sub[sub.variant == v].set_index("group").reindex(GROUPS)
+            ax.bar(x + i * width, s["mean"], width, yerr=s["std"].fillna(0), label=v, capsize=2)
+        ax.set_xticks(x + width * (len(variants) - 1) / 2, GROUPS)
+        ax.set_title(f"{task}-level task")
+        ax.set_ylabel(METRIC[task] + (" (higher is better)" if task == "high" else " (lower is better)"))
+        ax.set_xlabel("test samples by quality q (five equal groups)")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    with atomic_target(path, force=True) as tmp:
+        fig.savefig(tmp, format="png", dpi=110)
+    plt.close(fig)
