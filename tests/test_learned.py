@@ -131,7 +131,7 @@ def test_predictions_and_learned_method_agree(high_ckpt, tiny_build, tmp_path, r
     )
     assert code == 0, err
     a, b = json.loads(a), json.loads(b)
-    assert b["task"] == "high" and b["method"] == "learned"
+    assert b["task"] == "high" and b["method"] == "learned:high.pt"
     for k in ("plcc", "srcc", "krcc", "rmse"):
         assert a["criteria"][k] == pytest.approx(b["criteria"][k], abs=1e-6)
     assert read_iqa_checkpoint(high_ckpt)[0]["finished"] is True

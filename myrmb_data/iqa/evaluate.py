@@ -204,6 +204,8 @@ def evaluate(
             spec = get_method(method)
             raw = method_scores(f, task, rows, method, opts, view_pool, progress)
             hib, name = spec.higher_is_better, method
+            if spec.scope == "sample" and opts.checkpoint is not None:
+                name = f"{method}:{Path(opts.checkpoint).name}"
         else:
             raw = read_predictions(predictions, rows)
             hib, name = higher_is_better, Path(predictions).name

@@ -1,0 +1,130 @@
+"""Enter the baseline methods (and learned IQA checkpoints) into the leaderboard through `submit`,
+the same path as anyone's submission.
+
+    python baselines/submit.py myrmb.h5 [--methods psnr ssim ...] [--learned CKPT ...] [--board DIR]
+
+For each method and task it writes the per-sample test scores to ``baselines/predictions/<name>-<task>.csv``
+and a metadata file beside it, then calls ``myrmb_data.leaderboard.submit`` (with ``replace``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import pandas as pd
+
+from myrmb_data.iqa.evaluate import per_sample_scores, select_rows
+from myrmb_data.iqa.learned import IQAConfig, load_iqa, predict_rows
+from myrmb_data.iqa.registry import get_method
+from myrmb_data.leaderboard import submit
+from myrmb_data.store import KIND_DATASET, open_file
+
+HERE = Path(__file__).parent
+PAPERS = {
+    "psnr": ("PSNR", ["(classical)"], ""),
+    "ssim": (
+        "SSIM",
+        ["Z. Wang", "A. C. Bovik", "H. R. Sheikh", "E. P. Simoncelli"],
+        "https://doi.org/10.1109/TIP.2003.819861",
+    ),
+    "gmsd": (
+        "GMSD (piq)",
+        ["W. Xue", "L. Zhang", "X. Mou", "A. C. Bovik"],
+        "https://doi.org/10.1109/TIP.2013.2293423",
+    ),
+    "haarpsi": (
+        "HaarPSI (piq)",
+        ["R. Reisenhofer", "S. Bosse", "G. Kutyniok", "T. Wiegand"],
+        "https://doi.org/10.1016/j.image.2017.11.001",
+    ),
+    "vif": ("VIF (piq)", ["H. R. Sheikh", "A. C. Bovik"], "https://doi.org/10.1109/TIP.2005.859378"),
+    "fsim": (
+        "FSIM (piq)",
+        ["L. Zhang", "L. Zhang", "X. Mou", "D. Zhang"],
+        "https://doi.org/10.1109/TIP.2011.2109730",
+    ),
+    "lpips": (
+        "LPIPS (alex)",
+        ["R. Zhang", "P. Isola", "A. A. Efros", "E. Shechtman", "O. Wang"],
+        "https://arxiv.org/abs/1801.03924",
+    ),
+    "dists": (
+        "DISTS",
+        ["K. Ding", "K. Ma", "S. Wang", "E. P. Simoncelli"],
+        "https://arxiv.org/abs/2004.07728",
+    ),
+    "clipiqa+": ("CLIP-IQA+", ["J. Wang", "K. C. K. Chan", "C. C. Loy"], "https://arxiv.org/abs/2207.12396"),
+}
+CODE = ""  # the toolkit itself computes these scores
+
+
+def enter(preds: Path, meta: dict, dataset: Path, board: Path) -> None:
+    meta_path = preds.with_suffix(".meta.json")
+    meta_path.write_text(json.dumps(meta, indent=1) + "\n")
+    stored = submit(preds, meta_path, dataset, board, replace=True)
+    rec = json.loads(stored.read_text())
+    print(f"{stored.name}: SRCC {rec['result']['criteria']['srcc']:.4f}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("dataset", type=Path)
+    ap.add_argument("--methods", nargs="*", default=["psnr", "ssim", "gmsd", "haarpsi"])
+    ap.add_argument("--learned", nargs="*", type=Path, default=[], help="IQA checkpoints (train-iqa)")
+    ap.add_argument("--board", type=Path, default=HERE.parent / "leaderboard")
+    a = ap.parse_args()
+    out = HERE / "predictions"
+    out.mkdir(exist_ok=True)
+    with open_file(a.dataset, KIND_DATASET) as f:
+        digest = str(f.attrs["content_digest"])
+    for m in a.methods:
+        name, authors, paper = PAPERS[m]
+        spec = get_method(m)
+        for task in ("high", "low"):
+            preds = out / f"{m}-{task}.csv"
+            per_sample_scores(a.dataset, task, m).to_csv(preds, index=False, float_format="%.10g")
+            meta = {
+                "method": name,
+                "authors": authors,
+                "paper": paper,
+                "code": CODE,
+                "task": task,
+                "reference": "full" if spec.kind == "fr" else "no",
+                "higher_is_better": spec.higher_is_better,
+                "dataset_digest": digest,
+                "notes": "baseline, scored by the toolkit",
+            }
+            enter(preds, meta, a.dataset, a.board)
+    for ckpt in a.learned:
+        model, info, sha = load_iqa(ckpt)
+        cfg = IQAConfig(**info["config"])
+        with open_file(a.dataset, KIND_DATASET) as f:
+            rows = select_rows(f, cfg.task, "test", False)
+        scores = predict_rows(model, cfg, a.dataset, rows.index)
+        label = (
+            "MyRMB multi-view IQA"
+            + (" (multi-modal)" if cfg.multimodal else "")
+            + f", {info['training']['preset']} preset"
+        )
+        preds = out / f"learned-{'mm-' if cfg.multimodal else ''}{cfg.task}.csv"
+        pd.DataFrame({"sample_id": rows.sample_id, "score": scores}).to_csv(
+            preds, index=False, float_format="%.10g"
+        )
+        meta = {
+            "method": label,
+            "authors": ["MyRMB toolkit"],
+            "paper": "",
+            "code": CODE,
+            "task": cfg.task,
+            "reference": "no",
+            "higher_is_better": True,
+            "dataset_digest": digest,
+            "notes": f"checkpoint sha256 {sha[:16]}, best val loss {info['best_val_loss']:.5f}",
+        }
+        enter(preds, meta, a.dataset, a.board)
+
+
+if __name__ == "__main__":
+    main()
