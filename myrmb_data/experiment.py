@@ -97,6 +97,7 @@ def run_experiment(
                         "value": float(res["per_sample"][g == k].mean()),
                     }
                 )
+            _write(out / "runs.csv", pd.DataFrame(records).to_csv(index=False))  # so far, in case of a stop
             if progress:
                 progress(1)
     runs = pd.DataFrame(records)
