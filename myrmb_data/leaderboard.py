@@ -20,14 +20,13 @@ import shutil
 from pathlib import Path
 from typing import Literal
 
-import numpy as np
 import pandas as pd
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from myrmb_data import __version__
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import atomic_target, file_sha256
-from myrmb_data.iqa.evaluate import MAX_PREDICTIONS_BYTES, evaluate, select_rows
+from myrmb_data.iqa.evaluate import MAX_PREDICTIONS_BYTES, evaluate
 from myrmb_data.store import KIND_DATASET, decode, open_file
 from myrmb_data.tasks import TASKS
 
@@ -363,9 +362,3 @@ def render(board: Path) -> tuple[Path, Path]:
     with atomic_target(page, force=True) as tmp:
         tmp.write_text(render_html(recs))
     return md, page
-
-
-def required_ids(dataset: Path, task: str) -> np.ndarray:
-    """The sample ids a submission of ``task`` must cover (the test split, references excluded)."""
-    with open_file(dataset, KIND_DATASET) as f:
-        return select_rows(f, task, BOARD_SPLIT, False).sample_id

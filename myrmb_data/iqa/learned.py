@@ -208,10 +208,6 @@ def to_batch(items: list[dict], keys: tuple[str, ...]) -> dict[str, torch.Tensor
     return {k: torch.stack([it[k] for it in items]) for k in keys}
 
 
-def numpy_batch(arrays: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
-    return {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in arrays.items()}
-
-
 def load_trainable(model: nn.Module, state: dict) -> None:
     """Load what ``trainable_state`` saved back into ``model``."""
     if isinstance(model, CLIPIQAFineTune):
