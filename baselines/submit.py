@@ -3,14 +3,15 @@ the same path as anyone's submission.
 
     python baselines/submit.py myrmb.h5 [--methods psnr ssim ...] [--learned CKPT ...] [--board DIR]
 
-For each method and task it writes the per-sample test scores to ``baselines/predictions/<name>-<task>.csv``
-and a metadata file beside it, then calls ``myrmb_data.leaderboard.submit`` (with ``replace``).
+For each method and task it writes the per-sample test scores and a metadata file to a temporary folder,
+then calls ``myrmb_data.leaderboard.submit`` (with ``replace``), which keeps its own copy of both.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import tempfile
 from pathlib import Path
 
 import pandas as pd
@@ -75,8 +76,8 @@ def main() -> None:
     ap.add_argument("--learned", nargs="*", type=Path, default=[], help="IQA checkpoints (train-iqa)")
     ap.add_argument("--board", type=Path, default=HERE.parent / "leaderboard")
     a = ap.parse_args()
-    out = HERE / "predictions"
-    out.mkdir(exist_ok=True)
+    tmp = tempfile.TemporaryDirectory()
+    out = Path(tmp.name)
     with open_file(a.dataset, KIND_DATASET) as f:
         digest = str(f.attrs["content_digest"])
     for m in a.methods:

@@ -271,7 +271,7 @@ def render_markdown(recs: list[dict]) -> str:
             m = r["meta"]
             links = " ".join(f"[{k}]({m[k]})" for k in ("paper", "code") if m[k])
             lines.append(
-                f"| {i} | {_md_escape(m['method'])} | {m['reference'].upper()}-R | "
+                f"| {i} | {_md_escape(m['method'])} | {'FR' if m['reference'] == 'full' else 'NR'} | "
                 + " | ".join(_cell(r, k) for k in CRITERIA)
                 + f" | {r['result']['n']} | {_md_escape(', '.join(m['authors']))} | {links} |"
             )
@@ -341,7 +341,7 @@ def render_html(recs: list[dict]) -> str:
                 for k in CRITERIA
             )
             body.append(
-                f"<tr><td>{name}</td><td>{m['reference'].upper()}-R</td>{nums}"
+                f"<tr><td>{name}</td><td>{'FR' if m['reference'] == 'full' else 'NR'}</td>{nums}"
                 f'<td class="num" data-v="{r["result"]["n"]}">{r["result"]["n"]}</td>'
                 f"<td>{e(', '.join(m['authors']))}</td></tr>"
             )

@@ -63,7 +63,7 @@ def test_valid_submission_scores_exactly_like_eval_iqa(subs, tmp_path, run_cli):
         assert rec["result"][k] == json.loads(json.dumps(direct[k]))
     assert (board / "submissions" / "psnr-test-high.csv").read_bytes() == preds.read_bytes()
     md = (board / "README.md").read_text()
-    assert "| 1 | PSNR (test) | FULL-R |" in md and "No submissions yet." in md  # low task is empty
+    assert "| 1 | PSNR (test) | FR |" in md and "No submissions yet." in md  # low task is empty
     assert f"{rec['result']['criteria']['srcc']:.4f}" in md
     # a second submission under the same name is refused unless replaced
     code, _, err = run_cli("submit", preds, "--meta", m, "--dataset", path, "--board", board)
