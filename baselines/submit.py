@@ -20,7 +20,7 @@ from myrmb_data.iqa.evaluate import per_sample_scores, select_rows
 from myrmb_data.iqa.learned import IQAConfig, load_iqa, predict_rows
 from myrmb_data.iqa.registry import get_method
 from myrmb_data.leaderboard import submit
-from myrmb_data.store import KIND_DATASET, open_file
+from myrmb_data.store import KIND_DATASET, dataset_digest, open_file
 
 HERE = Path(__file__).parent
 PAPERS = {
@@ -78,8 +78,7 @@ def main() -> None:
     a = ap.parse_args()
     tmp = tempfile.TemporaryDirectory()
     out = Path(tmp.name)
-    with open_file(a.dataset, KIND_DATASET) as f:
-        digest = str(f.attrs["content_digest"])
+    digest = dataset_digest(a.dataset)
     for m in a.methods:
         name, authors, paper = PAPERS[m]
         spec = get_method(m)

@@ -613,9 +613,9 @@ def train_policy_cmd(
 
     from myrmb_data.confidence import DecisionConfig, IQAFeatures, save_decision, train_decision
     from myrmb_data.fileio import check_writable
-    from myrmb_data.iqa.train import dataset_digest
     from myrmb_data.presets import get_decision_preset
     from myrmb_data.progress import StageTimer
+    from myrmb_data.store import dataset_digest
     from myrmb_data.tasks import task_spec
 
     cfg = DecisionConfig(task_spec(task).name, variant, quality_embedding)
@@ -711,11 +711,10 @@ def board_template(
     task: str = TaskOpt,
 ) -> None:
     """Print a metadata JSON to fill in, with the build's digest and the task set."""
-    from myrmb_data.store import KIND_DATASET, open_file
+    from myrmb_data.store import dataset_digest
     from myrmb_data.tasks import task_spec
 
-    with open_file(dataset, KIND_DATASET) as f:
-        digest = str(f.attrs.get("content_digest"))
+    digest = dataset_digest(dataset)
     meta = {
         "method": "My method",
         "authors": ["A. Author"],

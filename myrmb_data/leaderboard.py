@@ -27,7 +27,7 @@ from myrmb_data import __version__
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import atomic_target, file_sha256
 from myrmb_data.iqa.evaluate import MAX_PREDICTIONS_BYTES, evaluate
-from myrmb_data.store import KIND_DATASET, decode, open_file
+from myrmb_data.store import KIND_DATASET, dataset_digest, decode, open_file
 from myrmb_data.tasks import TASKS
 
 BOARD_SPLIT = "test"
@@ -165,8 +165,7 @@ def submit(preds: Path, meta_path: Path, dataset: Path, board: Path, replace: bo
         raise MyRMBError(f"{preds}: no such file")
     if preds.stat().st_size > MAX_PREDICTIONS_BYTES:
         raise MyRMBError(f"{preds}: larger than the {MAX_PREDICTIONS_BYTES >> 20} MiB limit")
-    with open_file(dataset, KIND_DATASET) as f:
-        digest = str(f.attrs.get("content_digest"))
+    digest = dataset_digest(dataset)
     if meta.dataset_digest != digest:
         raise MyRMBError(
             f"{meta_path}: dataset_digest {meta.dataset_digest[:16]}... does not match {dataset} "

@@ -180,6 +180,14 @@ def open_file(path: Path, kind: str) -> h5py.File:
     return f
 
 
+def dataset_digest(path: Path) -> str:
+    """The recorded content digest of a complete dataset file (an incomplete one is refused)."""
+    with open_file(path, KIND_DATASET) as f:
+        if not f.attrs.get("complete"):
+            raise MyRMBError(f"{path}: incomplete dataset file")
+        return str(f.attrs["content_digest"])
+
+
 def read_references(path: Path) -> ReferenceBatch:
     with open_file(path, KIND_REFERENCES) as f:
         try:

@@ -38,7 +38,7 @@ from myrmb_data.iqa.learned import (
 )
 from myrmb_data.presets import IQATraining
 from myrmb_data.seeding import rng
-from myrmb_data.store import KIND_DATASET, open_file
+from myrmb_data.store import dataset_digest
 
 RESUME_FORMAT = "myrmb-iqa-resume/1"
 
@@ -47,13 +47,6 @@ def side_files(out: Path) -> tuple[Path, Path]:
     """(resume state, CSV log) of a training run writing ``out``."""
     out = Path(out)
     return out.with_name(out.stem + ".last.pt"), out.with_name(out.stem + ".log.csv")
-
-
-def dataset_digest(path: Path) -> str:
-    with open_file(path, KIND_DATASET) as f:
-        if not f.attrs.get("complete"):
-            raise MyRMBError(f"{path}: incomplete dataset file")
-        return str(f.attrs["content_digest"])
 
 
 def epoch_rows(n: int, seed: int, task: str, epoch: int, per_epoch: int | None) -> np.ndarray:
