@@ -444,11 +444,6 @@ def train_iqa_cmd(
 
     cfg = IQAConfig(task_spec(task).name, model, multimodal)
     tr = get_iqa_preset(preset, cfg.task)
-    if model == "clipiqa+":
-        from myrmb_data.iqa.weights import locate
-
-        for key in ("clip_rn50", "clipiqa_plus_prompts"):
-            locate(key, weights_dir)
     timer = StageTimer()
     steps = None
     if tr.samples_per_epoch:

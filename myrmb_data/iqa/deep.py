@@ -137,6 +137,14 @@ CLIPIQA_PROMPTS = ("Good photo..", "Bad photo..")  # pyiqa's init prompts; their
 CLIPIQA_NAME_LEN = 3
 
 
+def load_clipiqa_prompts(weights_dir: Path | None = None) -> torch.Tensor:
+    """The released CLIP-IQA+ prompt context (pyiqa's file holds the tensor, or a state dict with it)."""
+    ctx = torch.load(locate("clipiqa_plus_prompts", weights_dir), map_location="cpu", weights_only=True)
+    if isinstance(ctx, dict):
+        ctx = next(v for k, v in ctx.items() if k.endswith("ctx"))
+    return ctx
+
+
 class CLIPIQAPlus(torch.nn.Module):
     """CLIP-IQA+ on open_clip's RN50: learned prompt context, softmax of good vs bad."""
 
@@ -146,15 +154,7 @@ class CLIPIQAPlus(torch.nn.Module):
 
         self.clip = open_clip.create_model("RN50", pretrained=str(locate("clip_rn50", weights_dir)))
         self.clip.eval()
-        ctx = (
-            prompts
-            if prompts is not None
-            else torch.load(
-                locate("clipiqa_plus_prompts", weights_dir), map_location="cpu", weights_only=True
-            )
-        )
-        if isinstance(ctx, dict):  # a state dict holding the context
-            ctx = next(v for k, v in ctx.items() if k.endswith("ctx"))
+        ctx = prompts if prompts is not None else load_clipiqa_prompts(weights_dir)
         self.ctx = torch.nn.Parameter(ctx.float(), requires_grad=prompts is not None)
         prefix = " ".join(["X"] * CLIPIQA_N_CTX) + " "
         tokens = open_clip.tokenize([prefix + p for p in CLIPIQA_PROMPTS])

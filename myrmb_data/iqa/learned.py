@@ -97,16 +97,11 @@ class CLIPIQAFineTune(nn.Module):
         self, cfg: IQAConfig, weights_dir: Path | None = None, ctx: torch.Tensor | None = None
     ) -> None:
         super().__init__()
-        from myrmb_data.iqa.deep import CLIPIQAPlus
-        from myrmb_data.iqa.weights import locate
+        from myrmb_data.iqa.deep import CLIPIQAPlus, load_clipiqa_prompts
 
         self.cfg = cfg
         if ctx is None:  # start from the released CLIP-IQA+ prompts, as pyiqa's fine-tuning does
-            ctx = torch.load(
-                locate("clipiqa_plus_prompts", weights_dir), map_location="cpu", weights_only=True
-            )
-            if isinstance(ctx, dict):
-                ctx = next(v for k, v in ctx.items() if k.endswith("ctx"))
+            ctx = load_clipiqa_prompts(weights_dir)
         self.clip_iqa = CLIPIQAPlus(weights_dir, prompts=ctx.detach().clone().float())
         for p in self.clip_iqa.clip.parameters():
             p.requires_grad_(False)
