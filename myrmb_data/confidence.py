@@ -38,7 +38,7 @@ from myrmb_data.fileio import atomic_target
 from myrmb_data.iqa.learned import IQAConfig, load_iqa, predict_rows, to_batch
 from myrmb_data.policy import HIDDEN, Policy, PolicyConfig, action_mean, mlp, neg_log_likelihood
 from myrmb_data.presets import DecisionTraining
-from myrmb_data.seeding import rng
+from myrmb_data.seeding import rng, shuffled
 
 VARIANTS = ("baseline", "quality", "confidence")
 DECISION_FORMAT = "myrmb-decision/1"
@@ -140,11 +140,6 @@ class IQAFeatures:
         return q, torch.from_numpy(np.stack([self._emb[int(r)] for r in rows]))
 
 
-def subset(n: int, limit: int | None, *ids) -> np.ndarray:
-    order = rng(0, *ids).permutation(n)
-    return np.sort(order if limit is None else order[: min(limit, n)])
-
-
 class SplitData:
     """One split of a task: its dataset, the file rows of its samples, and their stored q."""
 
@@ -188,13 +183,14 @@ def train_decision(
     test = SplitData(dataset, cfg.task, "test", keys)
     if min(len(train.rows), len(val.rows), len(test.rows)) == 0:
         raise MyRMBError(f"{dataset}: the {cfg.task}-level train, val and test splits must be non-empty")
-    vidx = subset(len(val.rows), tr.val_samples, "decision-val", cfg.task)
-    tidx = subset(len(test.rows), tr.test_samples, "decision-test", cfg.task)
-    per_epoch = min(tr.samples_per_epoch or len(train.rows), len(train.rows))
+    # the same validation and test subsets for every seed and variant (seed 0), so runs pair up
+    vidx = np.sort(shuffled(len(val.rows), tr.val_samples, 0, "decision-val", cfg.task))
+    tidx = np.sort(shuffled(len(test.rows), tr.test_samples, 0, "decision-test", cfg.task))
     epochs_idx = [
-        rng(seed, "decision-epoch", cfg.task, e).permutation(len(train.rows))[:per_epoch]
+        shuffled(len(train.rows), tr.samples_per_epoch or None, seed, "decision-epoch", cfg.task, e)
         for e in range(tr.epochs)
     ]
+    per_epoch = len(epochs_idx[0])
     if iqa is not None:
         needed = np.concatenate([train.rows[np.concatenate(epochs_idx)], val.rows[vidx], test.rows[tidx]])
         iqa.prepare(needed)

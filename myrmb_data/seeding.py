@@ -36,3 +36,10 @@ def seed_sequence(seed: int, *ids: int | str) -> np.random.SeedSequence:
 def rng(seed: int, *ids: int | str) -> np.random.Generator:
     """A PCG64 generator for stream ``ids`` under dataset ``seed``."""
     return np.random.default_rng(seed_sequence(seed, *ids))
+
+
+def shuffled(n: int, limit: int | None, seed: int, *ids: int | str) -> np.ndarray:
+    """The first ``limit`` (all with None) of a seeded permutation of ``range(n)``: an epoch's order,
+    or a fixed random subset of a split."""
+    order = rng(seed, *ids).permutation(n)
+    return order if limit is None else order[: min(limit, n)]

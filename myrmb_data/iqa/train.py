@@ -37,7 +37,7 @@ from myrmb_data.iqa.learned import (
     trainable_state,
 )
 from myrmb_data.presets import IQATraining
-from myrmb_data.seeding import rng
+from myrmb_data.seeding import shuffled
 from myrmb_data.store import dataset_digest
 
 RESUME_FORMAT = "myrmb-iqa-resume/1"
@@ -50,13 +50,11 @@ def side_files(out: Path) -> tuple[Path, Path]:
 
 
 def epoch_rows(n: int, seed: int, task: str, epoch: int, per_epoch: int | None) -> np.ndarray:
-    order = rng(seed, "iqa-epoch", task, epoch).permutation(n)
-    return order if per_epoch is None else order[: min(per_epoch, n)]
+    return shuffled(n, per_epoch, seed, "iqa-epoch", task, epoch)
 
 
 def val_rows(n: int, seed: int, task: str, limit: int | None) -> np.ndarray:
-    rows = rng(seed, "iqa-val", task).permutation(n)
-    return np.sort(rows if limit is None else rows[: min(limit, n)])
+    return np.sort(shuffled(n, limit, seed, "iqa-val", task))
 
 
 def batches(ds: MyRMBDataset, rows: np.ndarray, size: int, keys: tuple[str, ...]):
