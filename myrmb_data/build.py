@@ -151,18 +151,16 @@ def run_policy(
     are therefore computed on a fixed ``threads`` (the build's ``label_threads``, recorded in the file):
     the same bytes on any machine of the same kind; more speed comes from more processes (Dask workers).
     """
-    if threads is not None:
-        with torch_threads(threads):
-            return run_policy(policy, arrays, precision, None, batch)
     outs, embs = [], []
     n = len(arrays["z"])
     inputs = {k: arrays[k] for k in policy.input_keys}
-    for a in range(0, n, batch):
-        b = to_torch(inputs, slice(a, a + batch))
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16"):
-            out, emb = policy(b)
-        outs.append(out.float().numpy())
-        embs.append(emb.float().numpy())
+    with torch_threads(threads) if threads is not None else contextlib.nullcontext():
+        for a in range(0, n, batch):
+            b = to_torch(inputs, slice(a, a + batch))
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16"):
+                out, emb = policy(b)
+            outs.append(out.float().numpy())
+            embs.append(emb.float().numpy())
     return np.concatenate(outs), np.concatenate(embs)
 
 

@@ -250,7 +250,6 @@ class LearnedScorer:
         if checkpoint is None:
             raise MyRMBError("--method learned needs --checkpoint CKPT (from `myrmb train-iqa`)")
         self.checkpoint, self.weights_dir = Path(checkpoint), weights_dir
-        self.info, _ = read_iqa_checkpoint(self.checkpoint)
 
     def score_samples(self, dataset: Path, task: str, rows: np.ndarray, progress=None) -> np.ndarray:
         model, info, _ = load_iqa(self.checkpoint, task, weights_dir=self.weights_dir)

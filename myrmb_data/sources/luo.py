@@ -209,17 +209,13 @@ class LuoRawSource:
             rows = np.concatenate([[0], np.cumsum(a["_episode_lengths"])])[ep] + step
             arrays = {k: v[rows] for k, v in a.items() if not k.startswith("_")}
         else:
-            parts: dict[str, list] = {}
-            order = np.argsort(ep, kind="stable")
-            for e in np.unique(ep):
-                traj = self._traj(self.traj_files[e])
-                sel = step[ep == e]
-                for k, v in traj.items():
-                    parts.setdefault(k, []).append(v[sel])
-            cat = {k: np.concatenate(v) for k, v in parts.items()}
-            inverse = np.empty(len(order), np.int64)
-            inverse[order] = np.arange(len(order))
-            arrays = {k: v[inverse] for k, v in cat.items()}
+            arrays = {}
+            for e in np.unique(ep):  # each trajectory file is loaded once, its rows put in place
+                where = np.flatnonzero(ep == e)
+                for k, v in self._traj(self.traj_files[e]).items():
+                    if k not in arrays:
+                        arrays[k] = np.empty((len(ep), *v.shape[1:]), v.dtype)
+                    arrays[k][where] = v[step[where]]
         if progress:
             progress(len(ep))
         return ReferenceBatch(task, arrays, {"episode": ep, "step": step}).check(f"luo-raw:{self.root}")
