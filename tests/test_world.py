@@ -171,3 +171,38 @@ def test_clips_are_in_view_of_the_side_camera():
     side = sc.cameras(layout, grip)["side"]
     centres = np.stack([sc.clip_frame(layout, k)[0] for k in range(N_CLIPS)])
     assert side.project(centres)[2].all()
+
+
+def test_decision_cues_range_from_obvious_to_faint():
+    # An empty gripper is open anywhere from wide to barely wider than a held cable; the gripper stands
+    # before the next clip (Route) or past the routed one (Go Next) by a distance from small to large.
+    layout = sc.sample_layout(np.random.default_rng(3))
+    r = np.random.default_rng(0)
+    empty = [sc.decision_gripper(layout, TaskState(False, False, 1, 1), r) for _ in range(400)]
+    openings = np.array([g.opening for g in empty])
+    held = sc.decision_gripper(layout, TaskState(True, False, 1, 1), r).opening
+    assert held < sc.OPEN_MIN <= openings.min() and openings.max() <= sc.OPEN_MAX
+    assert openings.min() < sc.OPEN_MIN + 0.002 and openings.max() > sc.OPEN_MAX - 0.002
+
+    def along_slot(state):
+        c, d, _ = sc.clip_frame(layout, min(state.at_clip, N_CLIPS - 1))
+        return np.array([(sc.decision_gripper(layout, state, r).tip - c) @ d for _ in range(200)])
+
+    route, go_next = along_slot(TaskState(True, False, 1, 1)), along_slot(TaskState(True, False, 2, 1))
+    lo, hi = sc.DECISION_U
+    assert np.all((-hi - 1e-9 <= route) & (route <= -lo + 1e-9))
+    assert np.all((lo - 1e-9 <= go_next) & (go_next <= hi + 1e-9))
+
+    # the fainter the cue, the less the wrist images differ from holding the cable
+    rel = np.array([-0.04, 0.0, 0.06, 0.2])
+    holding = sc.gripper_from_clip(layout, 1, rel, held=True)
+    state = TaskState(True, False, 1, 1)
+    ref = _render_views(layout, state, holding)
+
+    def change(opening):
+        g = sc.gripper_from_clip(layout, 1, rel, held=False, opening=opening)
+        views = _render_views(layout, state, g)
+        return np.mean([np.abs(views[v] - ref[v]).mean() for v in ("wrist45", "wrist225")])
+
+    faint, obvious = change(sc.OPEN_MIN), change(sc.OPEN_MAX)
+    assert 0 < faint < 0.5 * obvious, (faint, obvious)

@@ -1,4 +1,10 @@
-"""The 3-D scene of the synthetic world: episode layouts, the cable, the gripper and the three cameras."""
+"""The 3-D scene of the synthetic world: episode layouts, the cable, the gripper and the three cameras.
+
+The visual cues of a decision (how far an empty gripper is open, how big a tangle's loop is, how far the
+gripper is from the clip) are drawn from ranges that go from obvious to faint, so that stronger
+distortions hide the cue of more decisions. With only coarse cues (world version 2) the reference policy
+decided the same way under every distortion and the ED labels did not track the harm done.
+"""
 
 from __future__ import annotations
 
@@ -14,6 +20,11 @@ CABLE_RADIUS = 0.0045
 SLOT_HEIGHT = 0.012  # height of the cable inside a clip, above the board
 WRIST_YAWS = {"wrist45": np.radians(45.0), "wrist225": np.radians(225.0)}
 SIDE_FOV, WRIST_FOV = 55.0, 75.0
+# An empty gripper is open anywhere in this range (metres between the fingers): a wide-open gripper is
+# obvious, one barely wider than the cable it would hold is not, so the cue fades gradually.
+OPEN_MIN, OPEN_MAX = 0.012, 0.035
+LOOP_RADIUS = (0.008, 0.028)  # a tangle's loop, from barely visible to obvious
+DECISION_U = (0.015, 0.06)  # |distance| along the slot before the next clip / past the routed one
 
 _CABLE_COLOURS = [
     (0.95, 0.45, 0.10),
@@ -96,8 +107,12 @@ class Gripper:
         return np.array([self.x, self.y, self.z])
 
 
-def gripper_from_clip(layout: Layout, k: int, rel: np.ndarray, held: bool) -> Gripper:
-    """The gripper at clip-frame pose ``rel`` = (u along slot, w across, dz above board, dyaw)."""
+def gripper_from_clip(
+    layout: Layout, k: int, rel: np.ndarray, held: bool, opening: float = OPEN_MAX
+) -> Gripper:
+    """The gripper at clip-frame pose ``rel`` = (u along slot, w across, dz above board, dyaw).
+
+    A holding gripper is closed on the cable; an empty one is open by ``opening``."""
     c, d, n = clip_frame(layout, k)
     p = c + rel[0] * d + rel[1] * n
     return Gripper(
@@ -105,23 +120,23 @@ def gripper_from_clip(layout: Layout, k: int, rel: np.ndarray, held: bool) -> Gr
         float(p[1]),
         float(layout.height + rel[2]),
         float(layout.clips[k, 2] + rel[3]),
-        2 * CABLE_RADIUS if held else 0.035,
+        2 * CABLE_RADIUS if held else opening,
     )
 
 
 def decision_gripper(layout: Layout, state: TaskState, rng: np.random.Generator) -> Gripper:
     """Where the gripper hovers when the expert picks a skill in ``state``."""
     k = min(state.at_clip, N_CLIPS - 1)
-    u = -0.06 if state.at_clip >= state.routed else 0.065  # before the next clip, or past the routed one
+    side = -1.0 if state.at_clip >= state.routed else 1.0  # before the next clip, or past the routed one
     rel = np.array(
         [
-            u + rng.uniform(-0.02, 0.02),
+            side * rng.uniform(*DECISION_U),
             rng.uniform(-0.035, 0.035),
             rng.uniform(0.035, 0.13),
             rng.uniform(-0.6, 0.6),
         ]
     )
-    return gripper_from_clip(layout, k, rel, state.held)
+    return gripper_from_clip(layout, k, rel, state.held, float(rng.uniform(OPEN_MIN, OPEN_MAX)))
 
 
 def _smooth(points: np.ndarray, spacing: float = 0.006) -> np.ndarray:
@@ -155,7 +170,7 @@ def cable_points(layout: Layout, state: TaskState, grip: Gripper, rng: np.random
         if state.tangled:  # a loop the gripper has to shake out
             centre = last + 0.5 * (tip - last) + np.append(rng.uniform(-0.015, 0.015, 2), 0.0)
             centre[2] = max(floor + 0.02, centre[2] - 0.01)
-            r = rng.uniform(0.018, 0.028)
+            r = rng.uniform(*LOOP_RADIUS)
             phase = rng.uniform(0, 2 * np.pi)
             a = phase + np.linspace(0, 2.3 * np.pi, 9)
             loop = centre + r * np.stack([np.cos(a), np.sin(a), 0.4 * np.sin(a / 2)], axis=1)

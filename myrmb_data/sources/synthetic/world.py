@@ -14,7 +14,7 @@ from myrmb_data.sources.synthetic.expert import N_CLIPS, TaskState, route_rollou
 from myrmb_data.sources.synthetic.render import render
 from myrmb_data.tasks import IMAGE_SIZE, task_spec
 
-WORLD_VERSION = "2"
+WORLD_VERSION = "3"
 CHUNK = 32  # samples per worker task
 
 
