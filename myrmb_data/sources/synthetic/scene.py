@@ -136,7 +136,9 @@ def decision_gripper(layout: Layout, state: TaskState, rng: np.random.Generator)
             rng.uniform(-0.6, 0.6),
         ]
     )
-    return gripper_from_clip(layout, k, rel, state.held, float(rng.uniform(OPEN_MIN, OPEN_MAX)))
+    # drawn for a holding gripper too (and unused), so every decision takes the same draws from its stream
+    opening = float(rng.uniform(OPEN_MIN, OPEN_MAX))
+    return gripper_from_clip(layout, k, rel, state.held, opening)
 
 
 def _smooth(points: np.ndarray, spacing: float = 0.006) -> np.ndarray:
