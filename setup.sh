@@ -3,7 +3,7 @@
 # Debian's apt and we may use it) Chromium + ChromeDriver for the leaderboard page's browser test.
 set -euo pipefail
 cd "$(dirname "$0")"
-pip install -e '.[dev]'
+pip install -c constraints.txt -e '.[dev]'
 if command -v chromium >/dev/null && command -v chromedriver >/dev/null; then
     exit 0
 fi

@@ -15,6 +15,6 @@ from myrmb_data.iqa.weights import locate
     fi
 done
 for m in "${methods[@]}"; do
-    myrmb eval-iqa --method "$m" --dataset "$DATASET" --task both --split test --bootstrap 1000 --out "$m.json"
+    myrmb eval-iqa --method "$m" --dataset "$DATASET" --task both --split test --bootstrap 1000 --out "$m.json" --force
 done
-myrmb report ./*.json --out table.md
+myrmb report ./*.json --out table.md --force

@@ -1,3 +1,3 @@
 """MyRMB: image quality via robotic manipulation behaviours."""
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"

@@ -47,7 +47,8 @@ from myrmb_data.store import (
     SPLITS,
     STRING,
     DatasetWriter,
-    content_digest,
+    dataset_bytes,
+    finish,
     normalise_q,
     sample_id,
 )
@@ -298,10 +299,10 @@ def build_dataset(
     (kind ``myrmb-shard``) holding raw ED and no q yet; ``shards.merge`` joins the N shards.
     """
     out = Path(out)
-    check_writable(out, force)
+    policies = policies or {}
+    check_writable(out, force, policies.values())
     timer = timer or StageTimer()
     source = get_source(cfg.source, cfg.trust_pickle)
-    policies = policies or {}
     loaded = {t: resolve_policy(t, cfg, source, policies.get(t), timer, workers, log) for t in TASKS}
     attrs = build_attrs(cfg, source, loaded)
     ranges = {
@@ -317,7 +318,11 @@ def build_dataset(
             "count": shard[1],
             "ranges": {t: [r.start, r.stop] for t, r in ranges.items()},
         }
-    with atomic_target(out, force) as tmp, h5py.File(tmp, "w", track_order=True) as f:
+    need = dataset_bytes(counts) if cfg.compression == "none" else 0
+    with (
+        atomic_target(out, force, policies.values(), need) as tmp,
+        h5py.File(tmp, "w", track_order=True) as f,
+    ):
         writer = DatasetWriter(
             f, counts, attrs, cfg.compression, KIND_DATASET if shard is None else KIND_SHARD
         )
@@ -333,10 +338,7 @@ def build_dataset(
         if shard is None:
             with timer.stage("normalise q"):
                 f.attrs["ed_range"] = json.dumps(normalise_q(f))
-        with timer.stage("content digest"):
-            digest = content_digest(f)
-        f.attrs["content_digest"] = digest
-        f.attrs["complete"] = True
+        digest = finish(f, timer)
     manifest = {
         "file": str(out),
         "content_digest": digest,
@@ -347,6 +349,6 @@ def build_dataset(
         "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
     if shard is None:
-        side = out.with_name(out.name + ".build.json")
-        side.write_text(json.dumps(manifest, indent=2))
+        with atomic_target(out.with_name(out.name + ".build.json"), force=True) as tmp:
+            tmp.write_text(json.dumps(manifest, indent=2))
     return manifest

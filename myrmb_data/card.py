@@ -10,6 +10,7 @@ import re
 from pathlib import Path
 
 from myrmb_data.errors import MyRMBError
+from myrmb_data.fileio import atomic_target
 
 CARD = Path(__file__).resolve().parents[1] / "DATASET_CARD.md"
 
@@ -58,7 +59,6 @@ def update(path: Path = CARD, check: bool = False) -> bool:
     old = path.read_text()
     new = render(old)
     if not check and new != old:
-        tmp = path.with_name(path.name + ".partial")
-        tmp.write_text(new)
-        tmp.replace(path)
+        with atomic_target(path, force=True) as tmp:
+            tmp.write_text(new)
     return new == old

@@ -3,22 +3,35 @@
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import json
-import os
+import signal
 import sys
 from pathlib import Path
+from typing import Literal
 
-import click
 import typer
 
-from myrmb_data.errors import MyRMBError
+from myrmb_data.devices import DEVICE_HELP
+from myrmb_data.errors import MyRMBError, Terminated
+from myrmb_data.iqa.registry import METHODS
+from myrmb_data.presets import PRESETS
+from myrmb_data.store import COMPRESSIONS, SPLITS
+from myrmb_data.tasks import TASKS
 
 app = typer.Typer(
-    add_completion=False,
     no_args_is_help=True,
     pretty_exceptions_enable=False,
     help="MyRMB: image quality via robotic manipulation behaviours.",
 )
+
+# Choices come from their owners, so that --help lists them and a typo is refused before any work.
+Task = Literal[tuple(TASKS)]  # type: ignore[valid-type]
+TaskOrBoth = Literal[(*TASKS, "both")]  # type: ignore[valid-type]
+Split = Literal[(*SPLITS, "all")]  # type: ignore[valid-type]
+BuildPreset = Literal[tuple(PRESETS)]  # type: ignore[valid-type]
+TrainPreset = Literal["paper", "cpu", "tiny"]
+Compression = Literal[tuple(COMPRESSIONS)]  # type: ignore[valid-type]
 
 TaskOpt = typer.Option("high", "--task", help="high (skill selection) or low (routing)")
 SeedOpt = typer.Option(0, "--seed", help="dataset seed")
@@ -28,28 +41,44 @@ SourceOpt = typer.Option(
 TrustOpt = typer.Option(
     False, "--trust-pickle", help="allow pickled source files (luo-raw): they can run code"
 )
+ForceOpt = typer.Option(False, "--force", help="replace an existing output (kept until the new one is whole)")
+WorkersOpt = typer.Option(None, "--workers", min=1, help="processes (default: up to 2)")
+METHOD_HELP = f"an IQA method: {', '.join(METHODS)} (`myrmb methods` lists them)"
+
+
+def _version(value: bool) -> None:
+    if value:
+        from myrmb_data.versions import version_report
+
+        typer.echo(version_report())
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(
+        False, "--version", is_eager=True, callback=_version, help="toolkit, schema and library versions"
+    ),
+) -> None:
+    """MyRMB: image quality via robotic manipulation behaviours."""
 
 
 def _workers(n: int | None) -> int:
-    return max(1, n if n is not None else min(2, os.cpu_count() or 1))
+    import os
 
-
-def _positive(name: str, value: int) -> int:
-    if value <= 0:
-        raise MyRMBError(f"{name} must be a positive integer, got {value}")
-    return value
+    return n if n is not None else min(2, os.cpu_count() or 1)
 
 
 @app.command()
 def references(
-    task: str = TaskOpt,
-    count: int = typer.Option(..., "--count", help="number of reference samples"),
+    task: Task = TaskOpt,
+    count: int = typer.Option(..., "--count", min=1, help="number of reference samples"),
     seed: int = SeedOpt,
     out: Path = typer.Option(..., "--out", help="HDF5 file to write"),
     source: str = SourceOpt,
     trust_pickle: bool = TrustOpt,
-    force: bool = typer.Option(False, "--force", help="overwrite an existing --out"),
-    workers: int = typer.Option(None, "--workers", help="processes (default: up to 2)"),
+    force: bool = ForceOpt,
+    workers: int = WorkersOpt,
 ) -> None:
     """Write COUNT clean reference samples of TASK to an HDF5 file."""
     from myrmb_data.fileio import check_writable
@@ -59,7 +88,6 @@ def references(
     from myrmb_data.tasks import task_spec
 
     spec = task_spec(task)
-    _positive("--count", count)
     check_writable(out, force)
     src = get_source(source, trust_pickle)
     timer = StageTimer()
@@ -73,12 +101,13 @@ def references(
 
 @app.command()
 def preview(
-    task: str = TaskOpt,
+    task: Task = TaskOpt,
     out: Path = typer.Option(..., "--out", help="PNG file to write"),
-    count: int = typer.Option(8, "--count", help="samples to show"),
+    count: int = typer.Option(8, "--count", min=1, help="samples to show"),
     seed: int = SeedOpt,
     source: str = SourceOpt,
     trust_pickle: bool = TrustOpt,
+    force: bool = ForceOpt,
 ) -> None:
     """Draw a contact sheet of random reference samples with their labels."""
     from myrmb_data.fileio import check_writable
@@ -87,22 +116,22 @@ def preview(
     from myrmb_data.tasks import task_spec
 
     spec = task_spec(task)
-    _positive("--count", count)
-    check_writable(out, force=True)
+    check_writable(out, force)
     batch = get_source(source, trust_pickle).references(spec.name, range(count), seed, stream="preview")
-    write_png(out, contact_sheet(batch, list(range(count))))
+    write_png(out, contact_sheet(batch, list(range(count))), force)
     typer.echo(f"wrote {out}")
 
 
 @app.command("show-distortions")
 def show_distortions(
     out: Path = typer.Option(..., "--out", help="PNG file to write"),
-    task: str = TaskOpt,
+    task: Task = TaskOpt,
     seed: int = SeedOpt,
     view: str = typer.Option(None, "--view", help="camera view (default: the task's first)"),
-    index: int = typer.Option(0, "--index", help="which reference sample"),
+    index: int = typer.Option(0, "--index", min=0, help="which reference sample"),
     source: str = SourceOpt,
     trust_pickle: bool = TrustOpt,
+    force: bool = ForceOpt,
 ) -> None:
     """Draw every distortion type (rows) at every level (columns) on one reference view."""
     from myrmb_data.fileio import check_writable
@@ -116,16 +145,16 @@ def show_distortions(
         raise MyRMBError(f"task {task!r} has no view {view!r}; its views: {', '.join(spec.views)}")
     if index < 0:
         raise MyRMBError(f"--index must be >= 0, got {index}")
-    check_writable(out, force=True)
+    check_writable(out, force)
     batch = get_source(source, trust_pickle).references(spec.name, [index], seed)
     image = batch.arrays[f"images/{view}"][0]
-    write_png(out, distortion_sheet(image, seed, (spec.name, index, view)))
+    write_png(out, distortion_sheet(image, seed, (spec.name, index, view)), force)
     typer.echo(f"wrote {out}")
 
 
 @app.command("source-report")
 def source_report(
-    count: int = typer.Option(4000, "--count", help="samples per task"),
+    count: int = typer.Option(4000, "--count", min=1, help="samples per task"),
     seed: int = SeedOpt,
     source: str = SourceOpt,
     trust_pickle: bool = TrustOpt,
@@ -135,7 +164,6 @@ def source_report(
     from myrmb_data.sources import get_source
     from myrmb_data.sources.report import report
 
-    _positive("--count", count)
     src = get_source(source, trust_pickle)
     kw = {"render_images": False} if src.name == "synthetic" else {}
     high = src.references("high", range(count), seed, **kw).arrays
@@ -162,17 +190,21 @@ def build_dataset_cmd(
     out: Path = typer.Option(Path("myrmb.h5"), "--out", help="HDF5 file to write"),
     source: str = SourceOpt,
     trust_pickle: bool = TrustOpt,
-    preset: str = typer.Option("paper", "--preset", help="paper (56,992 samples) or tiny"),
+    preset: BuildPreset = typer.Option("paper", "--preset", help="paper: 56,992 samples; tiny: 520"),
     seed: int = SeedOpt,
     policy_high: Path = typer.Option(None, "--policy-high", help="high-level reference policy checkpoint"),
     policy_low: Path = typer.Option(None, "--policy-low", help="low-level reference policy checkpoint"),
-    precision: str = typer.Option("fp32", "--precision", help="label embedding precision: fp32 or bf16"),
-    compression: str = typer.Option("none", "--compression", help="image compression: none, gzip or lzf"),
+    precision: Literal["fp32", "bf16"] = typer.Option(
+        "fp32", "--precision", help="label embedding precision"
+    ),
+    compression: Compression = typer.Option("none", "--compression", help="image compression"),
     label_threads: int = typer.Option(2, "--label-threads", help="torch threads of the label embeddings"),
-    force: bool = typer.Option(False, "--force", help="overwrite an existing --out"),
-    workers: int = typer.Option(None, "--workers", help="processes (default: up to 2); Dask workers"),
+    force: bool = ForceOpt,
+    workers: int = typer.Option(None, "--workers", min=1, help="processes (default: up to 2); Dask workers"),
     shard: str = typer.Option(None, "--shard", help="build only shard I/N (1-based) into --out"),
-    executor: str = typer.Option("local", "--executor", help="local, or dask (shards as Dask tasks)"),
+    executor: Literal["local", "dask"] = typer.Option(
+        "local", "--executor", help="dask: shards as Dask tasks"
+    ),
     shards: int = typer.Option(None, "--shards", help="with --executor dask: shard count (2 per worker)"),
     scheduler: str = typer.Option(None, "--scheduler", help="with --executor dask: a scheduler address"),
     shard_dir: Path = typer.Option(None, "--shard-dir", help="shared folder for shards (<out>.shards)"),
@@ -230,7 +262,7 @@ def _parse_shard(text: str) -> tuple[int, int]:
 def merge_cmd(
     shards: list[Path] = typer.Argument(..., help="the shard files of one build, in any order"),
     out: Path = typer.Option(..., "--out", help="dataset file to write"),
-    force: bool = typer.Option(False, "--force", help="overwrite an existing --out"),
+    force: bool = ForceOpt,
 ) -> None:
     """Merge the shards of a build into the dataset a single machine would have written."""
     from myrmb_data.progress import StageTimer
@@ -247,14 +279,14 @@ def merge_cmd(
 
 @app.command("train-reference-policy")
 def train_reference_policy_cmd(
-    task: str = TaskOpt,
+    task: Task = TaskOpt,
     out: Path = typer.Option(..., "--out", help="checkpoint file to write"),
     source: str = SourceOpt,
     trust_pickle: bool = TrustOpt,
-    preset: str = typer.Option("paper", "--preset", help="whose training settings to use"),
+    preset: BuildPreset = typer.Option("paper", "--preset", help="whose training settings to use"),
     seed: int = SeedOpt,
-    force: bool = typer.Option(False, "--force", help="overwrite an existing --out"),
-    workers: int = typer.Option(None, "--workers", help="processes for rendering (default: up to 2)"),
+    force: bool = ForceOpt,
+    workers: int = WorkersOpt,
 ) -> None:
     """Train a frozen reference policy (Luo et al.'s architecture) on clean data."""
     from myrmb_data.fileio import check_writable
@@ -306,9 +338,10 @@ def info(
 @app.command()
 def validate(file: Path = typer.Argument(..., help="a MyRMB dataset file")) -> None:
     """Check schema, counts, ranges, NaN, split disjointness and the content digest."""
+    from myrmb_data.progress import StageTimer
     from myrmb_data.store import validate as check
 
-    rep = check(file)
+    rep = check(file, stage=StageTimer().stage)
     typer.echo(
         f"{file}: valid ({', '.join(f'{k} {v}' for k, v in rep['tasks'].items())} rows; "
         f"digest {rep['content_digest'][:16]})"
@@ -319,11 +352,12 @@ def validate(file: Path = typer.Argument(..., help="a MyRMB dataset file")) -> N
 def stats(
     file: Path = typer.Argument(..., help="a MyRMB dataset file"),
     out: Path = typer.Option(Path("stats"), "--out", help="folder for the PNG and CSV files"),
+    force: bool = ForceOpt,
 ) -> None:
     """The paper's dataset statistics: frozen-policy accuracy / MAE and mean ED per type and level."""
     from myrmb_data.stats import write_stats
 
-    rep = write_stats(file, out)
+    rep = write_stats(file, out, force)
     for task, r in rep.items():
         harm = "accuracy drop" if task == "high" else "MAE rise"
         mono = ", ".join(f"{k} {'yes' if v else 'NO'}" for k, v in r["ed_rises_with_level"].items())
@@ -336,81 +370,64 @@ def stats(
 
 @app.command("eval-iqa")
 def eval_iqa(
-    method: str = typer.Option(None, "--method", help="a registered method (see `myrmb weights status`)"),
+    method: str = typer.Option(None, "--method", help=METHOD_HELP),
     predictions: Path = typer.Option(None, "--predictions", help="CSV sample_id,score of an external method"),
     lower_is_better: bool = typer.Option(
         False, "--lower-is-better", help="with --predictions: lower = better"
     ),
     dataset: Path = typer.Option(Path("myrmb.h5"), "--dataset", help="a MyRMB dataset file"),
-    task: str = typer.Option("both", "--task", help="high, low or both"),
-    split: str = typer.Option("test", "--split", help="train, val, test or all"),
+    task: TaskOrBoth = typer.Option("both", "--task", help="the task(s) to score"),
+    split: Split = typer.Option("test", "--split", help="the split to score"),
     net: str = typer.Option("alex", "--net", help="LPIPS backbone: alex, vgg or squeeze"),
     view_pool: str = typer.Option("mean", "--view-pool", help="pool the views' scores: mean or min"),
     fit: str = typer.Option("none", "--fit", help="none or logistic4 (before PLCC and RMSE)"),
-    n_boot: int = typer.Option(1000, "--bootstrap", help="bootstrap resamples over references (0: none)"),
+    n_boot: int = typer.Option(
+        1000, "--bootstrap", min=0, help="bootstrap resamples over references (0: none)"
+    ),
     include_references: bool = typer.Option(False, "--include-references", help="score the references too"),
     weights_dir: Path = typer.Option(None, "--weights-dir", help="extra folder to look for weight files in"),
     checkpoint: list[Path] = typer.Option(
         None, "--checkpoint", help="with --method learned: an IQA checkpoint (once per task)"
     ),
-    device: str = typer.Option(None, "--device", help="cpu or cuda (default: cuda when present)"),
+    device: str = typer.Option("auto", "--device", help=DEVICE_HELP),
     as_json: bool = typer.Option(False, "--json", help="print the result as JSON"),
     out: Path = typer.Option(None, "--out", help="write the result JSON here"),
+    force: bool = ForceOpt,
 ) -> None:
     """Score an IQA method against MyRMB's quality labels: PLCC, SRCC, KRCC, RMSE, per type, intervals."""
-    import torch
-
-    from myrmb_data.criteria import FITS
+    from myrmb_data.devices import resolve_device
     from myrmb_data.fileio import atomic_target, check_writable
-    from myrmb_data.iqa.evaluate import evaluate
-    from myrmb_data.iqa.registry import MethodOptions, get_method
+    from myrmb_data.iqa.evaluate import evaluate, tasks_to_score
+    from myrmb_data.iqa.registry import MethodOptions
     from myrmb_data.progress import StageTimer
-    from myrmb_data.tasks import TASKS
 
-    if method is not None:
-        get_method(method)
-    if fit not in FITS:
-        raise MyRMBError(f"unknown fit {fit!r}; valid: {', '.join(FITS)}")
-    if n_boot < 0:
-        raise MyRMBError(f"--bootstrap must be >= 0, got {n_boot}")
-    tasks = list(TASKS) if task == "both" else [task]
+    inputs = [dataset, predictions, *(checkpoint or [])]
     if out is not None:
-        check_writable(out, force=True)
-    opts = MethodOptions(device or ("cuda" if torch.cuda.is_available() else "cpu"), weights_dir, net)
-    by_task = _checkpoints_by_task(checkpoint or [])
-    if method == "learned":
-        tasks = [t for t in tasks if t in by_task] if task == "both" else tasks
-        missing = [t for t in tasks if t not in by_task]
-        if missing or not tasks:
-            raise MyRMBError(
-                f"--method learned needs --checkpoint of a {(missing or ['high or low'])[0]}-level IQA model"
-            )
+        check_writable(out, force, inputs)
+    opts = MethodOptions(resolve_device(device), weights_dir, net)
+    plan = tasks_to_score(task, method, _checkpoints_by_task(checkpoint or []))
     timer = StageTimer()
-    results = []
-    for t in tasks:
-        if t in by_task:
-            opts = dataclasses.replace(opts, checkpoint=by_task[t])
-        with timer.stage(f"{method or 'predictions'} {t}") as step:
-            results.append(
-                evaluate(
-                    dataset,
-                    t,
-                    method,
-                    predictions,
-                    None if split == "all" else split,
-                    opts,
-                    include_references,
-                    view_pool,
-                    fit,
-                    n_boot,
-                    not lower_is_better,
-                    step,
-                )
-            )
+    results = [
+        evaluate(
+            dataset,
+            t,
+            method=method,
+            predictions=predictions,
+            split=None if split == "all" else split,
+            opts=dataclasses.replace(opts, checkpoint=ckpt),
+            include_references=include_references,
+            view_pool=view_pool,
+            fit=fit,
+            n_boot=n_boot,
+            higher_is_better=not lower_is_better,
+            stage=timer.stage,
+        )
+        for t, ckpt in plan
+    ]
     payload = results[0] if len(results) == 1 else results
     if out is not None:
-        with atomic_target(out, force=True) as tmp:
-            tmp.write_text(json.dumps(payload, indent=2) + "\n")
+        with atomic_target(out, force, inputs) as tmp:
+            tmp.write_text(json.dumps(payload, indent=2, allow_nan=False) + "\n")
     if as_json:
         typer.echo(json.dumps(payload, indent=2))
         return
@@ -422,12 +439,14 @@ def eval_iqa(
 
 @app.command("train-iqa")
 def train_iqa_cmd(
-    task: str = TaskOpt,
+    task: Task = TaskOpt,
     dataset: Path = typer.Option(Path("myrmb.h5"), "--dataset", help="a MyRMB dataset file"),
     out: Path = typer.Option(..., "--out", help="checkpoint to write (best validation loss)"),
-    model: str = typer.Option("mviqa", "--model", help="mviqa (the paper's model) or clipiqa+ (fine-tune)"),
+    model: Literal["mviqa", "clipiqa+"] = typer.Option(
+        "mviqa", "--model", help="mviqa (the paper's model) or clipiqa+ (fine-tune)"
+    ),
     multimodal: bool = typer.Option(False, "--multimodal", help="also feed z (and the skill history)"),
-    preset: str = typer.Option("cpu", "--preset", help="paper, cpu (< 20 min on 2 cores) or tiny"),
+    preset: TrainPreset = typer.Option("cpu", "--preset", help="cpu: < 20 min on 2 cores"),
     seed: int = SeedOpt,
     resume: bool = typer.Option(False, "--resume", help="continue an interrupted run from <stem>.last.pt"),
     force: bool = typer.Option(False, "--force", help="overwrite --out and start over"),
@@ -463,11 +482,11 @@ def train_iqa_cmd(
 def predict_iqa_cmd(
     checkpoint: Path = typer.Argument(..., help="an IQA checkpoint from `myrmb train-iqa`"),
     dataset: Path = typer.Option(Path("myrmb.h5"), "--dataset", help="a MyRMB dataset file"),
-    split: str = typer.Option("test", "--split", help="train, val, test or all"),
+    split: Split = typer.Option("test", "--split", help="the split to score"),
     out: Path = typer.Option(..., "--out", help="CSV to write: sample_id,score"),
     include_references: bool = typer.Option(False, "--include-references", help="score the references too"),
     weights_dir: Path = typer.Option(None, "--weights-dir", help="where the CLIP weights are (clipiqa+)"),
-    force: bool = typer.Option(False, "--force", help="overwrite an existing --out"),
+    force: bool = ForceOpt,
 ) -> None:
     """Predict the quality of every sample of a split (a predictions file for eval-iqa and submit)."""
     import pandas as pd
@@ -478,7 +497,7 @@ def predict_iqa_cmd(
     from myrmb_data.progress import StageTimer
     from myrmb_data.store import KIND_DATASET, open_file
 
-    check_writable(out, force)
+    check_writable(out, force, [dataset, checkpoint])
     model, info, _ = load_iqa(checkpoint, weights_dir=weights_dir)
     cfg = IQAConfig(**info["config"])
     with open_file(dataset, KIND_DATASET) as f:
@@ -486,7 +505,7 @@ def predict_iqa_cmd(
     timer = StageTimer()
     with timer.stage(f"predict {cfg.task}", len(rows.index)) as step:
         scores = predict_rows(model, cfg, dataset, rows.index, progress=step)
-    with atomic_target(out, force=True) as tmp:
+    with atomic_target(out, force, [dataset, checkpoint]) as tmp:
         pd.DataFrame({"sample_id": rows.sample_id, "score": scores}).to_csv(
             tmp, index=False, float_format="%.8g"
         )
@@ -499,14 +518,15 @@ def gradient_maps_cmd(
     dataset: Path = typer.Option(Path("myrmb.h5"), "--dataset", help="a MyRMB dataset file"),
     out: Path = typer.Option(Path("gradient_maps"), "--out", help="folder for the PNG files"),
     ref: int = typer.Option(None, "--ref", help="reference index (default: the first of --split)"),
-    level: int = typer.Option(3, "--level", help="distortion level shown, 1..5"),
-    split: str = typer.Option("test", "--split", help="split to take the default reference from"),
+    level: int = typer.Option(3, "--level", min=1, max=5, help="distortion level shown"),
+    split: Split = typer.Option("test", "--split", help="split to take the default reference from"),
     weights_dir: Path = typer.Option(None, "--weights-dir", help="where the CLIP weights are (clipiqa+)"),
+    force: bool = ForceOpt,
 ) -> None:
     """Input-gradient saliency of the predicted score on every view, one reference, each distortion type."""
     from myrmb_data.iqa.saliency import gradient_maps
 
-    paths = gradient_maps(checkpoint, dataset, out, ref, level, split, weights_dir)
+    paths = gradient_maps(checkpoint, dataset, out, ref, level, split, weights_dir, force=force)
     typer.echo(f"wrote {len(paths)} PNG files to {out} ({paths[-1].name} shows them all)")
 
 
@@ -538,11 +558,12 @@ def report(
     out: Path = typer.Option(
         Path("iqa_table.md"), "--out", help="Markdown table (a .csv is written beside it)"
     ),
+    force: bool = ForceOpt,
 ) -> None:
     """Gather eval-iqa result files into the paper's IQA table (Markdown and CSV)."""
     from myrmb_data.iqa.report import write_report
 
-    md = write_report(results, out)
+    md = write_report(results, out, force)
     typer.echo(md)
 
 
@@ -555,26 +576,43 @@ def weights_status(
     weights_dir: Path = typer.Option(None, "--weights-dir", help="extra folder to look in"),
 ) -> None:
     """Per method: the files it needs, their canonical names and checksums, and where they are looked for."""
-    from myrmb_data.iqa.registry import METHODS, MethodOptions
-    from myrmb_data.iqa.weights import WEIGHTS, status
+    from myrmb_data.iqa.registry import describe_methods
 
-    rows = {r["key"]: r for r in status(weights_dir)}
-    for m in METHODS.values():
-        keys = m.weights(MethodOptions(weights_dir=weights_dir))
-        state = (
-            "ready"
-            if all(rows[k]["state"] in ("ok", "present (no published checksum)") for k in keys)
-            else "missing"
-        )
-        kind = "full-reference" if m.kind == "fr" else "no-reference"
-        better = "higher" if m.higher_is_better else "lower"
-        typer.echo(f"{m.name:<9} {kind}, {better} is better, {state if keys else 'no weights needed'}")
-        for k in keys:
-            r = rows[k]
+    for m in describe_methods(weights_dir):
+        typer.echo(_method_line(m))
+        for w in m["weights"]:
             typer.echo(
-                f"    {r['file']}  sha256 {WEIGHTS[k].sha256 or '(none published)'}  {r['state']}  "
-                f"{r['path']}\n      from {WEIGHTS[k].url}"
+                f"    {w['file']}  sha256 {w['sha256'] or '(none published)'}  {w['state']}  {w['path']}\n"
+                f"      from {w['url']}"
             )
+
+
+def _method_line(m: dict) -> str:
+    kind = "full-reference" if m["kind"] == "fr" else "no-reference"
+    better = "higher" if m["higher_is_better"] else "lower"
+    if not m["extra_installed"]:
+        state = f"needs pip install 'myrmb[{m['extra']}]'"
+    elif not m["weights"]:
+        state = "no weights needed"
+    else:
+        state = "ready" if m["ready"] else "weights missing"
+    return f"{m['name']:<9} {kind}, {better} is better, {state}"
+
+
+@app.command()
+def methods(
+    weights_dir: Path = typer.Option(None, "--weights-dir", help="extra folder to look for weight files in"),
+    as_json: bool = typer.Option(False, "--json", help="print JSON"),
+) -> None:
+    """Every IQA method: full- or no-reference, which way is better, weights needed, and whether it runs."""
+    from myrmb_data.iqa.registry import describe_methods
+
+    rows = describe_methods(weights_dir)
+    if as_json:
+        typer.echo(json.dumps(rows, indent=2))
+        return
+    for m in rows:
+        typer.echo(f"{_method_line(m)}  ({m['description']})")
 
 
 @weights_app.command("import")
@@ -591,17 +629,19 @@ def weights_import(
 
 @app.command("train-policy")
 def train_policy_cmd(
-    task: str = TaskOpt,
-    variant: str = typer.Option("confidence", "--variant", help="baseline, quality or confidence"),
+    task: Task = TaskOpt,
+    variant: Literal["baseline", "quality", "confidence"] = typer.Option(
+        "confidence", "--variant", help="the framework's variant"
+    ),
     quality_embedding: bool = typer.Option(
         False, "--quality-embedding", help="concatenate the IQA model's embedding into the decision model"
     ),
     iqa: Path = typer.Option(None, "--iqa", help="IQA checkpoint of this task (`myrmb train-iqa`)"),
     dataset: Path = typer.Option(Path("myrmb.h5"), "--dataset", help="a MyRMB dataset file"),
-    preset: str = typer.Option("cpu", "--preset", help="paper, cpu or tiny"),
+    preset: TrainPreset = typer.Option("cpu", "--preset", help="training settings"),
     seed: int = SeedOpt,
     out: Path = typer.Option(..., "--out", help="checkpoint to write (best validation NLL)"),
-    force: bool = typer.Option(False, "--force", help="overwrite an existing --out"),
+    force: bool = ForceOpt,
 ) -> None:
     """Train a decision model with the confidence-based framework (or its baseline variants)."""
     import math
@@ -635,19 +675,19 @@ app.add_typer(experiment_app, name="experiment")
 def experiment_decision(
     dataset: Path = typer.Option(Path("myrmb.h5"), "--dataset", help="a MyRMB dataset file"),
     iqa: list[Path] = typer.Option(..., "--iqa", help="IQA checkpoint, once per task to run"),
-    preset: str = typer.Option("cpu", "--preset", help="paper, cpu (< 60 min on 2 cores) or tiny"),
-    seeds: int = typer.Option(3, "--seeds", help="seeds per variant"),
+    preset: TrainPreset = typer.Option("cpu", "--preset", help="cpu: < 60 min on 2 cores"),
+    seeds: int = typer.Option(3, "--seeds", min=1, help="seeds per variant"),
     out: Path = typer.Option(Path("decision"), "--out", help="folder for the tables and the figure"),
+    force: bool = ForceOpt,
 ) -> None:
     """Train every variant with the same seeds; write the decision tables and the quality-group figure."""
     from myrmb_data.experiment import run_experiment, runs_plan
     from myrmb_data.progress import StageTimer
 
-    _positive("--seeds", seeds)
     by_task = _checkpoints_by_task(iqa)
     timer = StageTimer()
     with timer.stage("decision experiment", len(runs_plan(list(by_task))) * seeds) as step:
-        run_experiment(dataset, by_task, out, preset, seeds, log=typer.echo, progress=step)
+        run_experiment(dataset, by_task, out, preset, seeds, log=typer.echo, progress=step, force=force)
     typer.echo((out / "decision_table.md").read_text())
     typer.echo(f"wrote {out}/: decision_table, quality_embedding, quality_groups (.md/.csv/.png), runs.csv")
     typer.echo(timer.summary())
@@ -703,7 +743,7 @@ def board_check(
 @board_app.command("template")
 def board_template(
     dataset: Path = typer.Option(Path("myrmb.h5"), "--dataset", help="the build you scored"),
-    task: str = TaskOpt,
+    task: Task = TaskOpt,
 ) -> None:
     """Print a metadata JSON to fill in, with the build's digest and the task set."""
     from myrmb_data.store import dataset_digest
@@ -736,21 +776,65 @@ def card(check: bool = typer.Option(False, "--check", help="fail if DATASET_CARD
     typer.echo(f"{CARD}: {'up to date' if current else 'updated'}")
 
 
-def main(argv: list[str] | None = None) -> None:
-    """Entry point: user errors become one line on stderr and exit status 2."""
+def _exception_types(name: str) -> tuple[type[BaseException], ...]:
+    """``name`` from every Click the installed Typer may raise: its bundled copy (Typer >= 0.26), its own
+    exceptions, and the separate ``click`` package (older Typer)."""
+    found = []
+    for module in ("typer.exceptions", "typer._click.exceptions", "click.exceptions"):
+        try:
+            cls = getattr(importlib.import_module(module), name, None)
+        except ImportError:
+            continue
+        if isinstance(cls, type) and issubclass(cls, BaseException) and cls not in found:
+            found.append(cls)
+    return tuple(found)
+
+
+def _on_sigterm(signum: int, frame: object) -> None:
+    raise Terminated()
+
+
+def run(argv: list[str] | None = None) -> int:
+    """Run the command line; return the exit status. User errors and bad usage are one line on stderr
+    and status 2; Ctrl-C is status 130, SIGTERM 143, both after every partial file is removed."""
     try:
-        app(args=argv, standalone_mode=False)
+        rv = app(args=argv, prog_name="myrmb", standalone_mode=False)
     except MyRMBError as exc:
-        print(f"myrmb: error: {exc}", file=sys.stderr)
-        sys.exit(2)
-    except click.exceptions.UsageError as exc:
-        print(f"myrmb: error: {exc.format_message()}", file=sys.stderr)
-        sys.exit(2)
-    except click.exceptions.Abort:
-        print("myrmb: aborted", file=sys.stderr)
-        sys.exit(130)
-    except click.exceptions.Exit as exc:
-        sys.exit(exc.exit_code)
+        return _fail(str(exc))
+    except Terminated:
+        print("myrmb: terminated", file=sys.stderr)
+        return 143
+    except (KeyboardInterrupt, *_exception_types("Abort")):
+        rv = 130
+    except _exception_types("ClickException") as exc:
+        if type(exc).__name__ == "NoArgsIsHelpError":  # bare `myrmb` or a bare command group
+            text = exc.format_message().strip()  # rich help is printed by Typer itself, plain help is not
+            if text:
+                print(text, file=sys.stderr)
+            return 2
+        ctx = getattr(exc, "ctx", None)
+        hint = f" (see `{ctx.command_path} --help`)" if ctx is not None else ""
+        return _fail(exc.format_message() + hint)
+    except _exception_types("Exit") as exc:
+        rv = exc.exit_code
+    if rv == 130:  # Typer turns KeyboardInterrupt into Exit(130)
+        print("myrmb: interrupted", file=sys.stderr)
+    return rv if isinstance(rv, int) else 0
+
+
+def _fail(message: str) -> int:
+    print(f"myrmb: error: {' '.join(message.split())}", file=sys.stderr)
+    return 2
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point of the ``myrmb`` executable."""
+    previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        code = run(argv)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    sys.exit(code)
 
 
 if __name__ == "__main__":

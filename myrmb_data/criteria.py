@@ -9,7 +9,7 @@ RMSE; SRCC and KRCC are rank criteria and are unchanged by a monotonic map.
 from __future__ import annotations
 
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from scipy import optimize, stats
@@ -71,6 +71,7 @@ def bootstrap(
     seed: int = 0,
     fit: str = "none",
     level: float = 0.95,
+    progress: Callable[[int], None] | None = None,
 ) -> dict[str, tuple[float, float]]:
     """Percentile intervals of each criterion, resampling whole references (``groups``) with replacement."""
     rng = np.random.default_rng(seed)
@@ -83,5 +84,7 @@ def bootstrap(
         res = criteria(pred[idx], q[idx], fit)
         for c in CRITERIA:
             draws[c].append(res[c])
+        if progress:
+            progress(1)
     a = (1 - level) / 2
     return {c: (float(np.quantile(v, a)), float(np.quantile(v, 1 - a))) for c, v in draws.items()}

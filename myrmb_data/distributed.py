@@ -21,8 +21,8 @@ import shutil
 from pathlib import Path
 
 from myrmb_data.build import BuildConfig, build_attrs, build_dataset, resolve_policy
-from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import check_writable
+from myrmb_data.errors import MyRMBError, require_extra
+from myrmb_data.fileio import atomic_target, check_writable
 from myrmb_data.progress import StageTimer
 from myrmb_data.shards import config_of, merge, shard_matches
 from myrmb_data.sources import get_source
@@ -51,7 +51,8 @@ def build_shard(out: str, cfg: BuildConfig, policies: dict[str, str], index: int
 
 
 def _client(workers: int, scheduler: str | None):
-    from dask.distributed import Client, LocalCluster
+    distributed = require_extra("dask.distributed", "dask", "--executor dask")
+    Client, LocalCluster = distributed.Client, distributed.LocalCluster
 
     if scheduler:
         try:
@@ -83,10 +84,7 @@ def build_with_dask(
     retries: int = 3,
 ) -> dict:
     """Build ``out`` from ``shards`` Dask tasks (default: 2 per worker) and merge them."""
-    try:
-        from dask.distributed import as_completed
-    except ImportError:
-        raise MyRMBError("--executor dask needs Dask: pip install 'myrmb[dask]'") from None
+    as_completed = require_extra("dask.distributed", "dask", "--executor dask").as_completed
 
     out = Path(out)
     check_writable(out, force)
@@ -103,7 +101,8 @@ def build_with_dask(
     for t, p in loaded.items():  # the workers read the policies from the shared folder
         dest = folder / f"policy-{t}-{p.sha256[:16]}.pt"
         if not dest.exists():
-            shutil.copyfile(p.path, dest)
+            with atomic_target(dest, force=True) as tmp:
+                shutil.copyfile(p.path, tmp)
         shipped[t] = str(dest)
     config = config_of(build_attrs(cfg, source, loaded))
     paths = [shard_path(folder, i, shards) for i in range(1, shards + 1)]

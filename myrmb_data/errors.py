@@ -1,4 +1,9 @@
-"""The one exception type for a user's mistakes."""
+"""The one exception type for a user's mistakes, and the signal that ends a run."""
+
+from __future__ import annotations
+
+import importlib
+from types import ModuleType
 
 
 class MyRMBError(Exception):
@@ -7,3 +12,18 @@ class MyRMBError(Exception):
     The CLI prints the message as one line on stderr and exits with status 2. Any other
     exception is a bug and keeps its traceback.
     """
+
+
+class Terminated(BaseException):
+    """SIGTERM arrived. A ``BaseException`` like ``KeyboardInterrupt``: it unwinds every ``with`` (partial
+    files removed, worker pools ended) and no ``except Exception`` swallows it."""
+
+
+def require_extra(module: str, extra: str, what: str) -> ModuleType:
+    """Import an optional dependency, or say which extra of the package installs it."""
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise MyRMBError(
+            f"{what} needs the optional package {module!r}: pip install 'myrmb[{extra}]'"
+        ) from None

@@ -21,7 +21,7 @@ import numpy as np
 import pandas as pd
 
 from myrmb_data.confidence import VARIANTS, DecisionConfig, IQAFeatures, train_decision
-from myrmb_data.fileio import atomic_target
+from myrmb_data.fileio import atomic_target, check_folder
 from myrmb_data.presets import get_decision_preset
 
 GROUPS = ("bad", "poor", "fair", "good", "excellent")
@@ -52,6 +52,19 @@ def _md(df: pd.DataFrame) -> str:
     return "\n".join(lines) + "\n"
 
 
+OUTPUTS = tuple(
+    f"{stem}.{ext}"
+    for stem, exts in (
+        ("runs", ("csv",)),
+        ("decision_table", ("csv", "md")),
+        ("quality_embedding", ("csv", "md")),
+        ("quality_groups", ("csv", "png")),
+        ("experiment", ("json",)),
+    )
+    for ext in exts
+)
+
+
 def run_experiment(
     dataset: Path,
     checkpoints: dict[str, Path],
@@ -60,9 +73,12 @@ def run_experiment(
     seeds: int = 3,
     log=print,
     progress=None,
+    force: bool = False,
 ) -> dict:
+    """Every variant with the same seeds; the tables and figure in ``out`` (an earlier experiment's files
+    there are refused without ``force``, before any training)."""
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    check_folder(out, OUTPUTS, force, [dataset, *checkpoints.values()])
     tasks = [t for t in ("high", "low") if t in checkpoints]
     features = {t: IQAFeatures(checkpoints[t], dataset, t) for t in tasks}
     records, groups = [], []
@@ -153,7 +169,7 @@ def run_experiment(
         },
         "summary": summary,
     }
-    _write(out / "experiment.json", json.dumps(meta, indent=2) + "\n")
+    _write(out / "experiment.json", json.dumps(meta, indent=2, allow_nan=False) + "\n")
     return {"runs": runs, "summary": summary}
 
 

@@ -1,14 +1,29 @@
-"""Atomic file writing: write ``<target>.partial`` beside the target, then rename."""
+"""Safe file writing: a unique temporary file beside the target, fsync, then publish.
+
+Publishing is ``os.link`` (the target must not exist: a second writer that got there first wins and this
+one is refused with one line) or, with ``force``, ``os.replace`` (the old file stays whole until the new
+one is complete). The folder is fsynced after. A target that is one of the command's own inputs is
+refused before any work, and a full or failing disk is one line that says nothing was replaced. The
+temporary file's name carries its writer's PID, so a run after a SIGKILL removes the dead writer's file.
+"""
 
 from __future__ import annotations
 
 import contextlib
+import errno
+import glob
 import hashlib
 import os
-from collections.abc import Iterator
+import resource
+import shutil
+import tempfile
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 from myrmb_data.errors import MyRMBError
+
+TEMP_SUFFIX = ".partial"  # every temporary file ends so (and .gitignore knows it)
+_DISK_ERRORS = {errno.ENOSPC, errno.EDQUOT, errno.EIO, errno.EFBIG, errno.EROFS}
 
 
 def file_sha256(path: Path) -> str:
@@ -20,13 +35,21 @@ def file_sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def partial_path(target: Path) -> Path:
-    return target.with_name(target.name + ".partial")
+def same_file(a: Path, b: Path) -> bool:
+    """Whether two paths name one file (hard links and symlinks included); a missing path by its name."""
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return Path(a).resolve() == Path(b).resolve()
 
 
-def check_writable(target: Path, force: bool = False) -> None:
-    """Refuse an existing target without ``force`` and a target whose folder cannot be written."""
+def check_writable(target: Path, force: bool = False, inputs: Iterable[Path | None] = ()) -> None:
+    """Refuse an existing target without ``force``, a target that is one of ``inputs``, and a target whose
+    folder cannot be written."""
     target = Path(target)
+    for src in inputs:
+        if src is not None and same_file(target, src):
+            raise MyRMBError(f"{target}: is also an input of this command ({src}); write elsewhere")
     if target.exists() and not force:
         raise MyRMBError(f"{target}: already exists (pass --force to overwrite)")
     parent = target.parent if str(target.parent) else Path(".")
@@ -36,21 +59,110 @@ def check_writable(target: Path, force: bool = False) -> None:
         raise MyRMBError(f"{target}: folder {parent} is not writable")
 
 
-@contextlib.contextmanager
-def atomic_target(target: Path, force: bool = False) -> Iterator[Path]:
-    """Yield a temporary path to write; on success it replaces ``target``, on error it is removed.
+def check_folder(folder: Path, names: Iterable[str], force: bool, inputs: Iterable[Path | None] = ()) -> None:
+    """For a command that writes several files into ``folder``: refuse before any work if one of them
+    exists (without ``force``) or is an input. The folder is created when missing."""
+    folder = Path(folder)
+    inputs = list(inputs)
+    if folder.exists() and not folder.is_dir():
+        raise MyRMBError(f"{folder}: exists and is not a folder")
+    folder.mkdir(parents=True, exist_ok=True)
+    for name in names:
+        check_writable(folder / name, force, inputs)
 
-    An interrupted write never leaves a file under the final name.
+
+def _fsync_dir(folder: Path) -> None:
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _publish(tmp: Path, target: Path, force: bool) -> None:
+    if force:
+        os.replace(tmp, target)
+        return
+    try:
+        os.link(tmp, target)
+    except FileExistsError:
+        raise MyRMBError(
+            f"{target}: appeared while this command was writing it (another writer?); "
+            "left as it is (pass --force to overwrite)"
+        ) from None
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # alive, another user's
+        return True
+    return True
+
+
+def remove_stale_temps(target: Path) -> list[Path]:
+    """Remove the temporary files of ``target`` whose writer is gone (killed by SIGKILL or a power cut);
+    a live writer's file is left alone. Returns what was removed."""
+    target = Path(target)
+    removed = []
+    for tmp in target.parent.glob(f".{glob.escape(target.name)}.*{TEMP_SUFFIX}"):
+        pid = tmp.name[len(target.name) + 2 :].split(".", 1)[0]
+        if pid.isdigit() and not _pid_alive(int(pid)):
+            tmp.unlink(missing_ok=True)
+            removed.append(tmp)
+    return removed
+
+
+def check_space(target: Path, need: int) -> None:
+    """Refuse to start a write of about ``need`` bytes that the disk (or the process's file-size limit)
+    cannot take: HDF5 reports a write that fails late, at close, badly (a crash), so look before."""
+    folder = target.parent if str(target.parent) else Path(".")
+    free = shutil.disk_usage(folder).free
+    limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+    room = min(free, limit) if limit != resource.RLIM_INFINITY else free
+    if need > room:
+        kept = "the old file is untouched" if target.exists() else "nothing was written"
+        what = (
+            f"{free / 1e9:.2f} GB free in {folder}" if room == free else f"a file-size limit of {room} bytes"
+        )
+        raise MyRMBError(f"{target}: not written: needs about {need / 1e9:.2f} GB, {what}; {kept}")
+
+
+@contextlib.contextmanager
+def atomic_target(
+    target: Path, force: bool = False, inputs: Iterable[Path | None] = (), need_bytes: int = 0
+) -> Iterator[Path]:
+    """Yield a fresh temporary path beside ``target`` to write; on success it becomes ``target``.
+
+    On any error, Ctrl-C or SIGTERM the temporary file is removed and ``target`` is as it was.
+    ``need_bytes``, where the writer knows it, is checked against the free space first.
     """
     target = Path(target)
-    check_writable(target, force)
-    tmp = partial_path(target)
-    tmp.unlink(missing_ok=True)
+    inputs = list(inputs)
+    check_writable(target, force, inputs)
+    if need_bytes:
+        check_space(target, need_bytes)
+    folder = target.parent if str(target.parent) else Path(".")
+    remove_stale_temps(target)
+    # .<name>.<pid>.<random>.partial: unique per writer, and a later run can tell a dead writer's leftovers
+    fd, name = tempfile.mkstemp(prefix=f".{target.name}.{os.getpid()}.", suffix=TEMP_SUFFIX, dir=folder)
+    os.close(fd)
+    tmp = Path(name)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; a published file gets the usual permissions
     try:
         yield tmp
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
-        os.replace(tmp, target)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
+        _publish(tmp, target, force)
+        _fsync_dir(folder)
+    except OSError as exc:
+        if exc.errno in _DISK_ERRORS or "No space left" in str(exc):
+            kept = "the old file is untouched" if target.exists() else "nothing was written there"
+            raise MyRMBError(f"{target}: not written ({exc.strerror or exc}); {kept}") from None
         raise
+    finally:
+        tmp.unlink(missing_ok=True)

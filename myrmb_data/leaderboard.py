@@ -15,10 +15,11 @@ from __future__ import annotations
 
 import html
 import json
+import os
 import re
 import shutil
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import pandas as pd
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
@@ -36,6 +37,8 @@ N_BOOT = 1000
 CRITERIA = ("srcc", "plcc", "krcc", "rmse")
 SUBMISSION_FORMAT = "myrmb-submission/1"
 _UNSAFE = re.compile(r"[/\\\x00-\x1f\x7f]|\.\.")
+# A link is http(s) with none of ()[]|<>"' or whitespace, so it can neither close nor open markdown or HTML.
+URL = re.compile(r"https?://[A-Za-z0-9\-._~:/?#@!$&*+,;=%]+")
 
 
 class SubmissionMeta(BaseModel):
@@ -73,9 +76,41 @@ class SubmissionMeta(BaseModel):
     @field_validator("paper", "code")
     @classmethod
     def _url(cls, v: str) -> str:
-        if v and not re.fullmatch(r"https?://[^\s<>\"']+", v):
-            raise ValueError("must be an http(s) URL or empty")
+        if v and not URL.fullmatch(v):
+            raise ValueError("must be an http(s) URL without ()[]|<>\"' or spaces, or empty")
         return v
+
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Interval = tuple[Finite, Finite]
+
+
+class StoredResult(BaseModel):
+    """The scores a stored submission record holds (``_stable`` of an eval-iqa result)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    n: int = Field(ge=3)
+    criteria: dict[Literal["plcc", "srcc", "krcc", "rmse"], Finite]
+    intervals: dict[Literal["plcc", "srcc", "krcc", "rmse"], Interval] = {}
+    per_type: dict[str, dict[str, Finite]]
+    split: Literal["test"]
+    fit: str
+    higher_is_better: bool
+    dataset_digest: str = Field(pattern=r"^[0-9a-f]{64}$")
+
+
+class StoredSubmission(BaseModel):
+    """A record under ``<board>/submissions/``; ``render`` and ``check`` re-validate every one."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    format: Literal["myrmb-submission/1"]
+    meta: SubmissionMeta
+    result: StoredResult
+    predictions: str = Field(pattern=r"^[a-z0-9][a-z0-9-]*\.csv$")
+    predictions_sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+    toolkit_version: str
 
 
 def slugify(name: str) -> str:
@@ -157,10 +192,45 @@ def _stable(result: dict) -> dict:
     return json.loads(json.dumps({k: result[k] for k in keep}))
 
 
+def _check_board(board: Path, slug: str, meta: SubmissionMeta, replace: bool) -> None:
+    """Before any scoring: the board's records are valid, its folders writable, and the slug is free (or,
+    with ``replace``, held by the same method name)."""
+    recs = load_submissions(board)
+    folder = board / "submissions"
+    for target in (
+        folder / f"{slug}.json",
+        folder / f"{slug}.csv",
+        board / "README.md",
+        board / "index.html",
+    ):
+        parent = target.parent
+        while not parent.exists():
+            parent = parent.parent
+        if not os.access(parent, os.W_OK):
+            raise MyRMBError(f"{target}: folder {parent} is not writable")
+    for rec in recs:
+        if rec["_path"].stem != slug:
+            continue
+        if not replace:
+            raise MyRMBError(
+                f"{rec['_path']}: a submission with this method name and task exists (pass --replace)"
+            )
+        if rec["meta"]["method"] != meta.method:
+            raise MyRMBError(
+                f"{rec['_path']}: the name {slug!r} belongs to method {rec['meta']['method']!r}; "
+                "--replace replaces only a submission of the same method; choose another name"
+            )
+
+
 def submit(preds: Path, meta_path: Path, dataset: Path, board: Path, replace: bool = False) -> Path:
-    """Validate, score and store a submission; returns the stored JSON's path. Re-renders the board."""
+    """Validate, score and store a submission; returns the stored JSON's path. Re-renders the board.
+
+    Everything that can refuse it (the metadata, the board, the predictions, the scores) is checked
+    before the first file is written."""
     preds, board = Path(preds), Path(board)
     meta = parse_meta(meta_path)
+    slug = f"{slugify(meta.method)}-{meta.task}"
+    _check_board(board, slug, meta, replace)
     if not preds.is_file():
         raise MyRMBError(f"{preds}: no such file")
     if preds.stat().st_size > MAX_PREDICTIONS_BYTES:
@@ -173,11 +243,8 @@ def submit(preds: Path, meta_path: Path, dataset: Path, board: Path, replace: bo
         )
     check_ids_belong(preds, dataset, meta.task)
     result = score(preds, meta, dataset)
-    slug = f"{slugify(meta.method)}-{meta.task}"
     folder = board / "submissions"
     target = folder / f"{slug}.json"
-    if target.exists() and not replace:
-        raise MyRMBError(f"{target}: a submission with this method name and task exists (pass --replace)")
     folder.mkdir(parents=True, exist_ok=True)
     record = {
         "format": SUBMISSION_FORMAT,
@@ -189,21 +256,31 @@ def submit(preds: Path, meta_path: Path, dataset: Path, board: Path, replace: bo
     }
     with atomic_target(folder / f"{slug}.csv", force=True) as tmp:
         shutil.copyfile(preds, tmp)
+    StoredSubmission.model_validate(record)  # what render and check will read back
     with atomic_target(target, force=True) as tmp:
-        tmp.write_text(json.dumps(record, indent=1, sort_keys=True) + "\n")
+        tmp.write_text(json.dumps(record, indent=1, sort_keys=True, allow_nan=False) + "\n")
     render(board)
     return target
 
 
+def _no_constants(name: str) -> float:
+    raise ValueError(f"{name} is not a number JSON allows")
+
+
 def load_submissions(board: Path) -> list[dict]:
+    """Every stored record of the board, each re-validated (a hand edit is caught here, not rendered)."""
     out = []
     for p in sorted((Path(board) / "submissions").glob("*.json")):
         try:
-            rec = json.loads(p.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise MyRMBError(f"{p}: not a readable submission record ({exc})") from None
-        if rec.get("format") != SUBMISSION_FORMAT:
-            raise MyRMBError(f"{p}: format {rec.get('format')!r}, expected {SUBMISSION_FORMAT!r}")
+            rec = json.loads(p.read_bytes().decode("utf-8"), parse_constant=_no_constants)
+            StoredSubmission.model_validate(rec)
+        except (ValueError, UnicodeDecodeError, RecursionError) as exc:  # JSON and pydantic errors
+            if isinstance(exc, ValidationError):
+                err = exc.errors()[0]
+                exc = f"field {'.'.join(map(str, err['loc']))!r}: {err['msg']}"
+            raise MyRMBError(f"{p}: not a valid submission record ({str(exc)[:200]})") from None
+        if rec["format"] != SUBMISSION_FORMAT:
+            raise MyRMBError(f"{p}: format {rec['format']!r}, expected {SUBMISSION_FORMAT!r}")
         rec["_path"] = p
         out.append(rec)
     return out
@@ -268,7 +345,7 @@ def render_markdown(recs: list[dict]) -> str:
         ]
         for i, r in enumerate(rows, 1):
             m = r["meta"]
-            links = " ".join(f"[{k}]({m[k]})" for k in ("paper", "code") if m[k])
+            links = " ".join(f"[{k}](<{m[k]}>)" for k in ("paper", "code") if m[k])
             lines.append(
                 f"| {i} | {_md_escape(m['method'])} | {'FR' if m['reference'] == 'full' else 'NR'} | "
                 + " | ".join(_cell(r, k) for k in CRITERIA)

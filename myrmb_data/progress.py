@@ -18,6 +18,7 @@ from rich.progress import (
 )
 
 console = Console(stderr=True)
+QUIET_SECONDS = 2.0  # without a terminal, a stage quicker than this prints no progress lines
 
 
 class StageTimer:
@@ -28,7 +29,7 @@ class StageTimer:
         self.show = sys.stderr.isatty() if show is None else show
 
     @contextlib.contextmanager
-    def stage(self, name: str, total: int | None = None) -> Iterator[Callable[[int], None]]:
+    def stage(self, name: str, total: int | None = None) -> Iterator[Callable[[float], None]]:
         start = time.perf_counter()
         if self.show and total:
             with Progress(
@@ -42,16 +43,18 @@ class StageTimer:
             ) as bar:
                 task = bar.add_task(name, total=total)
                 yield lambda n=1: bar.advance(task, n)
-        elif total:  # not a terminal (a log file, CI): a line at every tenth of the stage
+        elif total:  # not a terminal (a log file, CI): a line at every tenth of a stage that takes a while
             done = [0, 0]
 
-            def advance(n: int = 1) -> None:
+            def advance(n: float = 1) -> None:
                 done[0] += n
                 tenth = done[0] * 10 // total
                 if tenth > done[1]:
                     done[1] = tenth
+                    if time.perf_counter() - start < QUIET_SECONDS:
+                        return
                     print(
-                        f"{name}: {done[0]}/{total} ({time.perf_counter() - start:.0f} s)",
+                        f"{name}: {done[0]:.0f}/{total} ({time.perf_counter() - start:.0f} s)",
                         file=sys.stderr,
                         flush=True,
                     )

@@ -20,8 +20,8 @@ from myrmb_data.progress import StageTimer
 from myrmb_data.store import (
     KIND_SHARD,
     DatasetWriter,
-    content_digest,
     fields,
+    finish,
     normalise_q,
     open_file,
     read_attrs,
@@ -110,7 +110,7 @@ def check_shards(paths: list[Path]) -> list[tuple[Path, dict]]:
 def merge(paths: list[Path], out: Path, force: bool = False, timer: StageTimer | None = None) -> dict:
     """Write the merged dataset ``out``; returns (content digest, counts)."""
     out = Path(out)
-    check_writable(out, force)
+    check_writable(out, force, paths)
     timer = timer or StageTimer()
     ordered = check_shards(paths)
     first = ordered[0][1]
@@ -118,11 +118,20 @@ def merge(paths: list[Path], out: Path, force: bool = False, timer: StageTimer |
     attrs = {
         k: first[k]
         for k in first
-        if k not in ("kind", "schema_version", "toolkit_version", "complete", "content_digest", "shard")
+        if k
+        not in (
+            "kind",
+            "schema_version",
+            "toolkit_version",
+            "complete",
+            "content_digest",
+            "attrs_digest",
+            "shard",
+        )
     }
     attrs["merged_from"] = [{"index": a["shard"]["index"], "versions": a["versions"]} for _, a in ordered]
     counts = {t: int(first["counts"][t]) for t in TASKS}
-    with atomic_target(out, force) as tmp, h5py.File(tmp, "w", track_order=True) as f:
+    with atomic_target(out, force, paths) as tmp, h5py.File(tmp, "w", track_order=True) as f:
         writer = DatasetWriter(f, counts, attrs, first["compression"])
         with timer.stage("merge shards", len(ordered)) as step:
             for p, a in ordered:
@@ -137,10 +146,7 @@ def merge(paths: list[Path], out: Path, force: bool = False, timer: StageTimer |
                 step(1)
         with timer.stage("normalise q"):
             f.attrs["ed_range"] = json.dumps(normalise_q(f))
-        with timer.stage("content digest"):
-            digest = content_digest(f)
-        f.attrs["content_digest"] = digest
-        f.attrs["complete"] = True
+        digest = finish(f, timer)
     return {"content_digest": digest, "counts": counts, "shards": len(ordered)}
 
 

@@ -9,6 +9,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats as sps
 
+from myrmb_data.fileio import atomic_target, check_folder
 from myrmb_data.store import KIND_DATASET, decode, open_file, read_attrs
 from myrmb_data.tasks import TASKS
 
@@ -85,7 +86,9 @@ def label_checks(table: pd.DataFrame, task: str) -> dict:
     }
 
 
-def plot_cells(table: pd.DataFrame, task: str, column: str, ylabel: str, path: Path) -> None:
+def plot_cells(
+    table: pd.DataFrame, task: str, column: str, ylabel: str, path: Path, force: bool = False
+) -> None:
     """One line per distortion type over levels 0 (the references) to 5."""
     import matplotlib
 
@@ -103,25 +106,43 @@ def plot_cells(table: pd.DataFrame, task: str, column: str, ylabel: str, path: P
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    tmp = path.with_name(path.name + ".partial.png")
-    fig.savefig(tmp)
+    with atomic_target(path, force) as tmp:
+        fig.savefig(tmp, format="png")
     plt.close(fig)
-    tmp.replace(path)
 
 
-def write_stats(path: Path, out_dir: Path) -> dict:
+STATS_METRIC = {"high": ("accuracy", "frozen-policy accuracy"), "low": ("mae", "frozen-policy MAE")}
+
+
+def stats_files() -> list[str]:
+    names = [f"{t}_{n}" for t in TASKS for n in ("cells.csv", f"{STATS_METRIC[t][0]}.png", "ed.png")]
+    return names + ["stats.json"]
+
+
+def _nulls(obj):
+    """NaN (a correlation over too few cells, say) as JSON null: files stay valid JSON."""
+    if isinstance(obj, dict):
+        return {k: _nulls(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_nulls(v) for v in obj]
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    return obj
+
+
+def write_stats(path: Path, out_dir: Path, force: bool = False) -> dict:
     """The paper's statistics figures (policy accuracy or MAE, and mean ED, per type and level): PNG, CSV."""
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    check_folder(out_dir, stats_files(), force, [path])
     report = {}
     for task in TASKS:
         table = cell_table(path, task)
-        table.to_csv(out_dir / f"{task}_cells.csv", index=False, float_format="%.6g")
-        metric, label = (
-            ("accuracy", "frozen-policy accuracy") if task == "high" else ("mae", "frozen-policy MAE")
-        )
-        plot_cells(table, task, metric, label, out_dir / f"{task}_{metric}.png")
-        plot_cells(table, task, "ed", "mean Euclidean distance (ED)", out_dir / f"{task}_ed.png")
+        with atomic_target(out_dir / f"{task}_cells.csv", force) as tmp:
+            table.to_csv(tmp, index=False, float_format="%.6g")
+        metric, label = STATS_METRIC[task]
+        plot_cells(table, task, metric, label, out_dir / f"{task}_{metric}.png", force)
+        plot_cells(table, task, "ed", "mean Euclidean distance (ED)", out_dir / f"{task}_ed.png", force)
         report[task] = label_checks(table, task)
-    (out_dir / "stats.json").write_text(json.dumps(report, indent=2))
+    with atomic_target(out_dir / "stats.json", force) as tmp:
+        tmp.write_text(json.dumps(_nulls(report), indent=2, allow_nan=False))
     return report

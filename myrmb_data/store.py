@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,6 +34,7 @@ KIND_REFERENCES = "myrmb-references"
 KIND_DATASET = "myrmb-dataset"
 KIND_SHARD = "myrmb-shard"  # a dataset file of one reference range, raw ed, q not yet normalised
 DISTORTION_NONE = "none"
+MIB = 1 << 20
 SPLITS = ("train", "val", "test")
 PARAM_NAMES = ("noise_sigma", "blur_sigma", "motion_length", "motion_angle", "jpeg_quality")
 # Image compression (benchmarks/store.py, 128x128 views, one per chunk): none reads ~57k img/s at 1.0 of raw
@@ -168,10 +170,15 @@ def open_file(path: Path, kind: str) -> h5py.File:
     except OSError as exc:
         raise MyRMBError(f"{path}: not a readable HDF5 file ({exc})") from None
     found = f.attrs.get("kind")
-    if found != kind:
+    if not isinstance(found, str) or found != kind:
         f.close()
         raise MyRMBError(f"{path}: not a MyRMB {kind.split('-')[1]} file (kind={found!r})")
-    version = int(f.attrs.get("schema_version", -1))
+    raw = f.attrs.get("schema_version", -1)
+    try:
+        version = int(raw)
+    except (TypeError, ValueError):
+        f.close()
+        raise MyRMBError(f"{path}: schema_version {raw!r} is not a number") from None
     if version != SCHEMA_VERSION:
         f.close()
         raise MyRMBError(
@@ -204,6 +211,15 @@ def read_references(path: Path) -> ReferenceBatch:
 # --- dataset files -----------------------------------------------------------------------------------
 
 
+def dataset_bytes(counts: dict[str, int]) -> int:
+    """The uncompressed size of a dataset file's fields for ``counts`` rows per task (a space check)."""
+    return sum(
+        n * int(np.prod(field.shape, dtype=np.int64)) * field.dtype.itemsize
+        for task, n in counts.items()
+        for _, field in fields(task)
+    )
+
+
 class DatasetWriter:
     """Creates every field of a dataset file at its final size and writes rows in slices."""
 
@@ -234,10 +250,12 @@ class DatasetWriter:
             for path, field in fields(task):
                 shape = (n, *field.shape)
                 per_row = int(np.prod(field.shape, dtype=np.int64)) * field.dtype.itemsize
-                if per_row >= 10_000:  # images: one row per chunk
+                if not n:  # a shard may hold no rows of a task: an empty dataset takes no chunks
+                    kw = {}
+                elif per_row >= 10_000:  # images: one row per chunk
                     kw = {"chunks": (1, *field.shape), **COMPRESSIONS[compression]}
                 else:
-                    kw = {"chunks": (min(max(n, 1), 4096), *field.shape)} if n else {}
+                    kw = {"chunks": (min(n, 4096), *field.shape)}
                 fill = np.nan if field.nullable else None
                 g.create_dataset(
                     path, shape=shape, dtype=field.dtype, track_times=False, fillvalue=fill, **kw
@@ -277,19 +295,54 @@ def iter_datasets(f: h5py.File) -> Iterator[tuple[str, h5py.Dataset]]:
     return iter(sorted(found))
 
 
-def content_digest(f: h5py.File, block_rows: int = 2048) -> str:
+def content_digest(f: h5py.File, block_rows: int = 2048, progress=None) -> str:
     """SHA-256 over every dataset's path, dtype, shape and values, in path order.
 
     It ignores attributes, chunking and compression, so two files with the same content agree whatever
-    wrote them (one machine, or merged shards).
+    wrote them (one machine, or merged shards). ``progress`` is told the MiB hashed.
     """
     h = hashlib.sha256()
     for name, ds in iter_datasets(f):
         h.update(f"{name}|{ds.dtype.str}|{ds.shape}\n".encode())
         for a in range(0, ds.shape[0] if ds.shape else 1, block_rows):
-            block = ds[a : a + block_rows] if ds.shape else ds[()]
-            h.update(np.ascontiguousarray(block).tobytes())
+            block = np.ascontiguousarray(ds[a : a + block_rows] if ds.shape else ds[()])
+            h.update(block.tobytes())
+            if progress:
+                progress(block.nbytes / MIB)
     return h.hexdigest()
+
+
+def content_mib(f: h5py.File) -> int:
+    """The MiB that ``content_digest`` reads: a progress bar's total."""
+    return math.ceil(sum(ds.nbytes for _, ds in iter_datasets(f)) / MIB)
+
+
+def attrs_digest(f: h5py.File) -> str:
+    """SHA-256 over every file attribute but itself: the configuration, versions, policies, digest and
+    the complete flag, which ``content_digest`` (datasets only) does not cover."""
+    h = hashlib.sha256()
+    for k in sorted(f.attrs):
+        if k == "attrs_digest":
+            continue
+        v = f.attrs[k]
+        a = np.asarray(v)
+        raw = v.encode() if isinstance(v, str) else a.tobytes() + str(a.dtype).encode()
+        h.update(f"{k}|{len(raw)}|".encode() + raw)
+    return h.hexdigest()
+
+
+def finish(f: h5py.File, timer=None) -> str:
+    """The last step of every build and merge: the content digest, ``complete``, then the attribute
+    digest over all of it. Returns the content digest."""
+    if timer is None:
+        digest = content_digest(f)
+    else:
+        with timer.stage("content digest"):
+            digest = content_digest(f)
+    f.attrs["content_digest"] = digest
+    f.attrs["complete"] = True
+    f.attrs["attrs_digest"] = attrs_digest(f)
+    return digest
 
 
 def read_attrs(f: h5py.File) -> dict:
@@ -309,12 +362,46 @@ def decode(a: np.ndarray) -> np.ndarray:
     return a.astype(str) if a.dtype.kind == "S" else a
 
 
-def validate(path: Path) -> dict:
-    """Check a dataset file against the schema; raise MyRMBError with a one-line reason, else a summary."""
+# Errors h5py and numpy raise on a damaged file; validate turns each into one line.
+_READ_ERRORS = (OSError, KeyError, ValueError, TypeError, RuntimeError, IndexError, AttributeError)
+ATTRS_DIGEST_SINCE = (0, 2)  # files of toolkit 0.2.0 and later carry ``attrs_digest``
+
+
+def _toolkit(attrs: dict) -> tuple[int, ...]:
+    try:
+        return tuple(int(x) for x in str(attrs.get("toolkit_version", "0")).split(".")[:2])
+    except ValueError:
+        return (0,)
+
+
+def validate(path: Path, stage=None) -> dict:
+    """Check a dataset file against the schema; raise MyRMBError with a one-line reason, else a summary.
+
+    ``stage`` (``progress.StageTimer.stage``) shows the digest, the long part, as a progress bar. A file
+    too damaged to read is one line too, never a traceback.
+    """
+    try:
+        return _validate(Path(path), stage)
+    except MyRMBError:
+        raise
+    except _READ_ERRORS as exc:
+        msg = " ".join(str(exc).split())[:160]
+        raise MyRMBError(f"{path}: damaged or malformed file ({type(exc).__name__}: {msg})") from None
+
+
+def _validate(path: Path, stage) -> dict:
     with open_file(path, KIND_DATASET) as f:
         attrs = read_attrs(f)
-        if not attrs.get("complete"):
-            raise MyRMBError(f"{path}: incomplete file (the build did not finish)")
+        complete = f.attrs.get("complete")
+        if not isinstance(complete, (bool, np.bool_)) or not complete:
+            raise MyRMBError(f"{path}: incomplete file (the build did not finish; complete={complete!r})")
+        if not isinstance(attrs.get("content_digest"), str):
+            raise MyRMBError(f"{path}: no content digest recorded (a complete file always has one)")
+        if "attrs_digest" in f.attrs:
+            if f.attrs["attrs_digest"] != attrs_digest(f):
+                raise MyRMBError(f"{path}: the attributes do not match their digest (changed or damaged)")
+        elif _toolkit(attrs) >= ATTRS_DIGEST_SINCE:
+            raise MyRMBError(f"{path}: no attribute digest recorded (toolkit {attrs.get('toolkit_version')})")
         summary: dict = {"tasks": {}}
         for task in TASKS:
             if task not in f:
@@ -336,8 +423,12 @@ def validate(path: Path) -> dict:
                         raise MyRMBError(f"{path}: {task}/{p} has {bad} NaN or infinite values")
             _check_task(path, task, g, n)
             summary["tasks"][task] = n
-        digest = content_digest(f)
-        if attrs.get("content_digest") and attrs["content_digest"] != digest:
+        if stage is None:
+            digest = content_digest(f)
+        else:
+            with stage("content digest (MiB)", content_mib(f)) as step:
+                digest = content_digest(f, progress=step)
+        if attrs["content_digest"] != digest:
             raise MyRMBError(
                 f"{path}: content digest {digest[:12]} does not match the recorded "
                 f"{attrs['content_digest'][:12]} (the file was changed or damaged)"

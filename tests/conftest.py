@@ -67,6 +67,8 @@ def weight_home(tmp_path, monkeypatch):
         torch.save(obj, path)
         if w.sha256 is not None:  # the test's random file stands in for the published one
             monkeypatch.setitem(weights.WEIGHTS, key, dataclasses.replace(w, sha256=file_sha256(path)[:8]))
+        else:  # no published checksum: as `myrmb weights import` does, record the file's SHA-256
+            weights.record_pin(folder, w.filename, file_sha256(path))
         return path
 
     return put

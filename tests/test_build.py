@@ -204,8 +204,8 @@ def test_existing_output_needs_force(tiny_build, run_cli):
 
 def test_bad_build_arguments(tmp_path, run_cli):
     for args, msg in (
-        (("--preset", "huge"), "valid presets: paper, tiny"),
-        (("--precision", "fp8"), "valid: fp32, bf16"),
+        (("--preset", "huge"), "'huge' is not one of 'paper', 'tiny'"),
+        (("--precision", "fp8"), "'fp8' is not one of 'fp32', 'bf16'"),
         (("--source", "nowhere"), "valid sources: synthetic"),
         (("--policy-high", tmp_path / "missing.pt"), "no such checkpoint"),
     ):

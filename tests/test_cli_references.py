@@ -13,7 +13,7 @@ def test_references_roundtrip(tmp_path, run_cli):
     direct = get_source().references("low", range(5), seed=7)
     for key in direct.arrays:
         np.testing.assert_array_equal(batch.arrays[key], direct.arrays[key])
-    assert not (tmp_path / "refs.h5.partial").exists()
+    assert [p.name for p in tmp_path.iterdir()] == ["refs.h5"]
 
 
 def test_existing_output_is_refused_without_force(tmp_path, run_cli):

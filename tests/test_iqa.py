@@ -220,7 +220,7 @@ def test_weights_import_and_status(weight_home, tmp_path, run_cli, monkeypatch):
 
 def test_eval_on_a_build_and_predictions_give_the_same_numbers(tiny_build, tmp_path, run_cli):
     path, summary = tiny_build
-    res = evaluate(path, "low", "ssim", split="test", n_boot=20)
+    res = evaluate(path, "low", method="ssim", split="test", n_boot=20)
     assert res["n"] == 50 and res["dataset_digest"] == summary["content_digest"]
     assert set(res["per_type"]) == {"agn", "gb", "mb", "jpeg", "md"}
     assert res["intervals"]["srcc"][0] <= res["criteria"]["srcc"] <= res["intervals"]["srcc"][1]
@@ -243,7 +243,7 @@ def test_eval_on_a_build_and_predictions_give_the_same_numbers(tiny_build, tmp_p
 
 def test_references_included_handle_infinite_psnr(tiny_build):
     path, _ = tiny_build
-    res = evaluate(path, "high", "psnr", split="test", include_references=True, n_boot=0)
+    res = evaluate(path, "high", method="psnr", split="test", include_references=True, n_boot=0)
     assert res["n"] == 52 and np.isfinite(res["criteria"]["plcc"])
 
 
@@ -279,4 +279,4 @@ def test_bad_eval_arguments(tiny_build, run_cli):
     code, _, err = run_cli("eval-iqa", "--method", "ssim", "--dataset", path, "--fit", "cubic")
     assert code == 2 and "valid: none, logistic4" in err
     code, _, err = run_cli("eval-iqa", "--method", "ssim", "--dataset", path, "--split", "dev")
-    assert code == 2 and "unknown split" in err
+    assert code == 2 and "'dev' is not one of 'train', 'val', 'test', 'all'" in err

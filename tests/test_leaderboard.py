@@ -118,6 +118,17 @@ def _cases(df: pd.DataFrame, meta: dict, low_ids, val_ids):
         "dotdot": (s, {**meta, "method": ".."}, "must not contain path separators"),
         "control": (s, {**meta, "method": "a\x07b"}, "must not contain path separators"),
         "bad url": (s, {**meta, "code": "javascript:alert(1)"}, "must be an http(s) URL"),
+        "markdown injection": (
+            s,
+            {**meta, "paper": "https://a.org)[x](javascript:alert(1))"},
+            "must be an http(s) URL without",
+        ),
+        "constant": (s.assign(score=0.5), meta, "all 50 scores are equal (0.5): a constant predictor"),
+        "huge span": (
+            s.assign(score=np.where(np.arange(len(s)) % 2, 1e308, -1e308)),
+            meta,
+            "the scores span more than a float can hold",
+        ),
     }
 
 
@@ -268,3 +279,56 @@ def test_html_board_sorts_in_a_headless_browser(subs, tmp_path):
         assert names() == sorted(recs, reverse=True)
     finally:
         browser.quit()
+
+
+def _submit_ok(run_cli, subs, tmp_path, board, meta_over=None, *extra):
+    path, d, df, meta = subs
+    folder = tmp_path / f"s{len(list(tmp_path.iterdir()))}"
+    folder.mkdir()
+    preds, m = _write(folder, {**meta, **(meta_over or {})}, df)
+    return run_cli("submit", preds, "--meta", m, "--dataset", path, "--board", board, *extra)
+
+
+def test_stored_records_are_revalidated(subs, tmp_path, run_cli):
+    board = tmp_path / "board"
+    code, _, err = _submit_ok(run_cli, subs, tmp_path, board)
+    assert code == 0, err
+    rec_path = board / "submissions" / "psnr-test-high.json"
+    good = rec_path.read_text()
+    assert "NaN" not in good and "(<https://example.org/psnr>)" in (board / "README.md").read_text()
+    edits = {
+        "javascript link": lambda r: r["meta"].__setitem__("paper", "javascript:alert(1)"),
+        "nan criterion": lambda r: r["result"]["criteria"].__setitem__("srcc", float("nan")),
+        "missing result": lambda r: r.pop("result"),
+        "path in predictions": lambda r: r.__setitem__("predictions", "../../etc/passwd"),
+    }
+    for name, edit in edits.items():
+        rec = json.loads(good)
+        edit(rec)
+        rec_path.write_text(json.dumps(rec))
+        for args in (("leaderboard", "render", "--board", board), ("leaderboard", "check", "--board", board)):
+            code, _, err = run_cli(*args, "--dataset", subs[0]) if args[1] == "check" else run_cli(*args)
+            assert code == 2 and str(rec_path) in err and err.count("\n") == 1, (name, args, err)
+            assert "javascript" not in (board / "index.html").read_text()
+        # a new submission is refused before scoring while the board holds a bad record
+        before = sorted(p.name for p in (board / "submissions").iterdir())
+        code, _, err = _submit_ok(run_cli, subs, tmp_path, board, {"method": "Other"})
+        assert code == 2 and "not a valid submission record" in err, (name, err)
+        assert sorted(p.name for p in (board / "submissions").iterdir()) == before
+    rec_path.write_text(good)
+    code, _, err = run_cli("leaderboard", "render", "--board", board)
+    assert code == 0, err
+
+
+def test_replace_never_takes_another_methods_slot(subs, tmp_path, run_cli):
+    board = tmp_path / "board"
+    assert _submit_ok(run_cli, subs, tmp_path, board)[0] == 0
+    stored = (board / "submissions" / "psnr-test-high.json").read_text()
+    code, _, err = _submit_ok(run_cli, subs, tmp_path, board)
+    assert code == 2 and "pass --replace" in err
+    code, _, err = _submit_ok(run_cli, subs, tmp_path, board, {"method": "psnr test"}, "--replace")
+    assert code == 2 and "belongs to method 'PSNR (test)'" in err  # same slug, another name
+    assert (board / "submissions" / "psnr-test-high.json").read_text() == stored
+    code, _, err = _submit_ok(run_cli, subs, tmp_path, board, {"notes": "v2"}, "--replace")
+    assert code == 0, err
+    assert json.loads((board / "submissions" / "psnr-test-high.json").read_text())["meta"]["notes"] == "v2"

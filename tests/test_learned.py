@@ -9,7 +9,7 @@ import torch
 
 from myrmb_data.errors import MyRMBError
 from myrmb_data.iqa.learned import IQAConfig, MultiViewIQA, load_iqa, read_iqa_checkpoint
-from myrmb_data.iqa.train import side_files, train_iqa
+from myrmb_data.iqa.train import best_so_far, side_files, train_iqa
 from myrmb_data.presets import IQATraining, get_iqa_preset
 
 
@@ -60,8 +60,9 @@ def test_interrupted_training_resumes_to_the_same_result(tiny_build, tmp_path):
     with pytest.raises(Killed):
         train_iqa(path, cfg, tr, out, seed=3, on_epoch=kill_after_first)
     state, csv = side_files(out)
-    assert state.is_file() and out.is_file() and len(pd.read_csv(csv)) == 1
-    assert not list(tmp_path.glob("*.partial"))
+    assert state.is_file() and best_so_far(out).is_file() and len(pd.read_csv(csv)) == 1
+    assert not out.exists(), "a run publishes its checkpoint only when it is complete"
+    assert not list(tmp_path.glob("*.partial")) and not list(tmp_path.glob(".*.partial"))
     with pytest.raises(MyRMBError, match="pass --resume"):
         train_iqa(path, cfg, tr, out, seed=3)
     with pytest.raises(MyRMBError, match="different training"):
@@ -72,7 +73,7 @@ def test_interrupted_training_resumes_to_the_same_result(tiny_build, tmp_path):
     assert [h["val_loss"] for h in resumed["history"]] == [h["val_loss"] for h in whole["history"]]
     a, b = (torch.load(p, weights_only=True)["state_dict"] for p in (tmp_path / "whole.pt", out))
     assert all(torch.equal(a[k], b[k]) for k in a)
-    assert not state.exists() and len(pd.read_csv(csv)) == tr.epochs
+    assert not state.exists() and not best_so_far(out).exists() and len(pd.read_csv(csv)) == tr.epochs
     with pytest.raises(MyRMBError, match="nothing to resume"):
         train_iqa(path, cfg, tr, out, seed=3, resume=True)
 

@@ -141,6 +141,11 @@ def test_dask_build_equals_the_single_build(tiny_build, dask_client, tmp_path, p
         log=lines.append,
     )
     assert again["content_digest"] == got["content_digest"] and "3 of 3 shards already complete" in lines[0]
+    # the default shard count (2 per worker: 4) gives shards with no rows of a task; they merge all the same
+    default = build_with_dask(tmp_path / "f.h5", cfg, workers=2, client=dask_client, log=lambda *_: None)
+    assert default["content_digest"] == tiny_build[1]["content_digest"]
+    with h5py.File(tmp_path / "f.h5.shards" / "shard-1-of-4.h5") as f:
+        assert [f[t].attrs["count"] for t in ("high", "low")] == [0, 0]
 
 
 def test_a_killed_worker_is_retried_and_the_digest_is_unchanged(
@@ -169,9 +174,9 @@ def test_a_killed_worker_is_retried_and_the_digest_is_unchanged(
     t.start()
     deadline = time.time() + 300
     while not killed and time.time() < deadline and t.is_alive():
-        partial = list(folder.glob("shard-*.h5.partial"))
+        partial = list(folder.glob(".shard-*.h5.*.partial"))
         if partial:  # a shard is half written: kill the worker writing it
-            name = partial[0].name.replace(".h5.partial", "")
+            name = partial[0].name[1:].split(".h5.")[0]  # .shard-I-of-N.h5.<pid>.<random>.partial
             for addr, keys in dask_client.processing().items():
                 if any(name.replace("shard-", "myrmb-shard-") in str(k) for k in keys) and addr in pids:
                     os.kill(pids[addr], signal.SIGKILL)
@@ -182,4 +187,4 @@ def test_a_killed_worker_is_retried_and_the_digest_is_unchanged(
     assert killed, "no shard was caught half-written"
     assert "error" not in result, result.get("error")
     assert result["summary"]["content_digest"] == tiny_build[1]["content_digest"]
-    assert not list(folder.glob("*.partial"))
+    assert not list(folder.glob("*.partial")) and not list(folder.glob(".*.partial"))

@@ -24,6 +24,8 @@ import torch
 import torchvision
 from torch.nn import functional as F
 
+from myrmb_data.errors import require_extra
+from myrmb_data.iqa.registry import PIQ_FR
 from myrmb_data.iqa.weights import locate
 
 LPIPS_BACKBONES = {
@@ -150,7 +152,7 @@ class CLIPIQAPlus(torch.nn.Module):
 
     def __init__(self, weights_dir: Path | None = None, prompts: torch.Tensor | None = None) -> None:
         super().__init__()
-        import open_clip
+        open_clip = require_extra("open_clip", "clip", "CLIP-IQA+")
 
         self.clip = open_clip.create_model("RN50", pretrained=str(locate("clip_rn50", weights_dir)))
         self.clip.eval()
@@ -224,14 +226,6 @@ class CLIPIQAScorer:
 
 
 # Weight-free full-reference metrics of piq that work at 128 px: name -> (piq function, higher is better).
-PIQ_FR = {
-    "gmsd": ("gmsd", False),
-    "vif": ("vif_p", True),
-    "fsim": ("fsim", True),
-    "haarpsi": ("haarpsi", True),
-}
-
-
 class PiqScorer:
     def __init__(self, name: str, device: str = "cpu") -> None:
         import piq

@@ -13,8 +13,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import platform
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,12 +26,12 @@ import pandas as pd
 import torch
 
 from myrmb_data import __version__
-from myrmb_data.criteria import bootstrap, criteria, minmax
-from myrmb_data.errors import MyRMBError
+from myrmb_data.criteria import FITS, bootstrap, criteria, minmax
+from myrmb_data.errors import MyRMBError, require_extra
 from myrmb_data.iqa.registry import MethodOptions, get_method
 from myrmb_data.iqa.weights import locate
 from myrmb_data.store import KIND_DATASET, SPLITS, decode, open_file
-from myrmb_data.tasks import task_spec
+from myrmb_data.tasks import TASKS, task_spec
 
 VIEW_POOLS = ("mean", "min")
 MAX_PREDICTIONS_BYTES = 64 << 20
@@ -77,6 +79,8 @@ def method_scores(
 ) -> np.ndarray:
     """Raw per-sample scores of ``method_name`` on ``rows``, pooled over the task's views."""
     method = get_method(method_name)
+    if method.requires is not None:
+        require_extra(*method.requires, f"method {method.name!r}")
     for key in method.weights(opts):
         locate(key, opts.weights_dir)  # a missing file stops here, before any work
     if view_pool not in VIEW_POOLS:
@@ -157,13 +161,30 @@ def read_predictions(path: Path, rows: Rows) -> np.ndarray:
     return np.array([got[i] for i in rows.sample_id])
 
 
+def check_scores(raw: np.ndarray, name: str) -> None:
+    """Scores that the criteria are defined on: finite, not all equal, a span a float can hold."""
+    if not np.isfinite(raw).all():
+        raise MyRMBError(f"{name}: {int((~np.isfinite(raw)).sum())} scores are NaN or infinite")
+    with np.errstate(over="ignore"):
+        span = np.ptp(raw)
+    if not np.isfinite(span):
+        raise MyRMBError(
+            f"{name}: the scores span more than a float can hold ({raw.min():g} .. {raw.max():g})"
+        )
+    if span == 0:
+        raise MyRMBError(
+            f"{name}: all {len(raw)} scores are equal ({raw[0]:g}): a constant predictor has no correlation "
+            "with the labels"
+        )
+
+
 def score_report(
-    raw: np.ndarray, higher_is_better: bool, rows: Rows, fit: str, n_boot: int, seed: int = 0
+    raw: np.ndarray, higher_is_better: bool, rows: Rows, fit: str, n_boot: int, seed: int = 0, progress=None
 ) -> dict:
     pred = minmax(raw, higher_is_better)
     out = {"n": int(len(pred)), "criteria": criteria(pred, rows.q, fit)}
     if n_boot:
-        out["intervals"] = bootstrap(pred, rows.q, rows.ref_id, n_boot, seed, fit)
+        out["intervals"] = bootstrap(pred, rows.q, rows.ref_id, n_boot, seed, fit, progress=progress)
     per_type = {}
     for name in dict.fromkeys(rows.distortion):
         sel = rows.distortion == name
@@ -173,9 +194,15 @@ def score_report(
     return out
 
 
+@contextlib.contextmanager
+def _no_stage(name: str, total: int | None = None) -> Iterator[Callable[[int], None]]:
+    yield lambda n=1: None
+
+
 def evaluate(
     dataset: Path,
     task: str,
+    *,
     method: str | None = None,
     predictions: Path | None = None,
     split: str | None = "test",
@@ -185,12 +212,20 @@ def evaluate(
     fit: str = "none",
     n_boot: int = 1000,
     higher_is_better: bool = True,
-    progress=None,
+    stage=None,
 ) -> dict:
-    """One task's result: the method's (or the predictions') criteria against q, with metadata."""
+    """One task's result: the method's (or the predictions') criteria against q, with metadata.
+
+    ``stage`` (``progress.StageTimer.stage``) shows the scoring and the bootstrap as progress bars.
+    """
     if (method is None) == (predictions is None):
         raise MyRMBError("give exactly one of --method and --predictions")
+    if fit not in FITS:
+        raise MyRMBError(f"unknown fit {fit!r}; valid: {', '.join(FITS)}")
+    if view_pool not in VIEW_POOLS:
+        raise MyRMBError(f"unknown view pool {view_pool!r}; valid: {', '.join(VIEW_POOLS)}")
     opts = opts or MethodOptions()
+    stage = stage or _no_stage
     task = task_spec(task).name
     start = time.perf_counter()
     with open_file(dataset, KIND_DATASET) as f:
@@ -202,14 +237,21 @@ def evaluate(
         digest = f.attrs.get("content_digest")
         if method is not None:
             spec = get_method(method)
-            raw = method_scores(f, task, rows, method, opts, view_pool, progress)
+            units = len(rows.index) if spec.scope == "sample" else len(np.unique(rows.ref_id))
+            with stage(f"{method} {task}", units) as step:
+                raw = method_scores(f, task, rows, method, opts, view_pool, step)
             hib, name = spec.higher_is_better, method
             if spec.scope == "sample" and opts.checkpoint is not None:
                 name = f"{method}:{Path(opts.checkpoint).name}"
         else:
             raw = read_predictions(predictions, rows)
             hib, name = higher_is_better, Path(predictions).name
-    report = score_report(raw, hib, rows, fit, n_boot)
+    check_scores(raw, name)
+    with stage(f"bootstrap {task}", n_boot) as step:
+        report = score_report(raw, hib, rows, fit, n_boot, progress=step)
+    bad = [k for k, v in report["criteria"].items() if not np.isfinite(v)]
+    if bad:
+        raise MyRMBError(f"{name}: {', '.join(bad)} not finite on these scores; nothing to report")
     return {
         "method": name,
         "task": task,
@@ -227,6 +269,24 @@ def evaluate(
         else f"cpu ({platform.processor() or platform.machine()}, {torch.get_num_threads()} threads)",
         "seconds": round(time.perf_counter() - start, 2),
     }
+
+
+def tasks_to_score(
+    task: str, method: str | None, checkpoints: dict[str, Path]
+) -> list[tuple[str, Path | None]]:
+    """(task, checkpoint) pairs that ``eval-iqa --task`` asks for, checked before any work: the method
+    and fit exist, and a learned method has a checkpoint per task (``both``: the tasks it has one for)."""
+    if method is not None:
+        get_method(method)
+    tasks = list(TASKS) if task == "both" else [task_spec(task).name]
+    if method == "learned":
+        tasks = [t for t in tasks if t in checkpoints] if task == "both" else tasks
+        missing = [t for t in tasks if t not in checkpoints]
+        if missing or not tasks:
+            raise MyRMBError(
+                f"--method learned needs --checkpoint of a {(missing or ['high or low'])[0]}-level IQA model"
+            )
+    return [(t, checkpoints.get(t)) for t in tasks]
 
 
 def per_sample_scores(

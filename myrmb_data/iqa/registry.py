@@ -49,6 +49,7 @@ class Method:
     weights: Callable[[MethodOptions], tuple[str, ...]] = lambda opts: ()
     description: str = ""
     scope: str = "view"  # "view": scored per view and pooled; "sample": a SampleScorer sees whole samples
+    requires: tuple[str, str] | None = None  # (module, extra) of an optional dependency it imports
 
 
 METHODS: dict[str, Method] = {}
@@ -63,11 +64,56 @@ def register_method(method: Method, replace: bool = False) -> Method:
     return method
 
 
+def describe_methods(weights_dir: Path | None = None) -> list[dict]:
+    """Every registered method with its facts, its weight files and whether it can run here."""
+    import importlib.util
+
+    from myrmb_data.iqa.weights import USABLE, status
+
+    files = {r["key"]: r for r in status(weights_dir)}
+    rows = []
+    for m in METHODS.values():
+        keys = m.weights(MethodOptions(weights_dir=weights_dir))
+        missing_extra = m.requires is not None and importlib.util.find_spec(m.requires[0]) is None
+        rows.append(
+            {
+                "name": m.name,
+                "kind": m.kind,
+                "higher_is_better": m.higher_is_better,
+                "scope": m.scope,
+                "description": m.description,
+                "extra": m.requires[1] if m.requires else None,
+                "extra_installed": not missing_extra,
+                "weights": [files[k] for k in keys],
+                "ready": not missing_extra and all(files[k]["state"] in USABLE for k in keys),
+            }
+        )
+    return rows
+
+
 def get_method(name: str) -> Method:
     try:
         return METHODS[name]
     except KeyError:
         raise MyRMBError(f"unknown method {name!r}; valid methods: {', '.join(METHODS)}") from None
+
+
+def _classic():
+    from myrmb_data.iqa import classic
+
+    return classic
+
+
+def _deep():
+    from myrmb_data.iqa import deep
+
+    return deep
+
+
+def _learned():
+    from myrmb_data.iqa import learned
+
+    return learned
 
 
 class _Classic:
@@ -86,15 +132,25 @@ def _lpips_weights(opts: MethodOptions) -> tuple[str, ...]:
     return (LPIPS_BACKBONES[opts.net][0],)
 
 
+# piq's weight-free full-reference metrics (extra baselines): name -> (piq function, higher is better)
+PIQ_FR = {
+    "gmsd": ("gmsd", False),
+    "vif": ("vif_p", True),
+    "fsim": ("fsim", True),
+    "haarpsi": ("haarpsi", True),
+}
+
+
 def _register_builtins() -> None:
-    from myrmb_data.iqa import classic, deep, learned
+    """The built-in methods. Implementations are imported when a method is made, so that listing the
+    registry (``myrmb methods``, the CLI's help) does not import torch."""
 
     register_method(
         Method(
             "psnr",
             "fr",
             True,
-            lambda o: _Classic(classic.psnr),
+            lambda o: _Classic(_classic().psnr),
             description="peak signal-to-noise ratio over RGB, dB",
         )
     )
@@ -103,7 +159,7 @@ def _register_builtins() -> None:
             "ssim",
             "fr",
             True,
-            lambda o: _Classic(classic.ssim),
+            lambda o: _Classic(_classic().ssim),
             description="SSIM, 11x11 Gaussian (sigma 1.5), per RGB channel, valid region",
         )
     )
@@ -112,7 +168,7 @@ def _register_builtins() -> None:
             "lpips",
             "fr",
             False,
-            lambda o: deep.LPIPSScorer(o.net, o.weights_dir, o.device),
+            lambda o: _deep().LPIPSScorer(o.net, o.weights_dir, o.device),
             _lpips_weights,
             "LPIPS v0.1 (lpips package), AlexNet by default",
         )
@@ -122,7 +178,7 @@ def _register_builtins() -> None:
             "dists",
             "fr",
             False,
-            lambda o: deep.DISTSScorer(o.weights_dir, o.device),
+            lambda o: _deep().DISTSScorer(o.weights_dir, o.device),
             lambda o: ("vgg16", "dists"),
             "DISTS (piq)",
         )
@@ -132,9 +188,10 @@ def _register_builtins() -> None:
             "clipiqa+",
             "nr",
             True,
-            lambda o: deep.CLIPIQAScorer(o.weights_dir, o.device),
+            lambda o: _deep().CLIPIQAScorer(o.weights_dir, o.device),
             lambda o: ("clip_rn50", "clipiqa_plus_prompts"),
             "CLIP-IQA+ (RN50, pyiqa's prompts)",
+            requires=("open_clip", "clip"),
         )
     )
     register_method(
@@ -142,18 +199,18 @@ def _register_builtins() -> None:
             "learned",
             "nr",
             True,
-            lambda o: learned.LearnedScorer(o.checkpoint, o.weights_dir, o.device),
+            lambda o: _learned().LearnedScorer(o.checkpoint, o.weights_dir, o.device),
             description="a model trained by `myrmb train-iqa` (mviqa or fine-tuned clipiqa+), --checkpoint",
             scope="sample",
         )
     )
-    for name, (fn, hib) in deep.PIQ_FR.items():
+    for name, (fn, hib) in PIQ_FR.items():
         register_method(
             Method(
                 name,
                 "fr",
                 hib,
-                lambda o, n=name: deep.PiqScorer(n, o.device),
+                lambda o, n=name: _deep().PiqScorer(n, o.device),
                 description=f"piq.{fn} (extra baseline)",
             )
         )

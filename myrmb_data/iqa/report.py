@@ -8,7 +8,7 @@ from pathlib import Path
 import pandas as pd
 
 from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import atomic_target
+from myrmb_data.fileio import atomic_target, check_writable, same_file
 
 
 def load_results(paths: list[Path]) -> list[dict]:
@@ -41,7 +41,14 @@ def table(results: list[dict]) -> pd.DataFrame:
     return df.sort_values(["level", "SRCC"], key=lambda s: s.map(order) if s.name == "level" else -s)
 
 
-def write_report(paths: list[Path], out: Path) -> str:
+def write_report(paths: list[Path], out: Path, force: bool = False) -> str:
+    """The Markdown table at ``out`` and a CSV beside it; neither may be one of the inputs."""
+    out = Path(out)
+    csv = out.with_suffix(".csv")
+    if same_file(out, csv):
+        raise MyRMBError(f"{out}: the Markdown table needs another suffix than .csv (the CSV goes beside it)")
+    for target in (out, csv):
+        check_writable(target, force, paths)
     df = table(load_results(paths))
     lines = ["| Level | Method | PLCC | SRCC | KRCC | RMSE |", "| --- | --- | --- | --- | --- | --- |"]
     for _, r in df.iterrows():
@@ -49,9 +56,8 @@ def write_report(paths: list[Path], out: Path) -> str:
             f"| {r.level} | {r.method} | {r.PLCC:.4f} | {r.SRCC:.4f} | {r.KRCC:.4f} | {r.RMSE:.4f} |"
         )
     md = "\n".join(lines) + "\n"
-    out = Path(out)
-    with atomic_target(out, force=True) as tmp:
+    with atomic_target(out, force, paths) as tmp:
         tmp.write_text(md)
-    with atomic_target(out.with_suffix(".csv"), force=True) as tmp:
+    with atomic_target(csv, force, paths) as tmp:
         df.to_csv(tmp, index=False, float_format="%.6f")
     return md

@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import atomic_target
+from myrmb_data.fileio import atomic_target, check_folder
 from myrmb_data.iqa.learned import IQAConfig, load_iqa
 from myrmb_data.store import KIND_DATASET, decode, open_file
 
@@ -52,8 +52,12 @@ def gradient_maps(
     level: int = 3,
     split: str = "test",
     weights_dir: Path | None = None,
+    *,
+    force: bool = False,
 ) -> list[Path]:
-    """Write one PNG per distortion type (and the reference) plus ``overview.png``; returns the paths."""
+    """Write one PNG per distortion type (and the reference) plus ``overview.png``; returns the paths.
+
+    Existing files of the same names are refused without ``force``, before any work."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -77,14 +81,18 @@ def gradient_maps(
         dist = decode(g["distortion"][()])
         samples = [(str(dist[r]), float(g["q"][r]), {k: g[k][r] for k in cfg.input_keys}) for r in rows]
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+
+    def png(name: str) -> str:
+        return f"{cfg.task}-{ref_id:05d}-{name}-{0 if name == 'none' else level}.png"
+
+    check_folder(out_dir, [png(n) for n, _, _ in samples] + ["overview.png"], force, [checkpoint, dataset])
     written, grid = [], []
     for name, q, sample in samples:
         score, maps = saliency(model, cfg, sample)
         tiles = [overlay(sample[f"images/{v}"], maps[v]) for v in cfg.views]
         grid.append((name, q, score, [sample[f"images/{v}"] for v in cfg.views], tiles))
-        path = out_dir / f"{cfg.task}-{ref_id:05d}-{name}-{0 if name == 'none' else level}.png"
-        with atomic_target(path, force=True) as tmp:
+        path = out_dir / png(name)
+        with atomic_target(path, force) as tmp:
             tmp.write_bytes(cv2.imencode(".png", np.concatenate(tiles, 1)[..., ::-1])[1].tobytes())
         written.append(path)
     nv = len(cfg.views)
@@ -103,7 +111,7 @@ def gradient_maps(
     fig.suptitle(f"{cfg.task}-level reference {ref_id}, level {level}: input-gradient saliency", fontsize=9)
     fig.tight_layout()
     overview = out_dir / "overview.png"
-    with atomic_target(overview, force=True) as tmp:
+    with atomic_target(overview, force) as tmp:
         fig.savefig(tmp, format="png", dpi=100)
     plt.close(fig)
     return written + [overview]

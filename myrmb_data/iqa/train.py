@@ -49,6 +49,13 @@ def side_files(out: Path) -> tuple[Path, Path]:
     return out.with_name(out.stem + ".last.pt"), out.with_name(out.stem + ".log.csv")
 
 
+def best_so_far(out: Path) -> Path:
+    """Where a run keeps its best checkpoint until it finishes; only then is it published at ``out``, so
+    ``--force`` keeps an old ``out`` whole until the new run is complete."""
+    out = Path(out)
+    return out.with_name(out.stem + ".best.pt")
+
+
 def epoch_rows(n: int, seed: int, task: str, epoch: int, per_epoch: int | None) -> np.ndarray:
     return shuffled(n, per_epoch, seed, "iqa-epoch", task, epoch)
 
@@ -99,13 +106,14 @@ def train_iqa(
     if resume:
         if not state_path.is_file():
             raise MyRMBError(f"{state_path}: no resume state (nothing to resume; drop --resume)")
+        check_writable(out, force, inputs=[dataset])
     elif state_path.exists() and not force:
         raise MyRMBError(
             f"{state_path}: an interrupted run left its resume state; pass --resume to continue it "
             "or --force to start over"
         )
     else:
-        check_writable(out, force)
+        check_writable(out, force, inputs=[dataset])
 
     train_ds = MyRMBDataset(dataset, cfg.task, "train", keys=cfg.input_keys + ("q",))
     val_ds = MyRMBDataset(dataset, cfg.task, "val", keys=cfg.input_keys + ("q",))
@@ -178,7 +186,7 @@ def train_iqa(
         )
         info["best_val_loss"] = best
         if improved:
-            save_iqa(out, model, {**info, "best_epoch": epoch + 1})
+            save_iqa(best_so_far(out), model, {**info, "best_epoch": epoch + 1})
         _save_state(state_path, model, opt, sched, info)
         _write_csv(csv_path, info["history"])
         log(
@@ -188,7 +196,8 @@ def train_iqa(
         if on_epoch:
             on_epoch(epoch + 1)
 
-    final = _finish(out, info)
+    final = _finish(out, info, force)
+    best_so_far(out).unlink()
     state_path.unlink(missing_ok=True)
     return final
 
@@ -210,12 +219,12 @@ def _write_csv(path: Path, history: list[dict]) -> None:
         pd.DataFrame(history).to_csv(tmp, index=False)
 
 
-def _finish(out: Path, info: dict) -> dict:
-    """Rewrite the best checkpoint's record with the whole run's history."""
-    payload = torch.load(out, map_location="cpu", weights_only=True)
+def _finish(out: Path, info: dict, force: bool) -> dict:
+    """Publish the best checkpoint at ``out``, its record holding the whole run's history."""
+    payload = torch.load(best_so_far(out), map_location="cpu", weights_only=True)
     best_info = json.loads(payload["info_json"])
     best_info.update(history=info["history"], best_val_loss=info["best_val_loss"], finished=True)
     payload["info_json"] = json.dumps(best_info, sort_keys=True)
-    with atomic_target(out, force=True) as tmp:
+    with atomic_target(out, force) as tmp:
         torch.save(payload, tmp)
     return best_info

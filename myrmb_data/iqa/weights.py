@@ -4,13 +4,17 @@ No weights are downloaded here. A file is looked up, in order, in ``--weights-di
 ``$MYRMB_WEIGHTS``), then in the cache its ecosystem uses: the torch hub cache
 ``$TORCH_HOME/hub/checkpoints`` (torchvision, piq), ``$TORCH_HOME/hub/pyiqa`` (pyiqa's releases), and
 the OpenAI CLIP cache ``~/.cache/clip``. A file is used only if its SHA-256 matches: in full where the
-publisher gives one (OpenAI CLIP), or the 8-hex prefix that the canonical file name carries (torchvision,
-pyiqa), the check ``torch.hub`` itself makes. A missing or mismatching file stops the method with one line
-naming the file and the command that fixes it; there is never a fallback to random weights.
+publisher's value is known (OpenAI CLIP, torchvision's VGG16), or the 8-hex prefix that the canonical file
+name carries (torchvision, pyiqa), the check ``torch.hub`` itself makes. ``myrmb weights import`` also pins
+the file's full SHA-256 in ``myrmb-weights.sha256.json`` beside it, and every use checks the file against
+that pin, so a file swapped after import is caught; a file with no published checksum (piq's DISTS
+weights) is used only once imported. A missing or mismatching file stops the method with one line naming
+the file and the command that fixes it; there is never a fallback to random weights.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 from dataclasses import dataclass
@@ -19,7 +23,7 @@ from pathlib import Path
 import torch
 
 from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import file_sha256
+from myrmb_data.fileio import atomic_target, file_sha256
 
 
 @dataclass(frozen=True)
@@ -48,7 +52,7 @@ WEIGHTS: dict[str, WeightFile] = {
             "vgg16-397923af.pth",
             "torch_hub",
             "https://download.pytorch.org/models/vgg16-397923af.pth",
-            "397923af",
+            "397923af8e79cdbb6a7127f12361acd7a2f83e06b05044ddf496e83de57a5bf0",
             "torchvision VGG16, ImageNet (LPIPS vgg and DISTS backbone)",
         ),
         WeightFile(
@@ -104,11 +108,45 @@ def search_path(w: WeightFile, weights_dir: Path | None = None) -> list[Path]:
     return [d / w.filename for d in dirs]
 
 
-def checksum_ok(w: WeightFile, path: Path) -> bool | None:
-    """True or False; None where the publisher gives no checksum."""
+PINS = "myrmb-weights.sha256.json"  # beside the files: filename -> full SHA-256 recorded at import
+
+
+def _pins(folder: Path) -> dict[str, str]:
+    path = folder / PINS
+    if not path.is_file():
+        return {}
+    try:
+        pins = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        raise MyRMBError(f"{path}: damaged checksum record; re-import the weight files") from None
+    if not isinstance(pins, dict):
+        raise MyRMBError(f"{path}: damaged checksum record; re-import the weight files")
+    return pins
+
+
+def record_pin(folder: Path, filename: str, digest: str) -> None:
+    pins = {**_pins(folder), filename: digest}
+    with atomic_target(folder / PINS, force=True) as tmp:
+        tmp.write_text(json.dumps(pins, indent=1, sort_keys=True) + "\n")
+
+
+def checksum_ok(w: WeightFile, path: Path, digest: str | None = None) -> bool | None:
+    """True or False against the published checksum (in full, or its prefix); None where none is."""
     if w.sha256 is None:
         return None
-    return file_sha256(path).startswith(w.sha256)
+    digest = digest or file_sha256(path)
+    return digest == w.sha256 if len(w.sha256) == 64 else digest.startswith(w.sha256)
+
+
+def file_state(w: WeightFile, path: Path) -> str:
+    """``ok``, or why the file at ``path`` must not be used."""
+    digest = file_sha256(path)
+    if checksum_ok(w, path, digest) is False:
+        return "checksum mismatch"
+    pinned = _pins(path.parent).get(w.filename)
+    if pinned is None:
+        return "ok" if w.sha256 is not None else "not imported (no published checksum)"
+    return "ok" if pinned == digest else "changed since import"
 
 
 def locate(key: str, weights_dir: Path | None = None) -> Path:
@@ -116,17 +154,26 @@ def locate(key: str, weights_dir: Path | None = None) -> Path:
     w = WEIGHTS[key]
     for path in search_path(w, weights_dir):
         if path.is_file():
-            if checksum_ok(w, path) is False:
-                raise MyRMBError(
-                    f"{path}: SHA-256 does not match {w.sha256} ({w.description}); replace it with "
-                    f"the file from {w.url}"
-                )
-            return path
+            state = file_state(w, path)
+            if state == "ok":
+                return path
+            fix = {
+                "checksum mismatch": f"its SHA-256 does not match {w.sha256}; replace it with the file "
+                f"from {w.url}",
+                "not imported (no published checksum)": "its publisher gives no checksum; install it with "
+                "`myrmb weights import FILE`, which records its SHA-256",
+                "changed since import": f"its SHA-256 differs from the one recorded in {path.parent / PINS} "
+                "when it was imported; import it again",
+            }[state]
+            raise MyRMBError(f"{path}: {fix} ({w.description})")
     where = ", ".join(str(p.parent) for p in search_path(w, weights_dir))
     raise MyRMBError(
         f"missing weight file {w.filename} ({w.description}); download {w.url} and run "
         f"`myrmb weights import FILE` (looked in {where})"
     )
+
+
+USABLE = ("ok",)  # states of ``status`` a method can use
 
 
 def status(weights_dir: Path | None = None) -> list[dict]:
@@ -135,15 +182,14 @@ def status(weights_dir: Path | None = None) -> list[dict]:
         found, state = None, "missing"
         for path in search_path(w, weights_dir):
             if path.is_file():
-                found = path
-                ok = checksum_ok(w, path)
-                state = {True: "ok", False: "checksum mismatch", None: "present (no published checksum)"}[ok]
+                found, state = path, file_state(w, path)
                 break
         rows.append(
             {
                 "key": w.key,
                 "file": w.filename,
                 "sha256": w.sha256,
+                "url": w.url,
                 "state": state,
                 "path": str(found or search_path(w, weights_dir)[-1]),
                 "description": w.description,
@@ -170,8 +216,8 @@ def import_files(paths: list[Path], weights_dir: Path | None = None) -> list[tup
         dest_dir = Path(weights_dir) if weights_dir else cache_dirs()[w.cache]
         dest_dir.mkdir(parents=True, exist_ok=True)
         dest = dest_dir / w.filename
-        tmp = dest.with_name(dest.name + ".partial")
-        shutil.copyfile(src, tmp)
-        os.replace(tmp, dest)
+        with atomic_target(dest, force=True, inputs=[src]) as tmp:
+            shutil.copyfile(src, tmp)
+        record_pin(dest_dir, w.filename, file_sha256(dest))
         done.append((src, dest))
     return done

@@ -16,6 +16,7 @@ a stream depends only on (seed, task, stream, i) as the source interface require
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Sequence
 
 import cv2
@@ -87,10 +88,38 @@ def check_images(arr, origin: str, key: str, n: int | None = None) -> np.ndarray
     return a
 
 
+def header_size(data: bytes) -> tuple[int, int] | None:
+    """(width, height) from a PNG's IHDR or a JPEG's start-of-frame marker, read without decoding."""
+    if data.startswith(PNG_MAGIC):
+        if len(data) < 24 or data[12:16] != b"IHDR":
+            return None
+        return struct.unpack(">II", data[16:24])
+    pos = 2
+    while pos + 9 <= len(data):  # JPEG: walk the marker segments to the first SOFn
+        if data[pos] != 0xFF:
+            return None
+        marker = data[pos + 1]
+        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:  # no length field
+            pos += 2
+            continue
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+            h, w = struct.unpack(">HH", data[pos + 5 : pos + 9])
+            return w, h
+        pos += 2 + struct.unpack(">H", data[pos + 2 : pos + 4])[0]
+    return None
+
+
 def decode_image(data: bytes, origin: str) -> np.ndarray:
-    """PNG or JPEG bytes -> (128, 128, 3) uint8 RGB; anything else is one error line naming ``origin``."""
+    """PNG or JPEG bytes -> (128, 128, 3) uint8 RGB; anything else is one error line naming ``origin``.
+
+    The size is read from the header first, so a huge image is refused before it is decoded."""
     if not (data.startswith(PNG_MAGIC) or data.startswith(JPEG_MAGIC)):
         raise MyRMBError(f"{origin}: image bytes are neither PNG nor JPEG (starts {data[:4]!r})")
+    size = header_size(data)
+    if size is None:
+        raise MyRMBError(f"{origin}: image header is damaged (no size found)")
+    if size != (IMAGE_SIZE, IMAGE_SIZE):
+        raise MyRMBError(f"{origin}: image is {size[0]}x{size[1]}, expected {IMAGE_SIZE}x{IMAGE_SIZE}")
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
     if img is None:
         raise MyRMBError(f"{origin}: image does not decode")

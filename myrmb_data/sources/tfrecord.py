@@ -11,6 +11,7 @@ list (RLDS episodes concatenate all their steps' values into one list per key).
 
 from __future__ import annotations
 
+import os
 import struct
 from collections.abc import Iterator
 from pathlib import Path
@@ -36,6 +37,7 @@ def iter_records(path: Path) -> Iterator[tuple[int, bytes]]:
     """(byte offset, payload) of every record of ``path``, CRCs verified."""
     path = Path(path)
     with open(path, "rb") as fh:
+        size = os.fstat(fh.fileno()).st_size
         offset = 0
         while True:
             head = fh.read(12)
@@ -47,6 +49,11 @@ def iter_records(path: Path) -> Iterator[tuple[int, bytes]]:
             (length_crc,) = struct.unpack("<I", head[8:])
             if masked_crc(head[:8]) != length_crc:
                 raise TFRecordError(f"{path}: bad length CRC of the record at offset {offset}")
+            if length > size - offset - 16:  # checked before any allocation of ``length`` bytes
+                raise TFRecordError(
+                    f"{path}: truncated record at offset {offset} (its length {length} runs past the "
+                    f"end of the file, {size - offset - 16} bytes left)"
+                )
             data = fh.read(length)
             tail = fh.read(4)
             if len(data) < length or len(tail) < 4:
@@ -75,6 +82,8 @@ def _varint(buf: bytes, pos: int) -> tuple[int, int]:
             raise ValueError("truncated varint")
         b = buf[pos]
         pos += 1
+        if shift == 63 and b > 1:
+            raise ValueError("varint past 64 bits")
         result |= (b & 0x7F) << shift
         if not b & 0x80:
             return result, pos

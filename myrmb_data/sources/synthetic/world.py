@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
@@ -13,6 +12,7 @@ from myrmb_data.sources.synthetic import scene as sc
 from myrmb_data.sources.synthetic.expert import N_CLIPS, TaskState, route_rollout, run_episode
 from myrmb_data.sources.synthetic.render import render
 from myrmb_data.tasks import IMAGE_SIZE, task_spec
+from myrmb_data.workers import worker_pool
 
 WORLD_VERSION = "3"
 CHUNK = 32  # samples per worker task
@@ -68,6 +68,10 @@ def _low_sample(seed: int, stream: str, i: int, draw: bool) -> dict[str, np.ndar
 _SAMPLERS: dict[str, Callable[..., dict[str, np.ndarray]]] = {"high": _high_sample, "low": _low_sample}
 
 
+def _chunk_args(args: tuple) -> dict[str, np.ndarray]:
+    return _chunk(*args)
+
+
 def _chunk(task: str, seed: int, stream: str, indices: Sequence[int], draw: bool) -> dict[str, np.ndarray]:
     spec = task_spec(task)
     n = len(indices)
@@ -111,11 +115,11 @@ class SyntheticSource:
         indices = [int(i) for i in indices]
         chunks = [indices[a : a + CHUNK] for a in range(0, len(indices), CHUNK)]
         if workers > 1 and len(chunks) > 1:
-            with ProcessPoolExecutor(workers) as pool:
-                futures = [pool.submit(_chunk, task, seed, stream, c, render_images) for c in chunks]
-                parts = []
-                for fut, c in zip(futures, chunks):
-                    parts.append(fut.result())
+            parts = []
+            with worker_pool(workers) as pool:
+                jobs = [(task, seed, stream, c, render_images) for c in chunks]
+                for part, c in zip(pool.imap(_chunk_args, jobs), chunks):
+                    parts.append(part)
                     if progress:
                         progress(len(c))
         else:

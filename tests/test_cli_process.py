@@ -1,0 +1,181 @@
+"""The installed ``myrmb`` executable, run as a user runs it: exit codes, messages and signals."""
+
+import os
+import shutil
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+MYRMB = shutil.which("myrmb")
+
+
+@pytest.fixture(scope="module")
+def exe() -> str:
+    assert MYRMB is not None, "the myrmb executable is not on PATH: run ./setup.sh"
+    return MYRMB
+
+
+def run(exe: str, *args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    env = {**os.environ, "COLUMNS": "400"}  # help on one line per option, whatever the terminal
+    return subprocess.run(
+        [exe, *args], capture_output=True, text=True, timeout=300, cwd=cwd, stdin=subprocess.DEVNULL, env=env
+    )
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["info"],  # missing argument
+        ["info", "--jsn", "x.h5"],  # unknown option
+        ["frobnicate"],  # unknown command
+        ["references", "--count", "abc", "--out", "x.h5"],  # bad integer
+        ["references", "--count", "0", "--out", "x.h5"],  # out of range
+        ["build-dataset", "--workers", "-3"],
+        ["eval-iqa", "--task", "middle"],  # not a choice
+        ["eval-iqa", "--method", "psnr", "--device", "bogus", "--dataset", "x.h5"],
+        ["eval-iqa", "--method", "psnr", "--device", "cuda:7", "--dataset", "x.h5"],
+    ],
+)
+def test_usage_errors_are_one_line_and_exit_2(exe, tmp_path, args):
+    res = run(exe, *args, cwd=tmp_path)
+    assert res.returncode == 2, (args, res.stdout, res.stderr)
+    assert "Traceback" not in res.stdout + res.stderr
+    lines = [line for line in res.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("myrmb: error: "), res.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("args", [[], ["weights"], ["leaderboard"]])
+def test_bare_command_shows_help_and_exits_2(exe, args):
+    res = run(exe, *args)
+    assert res.returncode == 2 and "Traceback" not in res.stdout + res.stderr
+    both = res.stdout + res.stderr  # Typer's rich help goes to stdout, Click's plain help to stderr
+    assert "Usage: myrmb" in both and "Commands" in both
+
+
+def test_version(exe):
+    res = run(exe, "--version")
+    assert res.returncode == 0 and "Traceback" not in res.stderr
+    from myrmb_data import __version__
+    from myrmb_data.store import SCHEMA_VERSION
+
+    first, *rest = res.stdout.splitlines()
+    assert first.startswith(f"myrmb {__version__} (dataset schema {SCHEMA_VERSION}")
+    names = {line.split()[0] for line in rest}
+    assert {"torch", "numpy", "opencv-python-headless", "simplejpeg", "h5py", "typer"} <= names
+
+
+def test_help_lists_the_choices(exe):
+    res = run(exe, "eval-iqa", "--help")
+    assert res.returncode == 0
+    text = " ".join(res.stdout.split())
+    assert "high|low|both" in text and "train|val|test|all" in text
+    assert "psnr, ssim, lpips, dists, clipiqa+" in text
+
+
+def test_methods_lists_every_method(exe):
+    import json
+
+    from myrmb_data.iqa.registry import METHODS
+
+    res = run(exe, "methods", "--json")
+    assert res.returncode == 0, res.stderr
+    rows = {m["name"]: m for m in json.loads(res.stdout)}
+    assert set(rows) == set(METHODS)
+    assert rows["psnr"]["kind"] == "fr" and rows["psnr"]["higher_is_better"] and rows["psnr"]["ready"]
+    assert rows["lpips"]["higher_is_better"] is False
+    assert rows["clipiqa+"]["kind"] == "nr" and rows["clipiqa+"]["extra"] == "clip"
+    assert [w["file"] for w in rows["dists"]["weights"]] == ["vgg16-397923af.pth", "dists_weights.pt"]
+
+
+def test_missing_extra_names_the_extra(run_cli, tiny_build, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "open_clip", None)  # import open_clip now raises ImportError
+    code, _, err = run_cli("eval-iqa", "--method", "clipiqa+", "--dataset", tiny_build[0], "--task", "high")
+    assert code == 2 and "pip install 'myrmb[clip]'" in err, err
+
+
+# ---- signals -------------------------------------------------------------------------------------------
+
+
+def _children(pid: int) -> set[int]:
+    """Processes whose parent is ``pid`` (read from /proc)."""
+    out = set()
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                stat = (entry / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.add(int(entry.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+def _wait_for(cond, timeout: float = 240.0) -> None:
+    end = time.monotonic() + timeout
+    while not cond():
+        assert time.monotonic() < end, "timed out"
+        time.sleep(0.05)
+
+
+def _start(exe: str, *args: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [exe, *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        stdin=subprocess.DEVNULL,
+        text=True,
+        start_new_session=True,  # its own process group, as a shell gives a foreground job
+    )
+
+
+@pytest.mark.parametrize(
+    "sig, to_group, code, word",
+    [
+        (signal.SIGINT, True, 130, "interrupted"),  # Ctrl-C: the terminal signals the whole group
+        (signal.SIGTERM, False, 143, "terminated"),  # kill PID: the main process only
+    ],
+)
+def test_signal_during_labelling_leaves_nothing(exe, tiny_build, tmp_path, sig, to_group, code, word):
+    # tiny_build has put the tiny preset's policies in the session cache: this build goes straight to
+    # labelling into its temporary file.
+    out = tmp_path / "tiny.h5"
+    proc = _start(exe, "build-dataset", "--preset", "tiny", "--out", str(out))
+    _wait_for(lambda: any(tmp_path.iterdir()) or proc.poll() is not None)
+    assert proc.poll() is None, proc.communicate()
+    (os.killpg if to_group else os.kill)(proc.pid, sig)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == code, stderr
+    assert "Traceback" not in stdout + stderr
+    assert stderr.strip().splitlines()[-1] == f"myrmb: {word}"
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("sig, to_group, code", [(signal.SIGINT, True, 130), (signal.SIGTERM, False, 143)])
+def test_signal_ends_worker_processes(exe, tmp_path, sig, to_group, code):
+    out = tmp_path / "refs.h5"
+    args = ["references", "--task", "high", "--count", "40000", "--workers", "2", "--out", str(out)]
+    proc = _start(exe, *args)
+    _wait_for(lambda: len(_children(proc.pid)) >= 2 or proc.poll() is not None)
+    workers = _children(proc.pid)
+    assert proc.poll() is None and len(workers) >= 2
+    time.sleep(0.5)  # let the workers get into their chunks
+    (os.killpg if to_group else os.kill)(proc.pid, sig)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == code, stderr
+    assert "Traceback" not in stdout + stderr, stderr
+    _wait_for(lambda: not any(_alive(w) for w in workers), timeout=10)
+    assert list(tmp_path.iterdir()) == []

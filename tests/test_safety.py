@@ -1,0 +1,463 @@
+"""Nothing lost, nothing let in: outputs that are inputs, concurrent writers, full disks, killed runs,
+hostile TFRecord files."""
+
+import contextlib
+import json
+import os
+import resource
+import shutil
+import signal
+import struct
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from myrmb_data.errors import MyRMBError
+from myrmb_data.fileio import TEMP_SUFFIX, atomic_target, file_sha256
+from myrmb_data.sources.real import PNG_MAGIC, decode_image
+from myrmb_data.sources.tfrecord import iter_records, masked_crc, parse_example, write_record
+from myrmb_data.store import validate
+
+MYRMB = shutil.which("myrmb")
+
+
+def _one_error_line(err: str) -> str:
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("myrmb: error: "), err
+    return lines[0]
+
+
+def _temps(folder: Path) -> list[Path]:
+    return [p for p in folder.iterdir() if p.name.endswith(TEMP_SUFFIX)]
+
+
+# ---- outputs that are inputs ----------------------------------------------------------------------------
+
+
+def test_an_output_that_is_an_input_is_refused(tiny_build, tmp_path, run_cli):
+    path, _ = tiny_build
+    data = tmp_path / "data.h5"
+    shutil.copyfile(path, data)
+    before = data.read_bytes()
+    link = tmp_path / "alias.h5"
+    os.link(data, link)
+    cases = [
+        ("eval-iqa", "--method", "psnr", "--dataset", data, "--out", data, "--force"),
+        ("eval-iqa", "--method", "psnr", "--dataset", data, "--out", link, "--force"),  # a hard link
+        ("merge", data, "--out", data, "--force"),
+        ("predict-iqa", data, "--dataset", data, "--out", data, "--force"),
+    ]
+    for args in cases:
+        code, _, err = run_cli(*args)
+        assert code == 2 and "is also an input of this command" in _one_error_line(err), (args, err)
+    assert data.read_bytes() == before
+    preds = tmp_path / "p.csv"
+    preds.write_text("sample_id,score\n")
+    code, _, err = run_cli("eval-iqa", "--predictions", preds, "--dataset", data, "--out", preds, "--force")
+    assert code == 2 and "is also an input" in err and preds.read_text() == "sample_id,score\n"
+
+
+def test_report_never_writes_over_its_inputs(tiny_build, tmp_path, run_cli):
+    path, _ = tiny_build
+    res = tmp_path / "psnr.json"
+    code, _, err = run_cli(
+        "eval-iqa", "--method", "psnr", "--dataset", path, "--bootstrap", "0", "--out", res
+    )
+    assert code == 0, err
+    keep = res.read_bytes()
+    code, _, err = run_cli("report", res, "--out", res, "--force")
+    assert code == 2 and "is also an input" in err and res.read_bytes() == keep
+    code, _, err = run_cli("report", res, "--out", tmp_path / "psnr.md")  # its CSV would be psnr.csv
+    assert code == 0, err
+    code, _, err = run_cli("report", res, "--out", tmp_path / "psnr.md")
+    assert code == 2 and "already exists" in err
+    code, _, err = run_cli("report", res, "--out", tmp_path / "psnr.json.csv")
+    assert code == 2 and "another suffix" in err
+
+
+def test_existing_pictures_need_force(tmp_path, run_cli):
+    out = tmp_path / "sheet.png"
+    out.write_bytes(b"keep")
+    for cmd in (("preview", "--count", "2"), ("show-distortions",)):
+        code, _, err = run_cli(*cmd, "--out", out)
+        assert code == 2 and "--force" in _one_error_line(err)
+        assert out.read_bytes() == b"keep"
+    code, _, err = run_cli("preview", "--count", "2", "--out", out, "--force")
+    assert code == 0 and out.read_bytes()[:8] == PNG_MAGIC
+
+
+# ---- concurrent writers ---------------------------------------------------------------------------------
+
+
+def test_the_later_publisher_is_refused(tmp_path):
+    target = tmp_path / "y.bin"
+    refused = pytest.raises(MyRMBError, match="appeared while this command was writing it")
+    with refused, atomic_target(target) as a:  # A starts first ...
+        a.write_bytes(b"A")
+        with atomic_target(target) as b:  # ... B starts later, in its own temporary file
+            assert b != a
+            b.write_bytes(b"B")
+        assert target.read_bytes() == b"B"  # B published first
+    assert target.read_bytes() == b"B" and _temps(tmp_path) == []  # A's file did not replace it
+    with atomic_target(target, force=True) as c:
+        c.write_bytes(b"C")
+    assert target.read_bytes() == b"C" and _temps(tmp_path) == []
+
+
+def test_two_builds_to_one_out_started_together(tiny_build, tmp_path):
+    out = tmp_path / "same.h5"
+    procs = [
+        subprocess.Popen(
+            [MYRMB, "build-dataset", "--preset", "tiny", "--out", str(out)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env={**os.environ, "OMP_NUM_THREADS": "1"},
+        )
+        for _ in range(2)
+    ]
+    results = [(p.wait(timeout=600), p.stderr.read()) for p in procs]
+    codes = sorted(c for c, _ in results)
+    assert codes == [0, 2], results
+    loser = next(err for c, err in results if c == 2)
+    assert "already exists" in loser or "appeared while" in loser
+    assert "Traceback" not in loser
+    assert validate(out)["content_digest"] == tiny_build[1]["content_digest"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["same.h5", "same.h5.build.json"]
+
+
+# ---- a full disk ----------------------------------------------------------------------------------------
+
+
+def _small_file_limit(limit: int):
+    def apply() -> None:
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # writes past the limit fail with EFBIG instead
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    return apply
+
+
+def test_a_full_disk_keeps_the_old_file(tiny_build, tmp_path):
+    path, _ = tiny_build
+    out = tmp_path / "old.h5"
+    shutil.copyfile(path, out)
+    before = out.read_bytes()
+    res = subprocess.run(
+        [MYRMB, "build-dataset", "--preset", "tiny", "--out", str(out), "--force"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        preexec_fn=_small_file_limit(4 << 20),  # the build needs about 60 MB
+    )
+    assert res.returncode == 2, res.stderr[-2000:]
+    line = _one_error_line(res.stderr)
+    assert "not written" in line and "the old file is untouched" in line
+    assert out.read_bytes() == before and _temps(tmp_path) == []
+
+
+# ---- killed runs ----------------------------------------------------------------------------------------
+
+
+def _kill_when(cmd: list[str], env: dict, ready) -> None:
+    """Start ``cmd`` and SIGKILL it once ``ready(stderr lines so far)`` holds."""
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(proc.stderr), daemon=True)
+    reader.start()
+    end = time.monotonic() + 600
+    while not ready(lines) and proc.poll() is None:
+        assert time.monotonic() < end
+        time.sleep(0.02)
+    assert proc.poll() is None, f"the run finished before it could be killed: {lines[-3:]}"
+    proc.kill()
+    proc.wait()
+    reader.join(10)
+
+
+def test_a_build_killed_anywhere_reruns_to_the_same_digest(tiny_build, tmp_path):
+    expected = tiny_build[1]["content_digest"]
+    out = tmp_path / "k.h5"
+    cache = tmp_path / "cache"
+    env = {**os.environ, "MYRMB_CACHE": str(cache)}  # an empty cache: the policies are trained again
+    cmd = [MYRMB, "build-dataset", "--preset", "tiny", "--out", str(out)]
+    points = {  # the progress lines on stderr say where the run is
+        "policy training": lambda lines: any(line.startswith("train policy high") for line in lines),
+        "labelling": lambda lines: bool(_temps(tmp_path)),
+        "just before publishing": lambda lines: any(os.path.getsize(p) > 40 << 20 for p in _temps(tmp_path)),
+    }
+    for name, ready in points.items():
+        _kill_when(cmd, env, ready)
+        assert not out.exists(), name
+    assert _temps(tmp_path), "a SIGKILLed writer leaves its temporary file"
+    res = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert validate(out)["content_digest"] == expected
+    assert _temps(tmp_path) == [] and not list(cache.rglob("*" + TEMP_SUFFIX))
+
+
+# ---- hostile TFRecord files -----------------------------------------------------------------------------
+
+
+def _record_head(length: int) -> bytes:
+    head = struct.pack("<Q", length)
+    return head + struct.pack("<I", masked_crc(head))
+
+
+@pytest.mark.parametrize("length", [2**33, 2**40, 2**63, 2**64 - 1])
+def test_a_huge_record_length_is_a_truncated_record(tmp_path, length):
+    p = tmp_path / "x.tfrecord"
+    with open(p, "wb") as fh:
+        write_record(fh, b"ok")
+        fh.write(_record_head(length) + b"tiny")
+    with pytest.raises(MyRMBError, match="truncated record at offset 18"):
+        list(iter_records(p))
+
+
+def test_a_varint_past_64_bits_is_refused():
+    # field 1 (Features), LEN whose length varint has 10 bytes, the last with more than bit 0 set
+    with pytest.raises(ValueError, match="varint past 64 bits"):
+        parse_example(b"\x0a" + b"\xff" * 9 + b"\x7f")
+    # the largest 64-bit varint still reads (an int64 of -1)
+    ints = b"\x1a\x0b\x08" + b"\xff" * 9 + b"\x01"  # Feature.int64_list = [2**64 - 1]
+    entry = b"\x0a\x01k\x12" + bytes([len(ints)]) + ints
+    feats = b"\x0a" + bytes([len(entry)]) + entry
+    out = parse_example(b"\x0a" + bytes([len(feats)]) + feats)
+    assert out["k"][0] == "int64" and out["k"][1].tolist() == [-1]
+
+
+def test_a_huge_png_is_refused_before_decoding():
+    import zlib
+
+    ihdr = struct.pack(">IIBBBBB", 12000, 12000, 8, 2, 0, 0, 0)
+    chunk = struct.pack(">I", 13) + b"IHDR" + ihdr + struct.pack(">I", zlib.crc32(b"IHDR" + ihdr))
+    with pytest.raises(MyRMBError, match="image is 12000x12000, expected 128x128"):
+        decode_image(PNG_MAGIC + chunk + b"\0" * 64, "x.tfrecord record 0")
+    import cv2
+
+    ok, jpg = cv2.imencode(".jpg", np.zeros((64, 96, 3), np.uint8))
+    with pytest.raises(MyRMBError, match="image is 96x64"):
+        decode_image(jpg.tobytes(), "y")
+    ok, png = cv2.imencode(".png", np.full((128, 128, 3), 7, np.uint8))
+    assert decode_image(png.tobytes(), "z").shape == (128, 128, 3)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=400))
+def test_arbitrary_bytes_are_records_or_one_error(tmp_path_factory, data):
+    p = tmp_path_factory.mktemp("tf") / "f.tfrecord"
+    p.write_bytes(data)
+    with contextlib.suppress(MyRMBError, ValueError):  # rlds turns a ValueError into a MyRMBError
+        for _, rec in iter_records(p):
+            parse_example(rec)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=300))
+def test_arbitrary_payloads_in_valid_records(tmp_path_factory, payload):
+    p = tmp_path_factory.mktemp("tf") / "g.tfrecord"
+    with open(p, "wb") as fh:
+        write_record(fh, payload)
+    ((offset, rec),) = list(iter_records(p))
+    assert offset == 0 and rec == payload
+    with contextlib.suppress(ValueError):
+        parse_example(rec)
+
+
+# ---- validate against damaged files ---------------------------------------------------------------------
+
+
+def test_hand_edited_attributes_are_caught(tiny_build, tmp_path, run_cli):
+    import h5py
+
+    path, _ = tiny_build
+    cases = {
+        "no digest": (lambda f: f.attrs.__delitem__("content_digest"), "no content digest"),
+        "complete as text": (lambda f: f.attrs.__setitem__("complete", "yes"), "incomplete file"),
+        "complete as 1": (lambda f: f.attrs.__setitem__("complete", 1), "incomplete file"),
+        "seed edited": (lambda f: f.attrs.__setitem__("seed", 99), "attributes do not match their digest"),
+        "no attrs digest": (lambda f: f.attrs.__delitem__("attrs_digest"), "no attribute digest"),
+        "kind as array": (lambda f: f.attrs.__setitem__("kind", np.arange(3)), "not a MyRMB dataset file"),
+        "schema as text": (lambda f: f.attrs.__setitem__("schema_version", "abc"), "is not a number"),
+    }
+    for name, (edit, msg) in cases.items():
+        bad = tmp_path / "bad.h5"
+        shutil.copyfile(path, bad)
+        with h5py.File(bad, "r+") as f:
+            edit(f)
+        code, _, err = run_cli("validate", bad)
+        assert code == 2 and msg in _one_error_line(err), (name, err)
+    with h5py.File(bad, "r+") as f:  # deleting the digest and changing the data is caught too
+        del f.attrs["content_digest"]
+        f["high"]["ed"][3] = 0.5
+    code, _, err = run_cli("validate", bad)
+    assert code == 2
+
+
+def _fuzz(path: str, seed: int) -> dict:
+    """Seeded single-bit flips over a dataset file, each validated and flipped back; run in a child
+    process so that a crash of the HDF5 library would fail the test instead of killing the suite."""
+    import h5py
+
+    from myrmb_data.store import iter_datasets
+
+    clean = validate(path)
+    regions = []  # byte ranges of the data arrays' chunks
+    with h5py.File(path) as f:
+        for _, ds in iter_datasets(f):
+            if ds.chunks is None:
+                if ds.id.get_offset() is not None:
+                    regions.append((ds.id.get_offset(), ds.id.get_storage_size()))
+                continue
+            for i in range(ds.id.get_num_chunks()):
+                info = ds.id.get_chunk_info(i)
+                regions.append((info.byte_offset, info.size))
+        attr_values = [
+            str(f.attrs[k]) for k in ("source", "preset", "versions", "policies", "distortion_table")
+        ]
+    data = Path(path).read_bytes()
+    attr_regions = [(data.find(v.encode()), len(v)) for v in attr_values]
+    assert all(a > 0 for a, _ in attr_regions)
+    rng = np.random.default_rng(seed)
+    plan = (
+        [("data", *r) for r in (regions[i] for i in rng.integers(0, len(regions), 100))]
+        + [("attribute", *r) for r in (attr_regions[i] for i in rng.integers(0, len(attr_regions), 50))]
+        + [("anywhere", 0, len(data))] * 100
+    )
+    counts: dict = {}
+    with open(path, "r+b") as fh:
+        for where, start, size in plan:
+            pos, bit = int(start + rng.integers(0, size)), int(rng.integers(0, 8))
+            fh.seek(pos)
+            byte = fh.read(1)[0]
+            for value in (byte ^ (1 << bit), byte):  # flip, validate, flip back
+                fh.seek(pos)
+                fh.write(bytes([value]))
+                fh.flush()
+                if value != byte:
+                    try:
+                        validate(path)
+                        outcome = "passed"
+                    except MyRMBError:
+                        outcome = "detected"
+                    c = counts.setdefault(where, {"detected": 0, "passed": 0})
+                    c[outcome] += 1
+    assert validate(path) == clean
+    return counts
+
+
+def test_bit_flips_never_crash_validate_and_data_flips_are_caught(tiny_build, tmp_path):
+    import json
+    import sys
+
+    path = tmp_path / "flip.h5"
+    shutil.copyfile(tiny_build[0], path)
+    res = subprocess.run(
+        [sys.executable, __file__, str(path), "0"], capture_output=True, text=True, timeout=900
+    )
+    assert res.returncode == 0, res.stderr[-3000:]
+    counts = json.loads(res.stdout.splitlines()[-1])
+    print("bit flips:", counts)  # the rest ("anywhere"): shown with pytest -s
+    assert counts["data"]["passed"] == 0 and counts["data"]["detected"] == 100
+    assert counts["attribute"]["passed"] == 0 and counts["attribute"]["detected"] == 50
+    assert sum(counts["anywhere"].values()) == 100
+
+
+if __name__ == "__main__":  # the child process of the bit-flip test
+    import json
+    import sys
+
+    print(json.dumps(_fuzz(sys.argv[1], int(sys.argv[2]))))
+
+
+# ---- weight files ---------------------------------------------------------------------------------------
+
+
+def test_weights_without_a_published_checksum_are_used_only_once_imported(weight_home, tmp_path, run_cli):
+    import torch
+
+    from myrmb_data.iqa import weights
+
+    w = weights.WEIGHTS["dists"]
+    folder = weights.cache_dirs()[w.cache]
+    folder.mkdir(parents=True, exist_ok=True)
+    placed = folder / w.filename
+    torch.save({"alpha": torch.ones(3), "beta": torch.ones(3)}, placed)  # put there by hand, not imported
+    with pytest.raises(
+        MyRMBError, match="publisher gives no checksum; install it with `myrmb weights import"
+    ):
+        weights.locate("dists")
+    src = tmp_path / w.filename
+    shutil.move(placed, src)
+    code, _, err = run_cli("weights", "import", src)
+    assert code == 0, err
+    assert weights.locate("dists") == placed
+    pins = json.loads((folder / weights.PINS).read_text())
+    assert pins[w.filename] == file_sha256(placed) and len(pins[w.filename]) == 64
+    placed.write_bytes(placed.read_bytes() + b"x")  # swapped after import
+    with pytest.raises(MyRMBError, match="differs from the one recorded"):
+        weights.locate("dists")
+    code, out, _ = run_cli("weights", "status")
+    assert "changed since import" in out
+
+
+def test_a_full_published_checksum_is_checked_in_full(weight_home):
+    import dataclasses
+
+    from myrmb_data.iqa import weights
+
+    assert len(weights.WEIGHTS["vgg16"].sha256) == 64 and len(weights.WEIGHTS["clip_rn50"].sha256) == 64
+    path = weight_home("vgg16", {"w": np.zeros(3)})  # the fixture trusts the file's 8-hex prefix ...
+    w = weights.WEIGHTS["vgg16"]
+    full = file_sha256(path)
+    weights.WEIGHTS["vgg16"] = dataclasses.replace(
+        w, sha256=full[:8] + "0" * 56
+    )  # ... a full value must match
+    try:
+        with pytest.raises(MyRMBError, match="does not match"):
+            weights.locate("vgg16")
+    finally:
+        weights.WEIGHTS["vgg16"] = w
+    assert weights.locate("vgg16") == path
+
+
+def test_train_iqa_force_keeps_the_old_checkpoint_until_the_new_one_is_complete(tiny_build, tmp_path):
+    from myrmb_data.iqa.learned import IQAConfig
+    from myrmb_data.iqa.train import train_iqa
+    from myrmb_data.presets import get_iqa_preset
+
+    out = tmp_path / "model.pt"
+    out.write_bytes(b"the old checkpoint")
+    cfg, tr = IQAConfig("low"), get_iqa_preset("tiny", "low")
+
+    class Killed(Exception):
+        pass
+
+    def kill(epoch):
+        raise Killed
+
+    with pytest.raises(Killed):  # stopped after its first (improving) epoch
+        train_iqa(tiny_build[0], cfg, tr, out, seed=0, force=True, on_epoch=kill)
+    assert out.read_bytes() == b"the old checkpoint"
+    train_iqa(tiny_build[0], cfg, tr, out, seed=0, force=True)
+    assert out.read_bytes() != b"the old checkpoint"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["model.log.csv", "model.pt"]
+
+
+def test_folder_outputs_need_force(tiny_build, tmp_path, run_cli):
+    path, _ = tiny_build
+    out = tmp_path / "stats"
+    code, _, err = run_cli("stats", path, "--out", out)
+    assert code == 0, err
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    code, _, err = run_cli("stats", path, "--out", out)
+    assert code == 2 and "already exists (pass --force" in _one_error_line(err)
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    code, _, err = run_cli("stats", path, "--out", out, "--force")
+    assert code == 0, err
+    assert sorted(before) == sorted(p.name for p in out.iterdir())
