@@ -59,6 +59,19 @@ PAPERS = {
     "clipiqa+": ("CLIP-IQA+", ["J. Wang", "K. C. K. Chan", "C. C. Loy"], "https://arxiv.org/abs/2207.12396"),
 }
 CODE = ""  # the toolkit itself computes these scores
+# (architecture, venue) for the board's RobustBench-style fields; none of these methods is trained on MyRMB
+DESIGN = {
+    "psnr": ("hand-crafted (pixel MSE)", ""),
+    "ssim": ("hand-crafted (structural similarity)", "IEEE TIP 2004"),
+    "gmsd": ("hand-crafted (gradient magnitude similarity deviation)", "IEEE TIP 2014"),
+    "haarpsi": ("hand-crafted (Haar wavelet similarity)", "Signal Processing: Image Communication 2018"),
+    "vif": ("hand-crafted (visual information fidelity)", "IEEE TIP 2006"),
+    "fsim": ("hand-crafted (feature similarity)", "IEEE TIP 2011"),
+    "lpips": ("AlexNet features + learned linear weights", "CVPR 2018"),
+    "dists": ("VGG16 features + learned structure/texture weights", "IEEE TPAMI 2022"),
+    "clipiqa+": ("CLIP ResNet-50 + learned prompts", "AAAI 2023"),
+}
+LEARNED_ARCHITECTURE = "ResNet-18 (GroupNorm) per view, features concatenated, MLP"
 
 
 def enter(preds: Path, meta: dict, dataset: Path, board: Path) -> None:
@@ -94,6 +107,9 @@ def main() -> None:
                 "reference": "full" if spec.kind == "fr" else "no",
                 "higher_is_better": spec.higher_is_better,
                 "dataset_digest": digest,
+                "training_data": "none",
+                "architecture": DESIGN[m][0],
+                "venue": DESIGN[m][1],
                 "notes": "baseline, scored by the toolkit",
             }
             enter(preds, meta, a.dataset, a.board)
@@ -121,6 +137,9 @@ def main() -> None:
             "reference": "no",
             "higher_is_better": True,
             "dataset_digest": digest,
+            "training_data": "myrmb-train",
+            "architecture": LEARNED_ARCHITECTURE + (" (+ z and skill history)" if cfg.multimodal else ""),
+            "venue": "",
             "notes": f"checkpoint sha256 {sha[:16]}, best val loss {info['best_val_loss']:.5f}",
         }
         enter(preds, meta, a.dataset, a.board)

@@ -352,3 +352,25 @@ def build_dataset(
         with atomic_target(out.with_name(out.name + ".build.json"), force=True) as tmp:
             tmp.write_text(json.dumps(manifest, indent=2))
     return manifest
+
+
+def create_dataset(
+    out: str | Path,
+    preset: str = "paper",
+    seed: int = 0,
+    source: str = "synthetic",
+    *,
+    force: bool = False,
+    workers: int = 1,
+    log=print,
+) -> dict:
+    """Build a MyRMB dataset file, as ``myrmb build-dataset`` does; returns the build summary.
+
+    ``preset`` is ``"paper"`` (56,992 samples) or ``"tiny"`` (520, about a minute on a laptop);
+    ``source`` is ``"synthetic"`` (the embedded world), ``"luo-raw:PATH"`` or ``"rlds:PATH"``. The same
+    seed gives the same bytes. The frozen reference policies are trained (or taken from the cache).
+    """
+    from myrmb_data.presets import get_preset
+
+    cfg = BuildConfig(source, get_preset(preset), seed)
+    return build_dataset(Path(out), cfg, force=force, workers=workers, log=log)

@@ -348,6 +348,30 @@ def validate(file: Path = typer.Argument(..., help="a MyRMB dataset file")) -> N
     )
 
 
+@app.command("export")
+def export_cmd(
+    file: Path = typer.Argument(..., help="a MyRMB dataset file"),
+    fmt: Literal["hf", "iqa-folder"] = typer.Option(
+        ..., "--format", help="hf: Parquet for Hugging Face datasets; iqa-folder: PNGs + meta_info.csv"
+    ),
+    out: Path = typer.Option(..., "--out", help="folder to write"),
+    force: bool = ForceOpt,
+) -> None:
+    """Export a build for Hugging Face `datasets` or as a KADID/pyiqa-style image folder."""
+    from myrmb_data.exports import export
+    from myrmb_data.progress import StageTimer
+    from myrmb_data.store import KIND_DATASET, open_file
+
+    with open_file(file, KIND_DATASET) as f:
+        total = sum(len(f[t]["level"]) for t in TASKS)
+    timer = StageTimer()
+    with timer.stage(f"export {fmt}", total) as step:
+        counts = export(file, fmt, out, force, progress=step)
+    rows = ", ".join(f"{t} " + "/".join(str(n) for n in c.values()) for t, c in counts.items())
+    typer.echo(f"wrote {out} ({fmt}; rows train/val/test: {rows})")
+    typer.echo(timer.summary())
+
+
 @app.command()
 def stats(
     file: Path = typer.Argument(..., help="a MyRMB dataset file"),
@@ -592,6 +616,8 @@ def _method_line(m: dict) -> str:
     better = "higher" if m["higher_is_better"] else "lower"
     if not m["extra_installed"]:
         state = f"needs pip install 'myrmb[{m['extra']}]'"
+    elif m["weights_fetched_by"]:
+        state = f"weights (if any) fetched by {m['weights_fetched_by']}"
     elif not m["weights"]:
         state = "no weights needed"
     else:
@@ -710,7 +736,7 @@ def submit(
     path = do_submit(predictions, meta, dataset, board, replace)
     rec = json.loads(path.read_text())
     typer.echo(format_result({**rec["result"], "method": rec["meta"]["method"], "task": rec["meta"]["task"]}))
-    typer.echo(f"stored {path}; rendered {board / 'README.md'} and {board / 'index.html'}")
+    typer.echo(f"stored {path}; rendered {board / 'README.md'}, index.html and leaderboard.json")
 
 
 board_app = typer.Typer(help="The leaderboard: render it, check it against its data.", no_args_is_help=True)
@@ -722,8 +748,8 @@ def board_render(board: Path = BoardOpt) -> None:
     """Rewrite README.md and index.html of the board from its stored submissions."""
     from myrmb_data.leaderboard import render
 
-    md, page = render(board)
-    typer.echo(f"wrote {md} and {page}")
+    md, page, js = render(board)
+    typer.echo(f"wrote {md}, {page} and {js}")
 
 
 @board_app.command("check")
@@ -760,6 +786,9 @@ def board_template(
         "higher_is_better": True,
         "dataset_digest": digest,
         "split": "test",
+        "training_data": "none",
+        "architecture": "",
+        "venue": "",
         "notes": "",
     }
     typer.echo(json.dumps(meta, indent=2))

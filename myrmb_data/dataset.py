@@ -26,11 +26,17 @@ def _direct_codec(ds: h5py.Dataset) -> str | None:
     return {None: "none", "gzip": "gzip"}.get(ds.compression)
 
 
+LAYOUTS = ("hwc-uint8", "chw-float")
+
+
 class MyRMBDataset(Dataset):
     """Samples of ``task`` in ``split`` (or all rows with ``split=None``) as dicts of tensors.
 
     ``keys`` picks the fields (default: the views, z, the task's label, ed and q); strings (sample_id,
-    distortion, split) come back as Python strings.
+    distortion, split) come back as Python strings. Views come as stored, ``layout="hwc-uint8"``
+    (H, W, 3) uint8, or as ``"chw-float"`` (3, H, W) float32 in [0, 1], torchvision's convention;
+    ``transform``, if given, is applied to each view after the layout (e.g. ``MyRMBDistortion``, a
+    ``torchvision.transforms.v2`` pipeline).
     """
 
     DEFAULT_KEYS = (
@@ -53,7 +59,12 @@ class MyRMBDataset(Dataset):
         split: str | None = "train",
         keys: tuple[str, ...] | None = None,
         include_references: bool = True,
+        transform=None,
+        layout: str = "hwc-uint8",
     ) -> None:
+        if layout not in LAYOUTS:
+            raise MyRMBError(f"unknown layout {layout!r}; valid: {', '.join(LAYOUTS)}")
+        self.transform, self.layout = transform, layout
         self.path = Path(path)
         self.task = task_spec(task).name
         if split is not None and split not in SPLITS:
@@ -103,7 +114,10 @@ class MyRMBDataset(Dataset):
         out: dict = {}
         for k in self.keys:
             if k in self._arrays:
-                out[k] = torch.from_numpy(self._read_image(k, row))
+                img = torch.from_numpy(self._read_image(k, row))
+                if self.layout == "chw-float":
+                    img = img.permute(2, 0, 1).float().div_(255)
+                out[k] = self.transform(img) if self.transform is not None else img
             else:
                 v = self._columns[k][i]
                 out[k] = str(v) if isinstance(v, str) else torch.from_numpy(np.asarray(v))

@@ -55,6 +55,11 @@ class SubmissionMeta(BaseModel):
     higher_is_better: bool
     dataset_digest: str = Field(pattern=r"^[0-9a-f]{64}$", description="content digest of the build")
     split: Literal["test"] = "test"
+    training_data: Literal["none", "myrmb-train", "external"] = Field(
+        description="what the method learned from: nothing, MyRMB's train split, or other data"
+    )
+    architecture: str = Field(min_length=1, max_length=120, description="e.g. ResNet-18, hand-crafted")
+    venue: str = Field("", max_length=120, description="where the method was published, or empty")
     notes: str = Field("", max_length=500)
 
     @field_validator("method")
@@ -64,6 +69,13 @@ class SubmissionMeta(BaseModel):
             raise ValueError("must not contain path separators, '..', control characters, or edge spaces")
         if not slugify(v):
             raise ValueError("must contain a letter or digit")
+        return v
+
+    @field_validator("architecture", "venue")
+    @classmethod
+    def _plain(cls, v: str) -> str:
+        if _UNSAFE.search(v.replace("/", "")):
+            raise ValueError("must not contain control characters or '..'")
         return v
 
     @field_validator("authors")
@@ -287,9 +299,16 @@ def load_submissions(board: Path) -> list[dict]:
 
 
 def check(board: Path, dataset: Path) -> list[str]:
-    """Rescore every stored submission; returns the problems found (empty: the board matches its data)."""
+    """Rescore every stored submission and compare ``leaderboard.json`` with the records; returns the
+    problems found (empty: the board matches its data)."""
     problems = []
-    for rec in load_submissions(board):
+    recs = load_submissions(board)
+    js = Path(board) / "leaderboard.json"
+    if not js.is_file():
+        problems.append(f"{js.name} is missing (run `myrmb leaderboard render`)")
+    elif read_board_json(js) and json.loads(js.read_text()) != board_json(recs):
+        problems.append(f"{js.name} differs from the stored submissions (run `myrmb leaderboard render`)")
+    for rec in recs:
         p = rec["_path"]
         preds = p.with_name(rec["predictions"])
         if not preds.is_file() or file_sha256(preds) != rec["predictions_sha256"]:
@@ -322,6 +341,9 @@ def _md_escape(s: str) -> str:
     return html.escape(s).replace("|", "\\|").replace("[", "\\[").replace("]", "\\]")
 
 
+TRAINING_LABEL = {"none": "nothing", "myrmb-train": "MyRMB train", "external": "external data"}
+
+
 def render_markdown(recs: list[dict]) -> str:
     lines = [
         "# MyRMB leaderboard",
@@ -340,14 +362,16 @@ def render_markdown(recs: list[dict]) -> str:
             lines.append("No submissions yet.")
             continue
         lines += [
-            "| # | method | type | SRCC | PLCC | KRCC | RMSE | n | authors | links |",
-            "|---|---|---|---|---|---|---|---|---|---|",
+            "| # | method | type | trained on | architecture | SRCC | PLCC | KRCC | RMSE | n | authors "
+            "| links |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for i, r in enumerate(rows, 1):
             m = r["meta"]
             links = " ".join(f"[{k}](<{m[k]}>)" for k in ("paper", "code") if m[k])
             lines.append(
                 f"| {i} | {_md_escape(m['method'])} | {'FR' if m['reference'] == 'full' else 'NR'} | "
+                f"{TRAINING_LABEL[m['training_data']]} | {_md_escape(m['architecture'])} | "
                 + " | ".join(_cell(r, k) for k in CRITERIA)
                 + f" | {r['result']['n']} | {_md_escape(', '.join(m['authors']))} | {links} |"
             )
@@ -400,7 +424,7 @@ def render_html(recs: list[dict]) -> str:
             continue
         head = "".join(
             f"<th{' aria-sort=descending' if h == 'SRCC' else ''}>{h}</th>"
-            for h in ("method", "type", "SRCC", "PLCC", "KRCC", "RMSE", "n", "authors")
+            for h in ("method", "type", "trained on", "SRCC", "PLCC", "KRCC", "RMSE", "n", "authors")
         )
         body = []
         for r in rows:
@@ -417,7 +441,8 @@ def render_html(recs: list[dict]) -> str:
                 for k in CRITERIA
             )
             body.append(
-                f"<tr><td>{name}</td><td>{'FR' if m['reference'] == 'full' else 'NR'}</td>{nums}"
+                f"<tr><td>{name}</td><td>{'FR' if m['reference'] == 'full' else 'NR'}</td>"
+                f"<td>{TRAINING_LABEL[m['training_data']]}</td>{nums}"
                 f'<td class="num" data-v="{r["result"]["n"]}">{r["result"]["n"]}</td>'
                 f"<td>{e(', '.join(m['authors']))}</td></tr>"
             )
@@ -427,14 +452,84 @@ def render_html(recs: list[dict]) -> str:
     return _HTML.format(tables="\n".join(parts))
 
 
-def render(board: Path) -> tuple[Path, Path]:
-    """Write ``README.md`` and ``index.html`` of the board from its stored submissions."""
+BOARD_FORMAT = "myrmb-board/1"
+
+
+class BoardEntry(BaseModel):
+    """One entry of ``leaderboard.json``: the stored record, its rank, and how its numbers were made."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    task: Literal["high", "low"]
+    rank: int = Field(ge=1)
+    slug: str = Field(pattern=r"^[a-z0-9][a-z0-9-]*$")
+    evaluation: Literal["verified"]  # scored by `myrmb submit` from the predictions, never self-reported
+    meta: SubmissionMeta
+    result: StoredResult
+    predictions: str = Field(pattern=r"^[a-z0-9][a-z0-9-]*\.csv$")
+    predictions_sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+    toolkit_version: str
+
+
+class Board(BaseModel):
+    """``<board>/leaderboard.json``: every entry, machine-readable (RobustBench-style)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    format: Literal["myrmb-board/1"]
+    split: Literal["test"]
+    n_boot: int
+    criteria: list[str]
+    entries: list[BoardEntry]
+
+
+def board_json(recs: list[dict]) -> dict:
+    entries = []
+    for task in TASKS:
+        for rank, r in enumerate(_rows(recs, task), 1):
+            entry = {
+                k: r[k] for k in ("meta", "result", "predictions", "predictions_sha256", "toolkit_version")
+            }
+            entries.append(
+                {"task": task, "rank": rank, "slug": r["_path"].stem, "evaluation": "verified", **entry}
+            )
+    board = {"format": BOARD_FORMAT, "split": BOARD_SPLIT, "n_boot": N_BOOT, "criteria": list(CRITERIA)}
+    board["entries"] = entries
+    Board.model_validate(board)
+    return board
+
+
+def read_board_json(path: Path) -> list[dict]:
+    """The records of a ``leaderboard.json``, in the shape ``render_markdown`` / ``render_html`` take."""
+    path = Path(path)
+    try:
+        obj = json.loads(path.read_bytes().decode("utf-8"), parse_constant=_no_constants)
+        Board.model_validate(obj)
+    except (OSError, ValueError, UnicodeDecodeError) as exc:
+        raise MyRMBError(
+            f"{path}: not a valid leaderboard JSON ({' '.join(str(exc).split())[:200]})"
+        ) from None
+    return [
+        {
+            **{k: e[k] for k in ("meta", "result", "predictions", "predictions_sha256", "toolkit_version")},
+            "format": SUBMISSION_FORMAT,
+            "_path": path.parent / "submissions" / f"{e['slug']}.json",
+        }
+        for e in obj["entries"]
+    ]
+
+
+def render(board: Path) -> tuple[Path, Path, Path]:
+    """Write ``README.md``, ``index.html`` and ``leaderboard.json`` of the board from its stored
+    submissions."""
     board = Path(board)
     board.mkdir(parents=True, exist_ok=True)
     recs = load_submissions(board)
-    md, page = board / "README.md", board / "index.html"
+    md, page, js = board / "README.md", board / "index.html", board / "leaderboard.json"
     with atomic_target(md, force=True) as tmp:
         tmp.write_text(render_markdown(recs))
     with atomic_target(page, force=True) as tmp:
         tmp.write_text(render_html(recs))
-    return md, page
+    with atomic_target(js, force=True) as tmp:
+        tmp.write_text(json.dumps(board_json(recs), indent=1, sort_keys=True, allow_nan=False) + "\n")
+    return md, page, js

@@ -84,7 +84,9 @@ def test_methods_lists_every_method(exe):
     res = run(exe, "methods", "--json")
     assert res.returncode == 0, res.stderr
     rows = {m["name"]: m for m in json.loads(res.stdout)}
-    assert set(rows) == set(METHODS)
+    assert {n for n in rows if not n.startswith("pyiqa:")} == set(METHODS)
+    assert rows["pyiqa:lpips"]["higher_is_better"] is False and rows["pyiqa:psnr"]["kind"] == "fr"
+    assert rows["pyiqa:brisque"]["kind"] == "nr"
     assert rows["psnr"]["kind"] == "fr" and rows["psnr"]["higher_is_better"] and rows["psnr"]["ready"]
     assert rows["lpips"]["higher_is_better"] is False
     assert rows["clipiqa+"]["kind"] == "nr" and rows["clipiqa+"]["extra"] == "clip"

@@ -34,6 +34,8 @@ def subs(tiny_build, tmp_path_factory):
         "reference": "full",
         "higher_is_better": True,
         "dataset_digest": summary["content_digest"],
+        "training_data": "none",
+        "architecture": "hand-crafted (pixel MSE)",
     }
     return path, d, df, meta
 
@@ -332,3 +334,36 @@ def test_replace_never_takes_another_methods_slot(subs, tmp_path, run_cli):
     code, _, err = _submit_ok(run_cli, subs, tmp_path, board, {"notes": "v2"}, "--replace")
     assert code == 0, err
     assert json.loads((board / "submissions" / "psnr-test-high.json").read_text())["meta"]["notes"] == "v2"
+
+
+def test_board_json_validates_and_round_trips_into_render(subs, tmp_path, run_cli):
+    board = tmp_path / "board"
+    assert _submit_ok(run_cli, subs, tmp_path, board)[0] == 0
+    over = {
+        "method": "PSNR learned",
+        "training_data": "myrmb-train",
+        "architecture": "MLP",
+        "venue": "X 2026",
+    }
+    assert _submit_ok(run_cli, subs, tmp_path, board, over)[0] == 0
+    js = board / "leaderboard.json"
+    obj = json.loads(js.read_text())
+    lb.Board.model_validate(obj)  # the schema
+    assert obj["format"] == "myrmb-board/1" and [e["rank"] for e in obj["entries"]] == [1, 2]
+    entry = next(e for e in obj["entries"] if e["meta"]["method"] == "PSNR learned")
+    assert entry["evaluation"] == "verified" and entry["meta"]["venue"] == "X 2026"
+    assert entry["meta"]["training_data"] == "myrmb-train" and len(entry["predictions_sha256"]) == 64
+    stored = lb.load_submissions(board)
+    back = lb.read_board_json(js)
+    assert lb.render_markdown(back) == lb.render_markdown(stored) == (board / "README.md").read_text()
+    assert lb.render_html(back) == (board / "index.html").read_text()
+    code, out, err = run_cli("leaderboard", "check", "--dataset", subs[0], "--board", board)
+    assert code == 0, err
+    obj["entries"][0]["result"]["criteria"]["srcc"] = 0.99  # a hand edit of the JSON
+    js.write_text(json.dumps(obj))
+    code, _, err = run_cli("leaderboard", "check", "--dataset", subs[0], "--board", board)
+    assert code == 2 and "leaderboard.json differs from the stored submissions" in err
+    obj["entries"][0]["meta"]["training_data"] = "somewhere"
+    js.write_text(json.dumps(obj))
+    with pytest.raises(MyRMBError, match="not a valid leaderboard JSON"):
+        lb.read_board_json(js)

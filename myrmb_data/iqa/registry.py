@@ -56,6 +56,8 @@ METHODS: dict[str, Method] = {}
 
 
 def register_method(method: Method, replace: bool = False) -> Method:
+    """Add an IQA method to the registry (as the built-ins are added); ``myrmb eval-iqa --method NAME``
+    and ``myrmb methods`` then know it. A name already taken is refused unless ``replace``."""
     if method.kind not in ("fr", "nr"):
         raise MyRMBError(f"method {method.name!r}: kind must be 'fr' or 'nr', got {method.kind!r}")
     if method.name in METHODS and not replace:
@@ -72,7 +74,7 @@ def describe_methods(weights_dir: Path | None = None) -> list[dict]:
 
     files = {r["key"]: r for r in status(weights_dir)}
     rows = []
-    for m in METHODS.values():
+    for m in [*METHODS.values(), *_pyiqa_methods()]:
         keys = m.weights(MethodOptions(weights_dir=weights_dir))
         missing_extra = m.requires is not None and importlib.util.find_spec(m.requires[0]) is None
         rows.append(
@@ -85,17 +87,45 @@ def describe_methods(weights_dir: Path | None = None) -> list[dict]:
                 "extra": m.requires[1] if m.requires else None,
                 "extra_installed": not missing_extra,
                 "weights": [files[k] for k in keys],
+                "weights_fetched_by": "pyiqa" if m.name.startswith("pyiqa:") else None,
                 "ready": not missing_extra and all(files[k]["state"] in USABLE for k in keys),
             }
         )
     return rows
 
 
+def _pyiqa_methods() -> list[Method]:
+    """pyiqa's metrics as methods where pyiqa is installed; else one line saying how to get them."""
+    import importlib.util
+
+    if importlib.util.find_spec("pyiqa") is None:
+        return [
+            Method(
+                "pyiqa:NAME",
+                "fr",
+                True,
+                lambda o: None,
+                description="any pyiqa metric by name",
+                requires=("pyiqa", "pyiqa"),
+            )
+        ]
+    from myrmb_data.iqa.external import configs, make_method
+
+    return [make_method(f"pyiqa:{name}") for name in configs()]
+
+
 def get_method(name: str) -> Method:
+    """A registered method, or ``pyiqa:NAME`` (any pyiqa metric, with the ``pyiqa`` extra)."""
+    if name.startswith("pyiqa:"):
+        from myrmb_data.iqa.external import make_method
+
+        return make_method(name)
     try:
         return METHODS[name]
     except KeyError:
-        raise MyRMBError(f"unknown method {name!r}; valid methods: {', '.join(METHODS)}") from None
+        raise MyRMBError(
+            f"unknown method {name!r}; valid methods: {', '.join(METHODS)}, or pyiqa:NAME"
+        ) from None
 
 
 def _classic():

@@ -1,0 +1,259 @@
+"""``myrmb export``: a build in the formats users already load.
+
+- ``hf``: Parquet shards per task and split that Hugging Face ``datasets.load_dataset(DIR, "high")``
+  loads, the views as ``Image`` features (PNG, lossless) and every other field of the file as a column
+  (``images/side`` -> ``images.side``, ``params/jpeg_quality`` -> ``params.jpeg_quality``), with a
+  README whose YAML ``configs:`` name the ``high`` and ``low`` configurations. Written with the
+  ``datasets`` library itself (``Dataset.from_generator`` then ``to_parquet``), one row at a time.
+- ``iqa-folder``: one PNG per view and sample under ``images/<task>/`` and a ``meta_info.csv`` in the
+  KADID-10k / pyiqa convention (``ref_name, dist_name, score, ed, split, task, view, type, level,
+  sample_id``), one row per distorted sample and view; ``score`` is the quality label ``q``.
+
+Both stream from the file (memory does not grow with the dataset), are written into a temporary folder
+beside ``DIR`` and renamed into place when complete, refuse an existing ``DIR`` without ``force``, and
+record the source build's content digest in ``DIR/export.json``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import json
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+import cv2
+import h5py
+import numpy as np
+
+from myrmb_data import __version__
+from myrmb_data.errors import MyRMBError, require_extra
+from myrmb_data.fileio import TEMP_SUFFIX, same_file
+from myrmb_data.store import KIND_DATASET, SPLITS, decode, fields, open_file
+from myrmb_data.tasks import TASKS, task_spec
+
+FORMATS = ("hf", "iqa-folder")
+META_COLUMNS = ("ref_name", "dist_name", "score", "ed", "split", "task", "view", "type", "level", "sample_id")
+BLOCK = 256  # rows read from the file at a time
+SHARD_ROWS = 2000  # rows per Parquet file (about 200 MB of PNG views for the high level)
+
+
+def png_bytes(rgb: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise MyRMBError("PNG encoding failed")
+    return buf.tobytes()
+
+
+def column(path: str) -> str:
+    return path.replace("/", ".")
+
+
+@contextlib.contextmanager
+def _folder_target(out: Path, force: bool, source: Path) -> Iterator[Path]:
+    """A temporary folder beside ``out`` that becomes ``out`` when the block completes."""
+    out = Path(out)
+    if same_file(out, source) or Path(source).resolve().is_relative_to(out.resolve()):
+        raise MyRMBError(f"{out}: holds or is the dataset being exported; export elsewhere")
+    if out.exists() and not force:
+        raise MyRMBError(f"{out}: already exists (pass --force to replace it)")
+    parent = out.parent if str(out.parent) else Path(".")
+    if not parent.is_dir() or not os.access(parent, os.W_OK):
+        raise MyRMBError(f"{out}: folder {parent} does not exist or is not writable")
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.{os.getpid()}.", suffix=TEMP_SUFFIX, dir=parent))
+    try:
+        yield tmp
+        if out.exists():  # --force: the old export stays whole until the new one is complete
+            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", suffix=TEMP_SUFFIX, dir=parent))
+            old.rmdir()
+            os.rename(out, old)
+            os.rename(tmp, out)
+            shutil.rmtree(old)
+        else:
+            os.rename(tmp, out)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp)
+
+
+def _record(out: Path, fmt: str, source: Path, f: h5py.File, counts: dict) -> None:
+    info = {
+        "format": fmt,
+        "source": str(source),
+        "source_content_digest": str(f.attrs["content_digest"]),
+        "toolkit_version": __version__,
+        "rows": counts,
+    }
+    (out / "export.json").write_text(json.dumps(info, indent=1, sort_keys=True) + "\n")
+
+
+def _open_complete(path: Path) -> h5py.File:
+    f = open_file(path, KIND_DATASET)
+    if not f.attrs.get("complete"):
+        f.close()
+        raise MyRMBError(f"{path}: incomplete dataset file")
+    return f
+
+
+def export(path: Path, fmt: str, out: Path, force: bool = False, progress=None) -> dict:
+    """Export the dataset file ``path`` as ``fmt`` into the folder ``out``; returns rows per task/split."""
+    if fmt not in FORMATS:
+        raise MyRMBError(f"unknown export format {fmt!r}; valid: {', '.join(FORMATS)}")
+    if fmt == "hf":
+        require_extra("datasets", "hf", "export --format hf")
+    with _open_complete(path) as f, _folder_target(out, force, path) as tmp:
+        counts = (export_hf if fmt == "hf" else export_iqa_folder)(f, tmp, progress)
+        _record(tmp, fmt, path, f, counts)
+    return counts
+
+
+def _rows(g: h5py.Group, index: np.ndarray, paths: list[str]) -> Iterator[dict[str, np.ndarray]]:
+    """Blocks of ``paths`` at the (sorted) row numbers ``index``, read contiguously where they can be."""
+    for a in range(0, len(index), BLOCK):
+        sel = index[a : a + BLOCK]
+        lo, hi = int(sel[0]), int(sel[-1]) + 1
+        yield {p: g[p][lo:hi][sel - lo] for p in paths}
+
+
+# ---- Hugging Face -----------------------------------------------------------------------------------
+
+
+def hf_features(task: str):
+    """The ``datasets.Features`` of a task: the views as ``Image``, every other field by its dtype."""
+    ds = require_extra("datasets", "hf", "export --format hf")
+    out = {}
+    for p, fld in fields(task):
+        if p.startswith("images/"):
+            out[column(p)] = ds.Image()
+            continue
+        kind = {"S": "string", "b": "bool"}.get(fld.dtype.kind, fld.dtype.name)
+        value = ds.Value(kind)
+        out[column(p)] = ds.Sequence(value, length=fld.shape[0]) if fld.shape else value
+    return ds.Features(out)
+
+
+def _hf_examples(path: str, task: str, split: str) -> Iterator[dict]:
+    with h5py.File(path, "r") as f:
+        g = f[task]
+        index = np.flatnonzero(decode(g["split"][()]) == split)
+        names = [p for p, _ in fields(task)]
+        for block in _rows(g, index, names):
+            for i in range(len(block["level"])):
+                row = {}
+                for p in names:
+                    v = block[p][i]
+                    if p.startswith("images/"):
+                        row[column(p)] = {"bytes": png_bytes(v), "path": None}
+                    elif v.dtype.kind == "S":
+                        row[column(p)] = v.decode()
+                    else:
+                        row[column(p)] = v.tolist()
+                yield row
+
+
+def export_hf(f: h5py.File, out: Path, progress=None) -> dict:
+    ds = require_extra("datasets", "hf", "export --format hf")
+    counts: dict = {}
+    configs = []
+    cache = out / ".cache"
+    for task in TASKS:
+        counts[task] = {}
+        files = []
+        for split in SPLITS:
+            n = int((decode(f[task]["split"][()]) == split).sum())
+            counts[task][split] = n
+            if not n:
+                continue
+            data = ds.Dataset.from_generator(
+                _hf_examples,
+                gen_kwargs={"path": f.filename, "task": task, "split": split},
+                features=hf_features(task),
+                cache_dir=str(cache),
+                keep_in_memory=False,
+            )
+            (out / task).mkdir(exist_ok=True)
+            shards = -(-n // SHARD_ROWS)
+            for i in range(shards):
+                part = data.shard(shards, i, contiguous=True)
+                part.to_parquet(str(out / task / f"{split}-{i:05d}-of-{shards:05d}.parquet"))
+            files.append({"split": split, "path": f"{task}/{split}-*.parquet"})
+            if progress:
+                progress(n)
+        configs.append(
+            {"config_name": task, "data_files": files, **({"default": True} if task == "high" else {})}
+        )
+    shutil.rmtree(cache, ignore_errors=True)
+    (out / "README.md").write_text(_hf_card(f, configs))
+    return counts
+
+
+def _hf_card(f: h5py.File, configs: list[dict]) -> str:
+    lines = ["---", "configs:"]
+    for c in configs:
+        lines.append(f"- config_name: {c['config_name']}")
+        if c.get("default"):
+            lines.append("  default: true")
+        lines.append("  data_files:")
+        for d in c["data_files"]:
+            lines += [f"  - split: {d['split']}", f"    path: {d['path']}"]
+    lines += [
+        "---",
+        "",
+        "# MyRMB",
+        "",
+        "Exported by `myrmb export --format hf` (toolkit "
+        f"{__version__}) from a build with content digest `{f.attrs['content_digest']}`.",
+        'Load it with `datasets.load_dataset(PATH, "high")` or `"low"`; the views are `Image` features,',
+        "`q` is the quality label (1 = harmless to the reference policy), `ed` the raw embedding distance.",
+        "See the toolkit's DATASET_CARD.md for every field.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+# ---- KADID / pyiqa image folder ---------------------------------------------------------------------
+
+
+def export_iqa_folder(f: h5py.File, out: Path, progress=None) -> dict:
+    counts: dict = {}
+    with open(out / "meta_info.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(META_COLUMNS)
+        for task in TASKS:
+            g = f[task]
+            views = task_spec(task).views
+            folder = out / "images" / task
+            folder.mkdir(parents=True)
+            split, ids = decode(g["split"][()]), decode(g["sample_id"][()])
+            level, ref = g["level"][()], g["ref_id"][()]
+            ref_ids = {int(r): ids[i] for i, (r, lv) in enumerate(zip(ref, level)) if lv == 0}
+            counts[task] = {s: int(((split == s) & (level > 0)).sum()) for s in SPLITS}
+            paths = [f"images/{v}" for v in views] + ["q", "ed", "distortion", "level", "sample_id", "ref_id"]
+            paths.append("split")
+            for block in _rows(g, np.arange(len(level)), paths):
+                for i in range(len(block["level"])):
+                    sid, lv = block["sample_id"][i].decode(), int(block["level"][i])
+                    for v in views:
+                        (folder / f"{sid}_{v}.png").write_bytes(png_bytes(block[f"images/{v}"][i]))
+                        if lv == 0:
+                            continue
+                        w.writerow(
+                            (
+                                f"images/{task}/{ref_ids[int(block['ref_id'][i])]}_{v}.png",
+                                f"images/{task}/{sid}_{v}.png",
+                                f"{float(block['q'][i]):.8g}",
+                                f"{float(block['ed'][i]):.8g}",
+                                block["split"][i].decode(),
+                                task,
+                                v,
+                                block["distortion"][i].decode(),
+                                lv,
+                                sid,
+                            )
+                        )
+                if progress:
+                    progress(len(block["level"]))
+    return counts

@@ -1,0 +1,93 @@
+"""pyiqa (IQA-PyTorch) metrics by name: ``eval-iqa --method pyiqa:NAME`` (extra ``pyiqa``).
+
+``pyiqa.create_metric(NAME)`` on the chosen device; a full-reference metric is called on (distorted,
+reference) CHW float tensors in [0, 1], a no-reference one on the distorted view; the direction is the
+metric's own ``lower_better``; views are pooled like the built-in methods. pyiqa downloads the weights a
+metric needs on first use: where there is no network that fails, and the metric stops with one line
+naming it and pyiqa's cache folder, as the built-in methods do (no fallback, no random weights).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from myrmb_data.errors import MyRMBError, require_extra
+
+PREFIX = "pyiqa:"
+BATCH = 32
+
+
+def _pyiqa():
+    return require_extra("pyiqa", "pyiqa", "--method pyiqa:NAME")
+
+
+def configs() -> dict[str, dict]:
+    """pyiqa's metric table: name -> {metric_mode, lower_better, ...}."""
+    _pyiqa()
+    from pyiqa.default_model_configs import DEFAULT_CONFIGS
+
+    return DEFAULT_CONFIGS
+
+
+def make_method(name: str):
+    """The registry's ``Method`` for ``pyiqa:NAME``."""
+    from myrmb_data.iqa.registry import Method
+
+    metric = name[len(PREFIX) :]
+    table = configs()
+    if metric not in table:
+        raise MyRMBError(
+            f"unknown pyiqa metric {metric!r}; pyiqa {_pyiqa().__version__} has {len(table)}, "
+            "listed by `myrmb methods`"
+        )
+    conf = table[metric]
+    return Method(
+        name,
+        "fr" if conf.get("metric_mode") == "FR" else "nr",
+        not conf.get("lower_better", False),
+        lambda o: PyiqaScorer(metric, o.device),
+        description=f"pyiqa.create_metric({metric!r})",
+        requires=("pyiqa", "pyiqa"),
+    )
+
+
+def to_unit(images: np.ndarray, device: str) -> torch.Tensor:
+    """(N, H, W, 3) uint8 -> (N, 3, H, W) float32 in [0, 1]."""
+    return torch.from_numpy(np.ascontiguousarray(images)).to(device).permute(0, 3, 1, 2).float() / 255
+
+
+class PyiqaScorer:
+    """One pyiqa metric; ``score_group`` (full-reference) or ``score`` (no-reference)."""
+
+    def __init__(self, metric: str, device: str = "cpu") -> None:
+        pyiqa = _pyiqa()
+        from pyiqa.utils.download_util import DEFAULT_CACHE_DIR
+
+        try:
+            self.metric = pyiqa.create_metric(metric, device=torch.device(device))
+        except Exception as exc:  # a download that the closed network refused, or a missing file
+            msg = " ".join(str(exc).split())[:200]
+            raise MyRMBError(
+                f"pyiqa metric {metric!r} could not be created ({type(exc).__name__}: {msg}); its weights "
+                f"are downloaded by pyiqa on first use: fetch them where you have a network into "
+                f"{DEFAULT_CACHE_DIR}"
+            ) from None
+        self.lower_better = bool(self.metric.lower_better)
+        self.device = device
+
+    @torch.inference_mode()
+    def _run(self, *images: torch.Tensor) -> np.ndarray:
+        return self.metric(*images).detach().reshape(-1).double().cpu().numpy()
+
+    def score_group(self, ref: np.ndarray, dist: np.ndarray) -> np.ndarray:
+        out = []
+        for a in range(0, len(dist), BATCH):
+            d = to_unit(dist[a : a + BATCH], self.device)
+            out.append(self._run(d, to_unit(ref[None], self.device).expand_as(d)))
+        return np.concatenate(out)
+
+    def score(self, images: np.ndarray) -> np.ndarray:
+        return np.concatenate(
+            [self._run(to_unit(images[a : a + BATCH], self.device)) for a in range(0, len(images), BATCH)]
+        )
