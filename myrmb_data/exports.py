@@ -230,7 +230,7 @@ def export_iqa_folder(f: h5py.File, out: Path, progress=None) -> dict:
             split, ids = decode(g["split"][()]), decode(g["sample_id"][()])
             level, ref = g["level"][()], g["ref_id"][()]
             ref_ids = {int(r): ids[i] for i, (r, lv) in enumerate(zip(ref, level)) if lv == 0}
-            counts[task] = {s: int(((split == s) & (level > 0)).sum()) for s in SPLITS}
+            counts[task] = {s: int((split == s).sum()) for s in SPLITS}  # rows exported, references too
             paths = [f"images/{v}" for v in views] + ["q", "ed", "distortion", "level", "sample_id", "ref_id"]
             paths.append("split")
             for block in _rows(g, np.arange(len(level)), paths):
