@@ -43,7 +43,6 @@ from myrmb_data.store import (
     DISTORTION_NONE,
     KIND_DATASET,
     KIND_SHARD,
-    PARAM_NAMES,
     SPLITS,
     STRING,
     DatasetWriter,
@@ -189,7 +188,7 @@ def label_chunk(
     rows["level"] = np.zeros(n, np.int8)
     rows["sample_id"] = np.empty(n, dtype=f"S{STRING['sample_id']}")
     rows["split"] = splits[np.asarray(ref_ids)][rep].astype(f"S{STRING['split']}")
-    params = {p: np.full(n, np.nan, np.float32) for p in PARAM_NAMES}
+    params = {p: np.full(n, np.nan, np.float32) for p in D.param_names(cfg.preset.types)}
     base = np.arange(len(ref_ids)) * per
     for v in spec.views:
         images[v][base] = refs.arrays[f"images/{v}"]
@@ -204,7 +203,7 @@ def label_chunk(
                 images[v][idx] = res.images
                 for p, values in res.params.items():
                     # every view of a sample draws its own angle; the stored one is the first view's
-                    if p in params and v == spec.views[0]:
+                    if v == spec.views[0]:
                         params[p][idx] = values
             rows["distortion"][idx] = name.encode()
             rows["level"][idx] = level
@@ -267,6 +266,7 @@ def build_attrs(cfg: BuildConfig, source: ReferenceSource, loaded: dict[str, Loa
         "label_threads": cfg.label_threads,
         "compression": cfg.compression,
         "distortion_table": {n: [dict(lv) for lv in D.get_distortion(n).levels] for n in cfg.preset.types},
+        "distortion_params": {n: list(D.get_distortion(n).param_names) for n in cfg.preset.types},
         "jpeg_encoder": D.jpeg_encoder(),
         "versions": versions(),
         "policies": {
@@ -318,7 +318,7 @@ def build_dataset(
             "count": shard[1],
             "ranges": {t: [r.start, r.stop] for t, r in ranges.items()},
         }
-    need = dataset_bytes(counts) if cfg.compression == "none" else 0
+    need = dataset_bytes(counts, D.param_names(cfg.preset.types)) if cfg.compression == "none" else 0
     with (
         atomic_target(out, force, policies.values(), need) as tmp,
         h5py.File(tmp, "w", track_order=True) as f,

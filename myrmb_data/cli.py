@@ -612,8 +612,10 @@ def weights_status(
 
 
 def _method_line(m: dict) -> str:
-    kind = "full-reference" if m["kind"] == "fr" else "no-reference"
-    better = "higher" if m["higher_is_better"] else "lower"
+    kind = {"fr": "full-reference", "nr": "no-reference"}.get(m["kind"], m["kind"])
+    better = {True: "higher is better", False: "lower is better", None: "direction per metric"}[
+        m["higher_is_better"]
+    ]
     if not m["extra_installed"]:
         state = f"needs pip install 'myrmb[{m['extra']}]'"
     elif m["weights_fetched_by"]:
@@ -622,7 +624,7 @@ def _method_line(m: dict) -> str:
         state = "no weights needed"
     else:
         state = "ready" if m["ready"] else "weights missing"
-    return f"{m['name']:<9} {kind}, {better} is better, {state}"
+    return f"{m['name']:<9} {kind}, {better}, {state}"
 
 
 @app.command()

@@ -15,7 +15,7 @@ import torch
 from torch.utils.data import Dataset
 
 from myrmb_data.errors import MyRMBError
-from myrmb_data.store import KIND_DATASET, SPLITS, decode, fields, open_file
+from myrmb_data.store import KIND_DATASET, SPLITS, decode, fields, file_params, open_file
 from myrmb_data.tasks import task_spec
 
 
@@ -69,7 +69,8 @@ class MyRMBDataset(Dataset):
         self.task = task_spec(task).name
         if split is not None and split not in SPLITS:
             raise MyRMBError(f"unknown split {split!r}; valid splits: {', '.join(SPLITS)}")
-        available = {p for p, _ in fields(self.task)}
+        with open_file(self.path, KIND_DATASET) as f:
+            available = {p for p, _ in fields(self.task, file_params(f))}
         if keys is None:
             keys = tuple(f"images/{v}" for v in task_spec(task).views) + tuple(
                 k for k in self.DEFAULT_KEYS if k in available

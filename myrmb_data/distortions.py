@@ -48,6 +48,13 @@ class Distortion:
     levels: tuple[Mapping[str, float], ...]
     description: str = ""
     batch_fn: BatchFn | None = None
+    sampled: tuple[str, ...] = ()  # parameters drawn per image (not in the level table), e.g. an angle
+
+    @property
+    def param_names(self) -> tuple[str, ...]:
+        """Every parameter an image of this type may record: the level table's, then the sampled ones.
+        The dataset stores each as ``params/<name>``."""
+        return tuple(dict.fromkeys([*(k for lv in self.levels for k in lv), *self.sampled]))
 
     def params(self, level: int) -> Mapping[str, float]:
         if not (isinstance(level, (int, np.integer)) and 1 <= level <= len(self.levels)):
@@ -65,9 +72,11 @@ def register_distortion(
     description: str = "",
     replace: bool = False,
     batch_fn: BatchFn | None = None,
+    sampled: Sequence[str] = (),
 ) -> Distortion:
     """Add a distortion type. ``fn(image, params, rng)`` returns the distorted uint8 image and the
-    parameters it used (fixed and sampled); ``levels`` holds one parameter dict per level.
+    parameters it used (fixed and sampled); ``levels`` holds one parameter dict per level, ``sampled``
+    names the parameters it draws per image. A build stores every one of them (``params/<name>``).
     ``batch_fn(images, params, rngs)``, if given, is a faster path that must give the same bytes."""
     if not name or not name.isidentifier():
         raise MyRMBError(f"distortion name {name!r} must be a non-empty identifier")
@@ -75,7 +84,10 @@ def register_distortion(
         raise MyRMBError(f"distortion {name!r} is already registered (pass replace=True)")
     if not levels:
         raise MyRMBError(f"distortion {name!r} needs at least one level")
-    spec = Distortion(name, fn, tuple(dict(lv) for lv in levels), description, batch_fn)
+    spec = Distortion(name, fn, tuple(dict(lv) for lv in levels), description, batch_fn, tuple(sampled))
+    for p in spec.param_names:
+        if not p.isidentifier():
+            raise MyRMBError(f"distortion {name!r}: parameter name {p!r} must be an identifier")
     DISTORTIONS[name] = spec
     return spec
 
@@ -259,7 +271,9 @@ MD_JPEG_QUALITY = (70, 50, 35, 22, 12)
 
 register_distortion("agn", _agn, [{"noise_sigma": s} for s in AGN_SIGMA], "additive Gaussian noise")
 register_distortion("gb", _gb, [{"blur_sigma": s} for s in GB_SIGMA], "Gaussian blur")
-register_distortion("mb", _mb, [{"motion_length": n} for n in MB_LENGTH], "motion blur")
+register_distortion(
+    "mb", _mb, [{"motion_length": n} for n in MB_LENGTH], "motion blur", sampled=("motion_angle",)
+)
 register_distortion(
     "jpeg", _jpeg, [{"jpeg_quality": q} for q in JPEG_QUALITY], "JPEG compression", batch_fn=_jpeg_batch
 )
@@ -277,6 +291,7 @@ register_distortion(
     ],
     "multiple: Gaussian blur, motion blur, Gaussian noise, JPEG, in that order",
     batch_fn=_md_batch,
+    sampled=("motion_angle",),
 )
 BUILTIN_TYPES = ("agn", "gb", "mb", "jpeg", "md")
 
@@ -353,12 +368,23 @@ def distort(
             out[i] = res
             sampled_all.append(sampled)
     used: dict[str, np.ndarray] = {}
+    declared = set(spec.param_names)
     for i, sampled in enumerate(sampled_all):
         for p, v in sampled.items():
+            if p not in declared:
+                raise MyRMBError(
+                    f"distortion {name!r} recorded parameter {p!r}, which it does not declare "
+                    f"(levels or sampled: {', '.join(spec.param_names)})"
+                )
             if p not in used:
                 used[p] = np.full(len(images), np.nan, np.float32)
             used[p][i] = v
     return DistortedBatch(out, used)
+
+
+def param_names(types: Sequence[str]) -> tuple[str, ...]:
+    """The parameters a build of ``types`` stores, in a fixed order (the types' order, then each one's)."""
+    return tuple(dict.fromkeys(p for t in types for p in get_distortion(t).param_names))
 
 
 def table_markdown() -> str:

@@ -32,7 +32,7 @@ import numpy as np
 from myrmb_data import __version__
 from myrmb_data.errors import MyRMBError, require_extra
 from myrmb_data.fileio import TEMP_SUFFIX, same_file
-from myrmb_data.store import KIND_DATASET, SPLITS, decode, fields, open_file
+from myrmb_data.store import KIND_DATASET, SPLITS, decode, fields, file_params, open_file
 from myrmb_data.tasks import TASKS, task_spec
 
 FORMATS = ("hf", "iqa-folder")
@@ -121,11 +121,11 @@ def _rows(g: h5py.Group, index: np.ndarray, paths: list[str]) -> Iterator[dict[s
 # ---- Hugging Face -----------------------------------------------------------------------------------
 
 
-def hf_features(task: str):
+def hf_features(task: str, params: tuple[str, ...]):
     """The ``datasets.Features`` of a task: the views as ``Image``, every other field by its dtype."""
     ds = require_extra("datasets", "hf", "export --format hf")
     out = {}
-    for p, fld in fields(task):
+    for p, fld in fields(task, params):
         if p.startswith("images/"):
             out[column(p)] = ds.Image()
             continue
@@ -139,7 +139,7 @@ def _hf_examples(path: str, task: str, split: str) -> Iterator[dict]:
     with h5py.File(path, "r") as f:
         g = f[task]
         index = np.flatnonzero(decode(g["split"][()]) == split)
-        names = [p for p, _ in fields(task)]
+        names = [p for p, _ in fields(task, file_params(f))]
         for block in _rows(g, index, names):
             for i in range(len(block["level"])):
                 row = {}
@@ -170,7 +170,7 @@ def export_hf(f: h5py.File, out: Path, progress=None) -> dict:
             data = ds.Dataset.from_generator(
                 _hf_examples,
                 gen_kwargs={"path": f.filename, "task": task, "split": split},
-                features=hf_features(task),
+                features=hf_features(task, file_params(f)),
                 cache_dir=str(cache),
                 keep_in_memory=False,
             )

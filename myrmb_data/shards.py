@@ -21,6 +21,7 @@ from myrmb_data.store import (
     KIND_SHARD,
     DatasetWriter,
     fields,
+    file_params,
     finish,
     normalise_q,
     open_file,
@@ -39,6 +40,7 @@ CONFIG_KEYS = (
     "label_threads",
     "compression",
     "distortion_table",
+    "distortion_params",
     "jpeg_encoder",
     "policies",
     "counts",
@@ -141,7 +143,11 @@ def merge(paths: list[Path], out: Path, force: bool = False, timer: StageTimer |
                         n = len(src[task]["level"])
                         for lo in range(0, n, COPY_ROWS):
                             hi = min(n, lo + COPY_ROWS)
-                            rows = {path: src[task][path][lo:hi] for path, fld in fields(task) if path != "q"}
+                            rows = {
+                                path: src[task][path][lo:hi]
+                                for path, _ in fields(task, file_params(src))
+                                if path != "q"
+                            }
                             writer.write(task, base + lo, rows)
                 step(1)
         with timer.stage("normalise q"):

@@ -24,6 +24,7 @@ import h5py
 import numpy as np
 
 from myrmb_data import __version__
+from myrmb_data.distortions import BUILTIN_TYPES, param_names
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import atomic_target
 from myrmb_data.sources.base import PROVENANCE, ReferenceBatch
@@ -36,7 +37,8 @@ KIND_SHARD = "myrmb-shard"  # a dataset file of one reference range, raw ed, q n
 DISTORTION_NONE = "none"
 MIB = 1 << 20
 SPLITS = ("train", "val", "test")
-PARAM_NAMES = ("noise_sigma", "blur_sigma", "motion_length", "motion_angle", "jpeg_quality")
+# The parameters of a file built before files recorded theirs (``distortion_params``): the built-ins'.
+DEFAULT_PARAMS = param_names(BUILTIN_TYPES)
 # Image compression (benchmarks/store.py, 128x128 views, one per chunk): none reads ~57k img/s at 1.0 of raw
 # size; lzf ~8k img/s at 0.60 but its output is not byte-stable between runs (liblzf leaves its hash table
 # uninitialised); gzip-1 ~4.5k img/s at 0.48, byte-stable. The default keeps files byte-identical and
@@ -96,14 +98,19 @@ def _build_fields() -> tuple[Field, ...]:
         _f("low_policy_action", np.float32, (4,), "frozen policy's action mean tanh(mu)", ("low",)),
         _f("low_policy_mae", np.float32, (), "mean absolute error of the policy's action", ("low",)),
     ]
-    rest += [
-        _f(f"params/{p}", np.float32, (), f"distortion parameter {p}; NaN if unused", nullable=True)
-        for p in PARAM_NAMES
-    ]
     return tuple(merged.values()) + tuple(rest)
 
 
-FIELDS: tuple[Field, ...] = _build_fields()
+def param_fields(params: tuple[str, ...]) -> tuple[Field, ...]:
+    """``params/<name>`` for each distortion parameter a build records."""
+    return tuple(
+        _f(f"params/{p}", np.float32, (), f"distortion parameter {p}; NaN if unused", nullable=True)
+        for p in params
+    )
+
+
+_BASE_FIELDS = _build_fields()
+FIELDS: tuple[Field, ...] = _BASE_FIELDS + param_fields(DEFAULT_PARAMS)  # a build of the built-in types
 # The policy fields are stored as <task>/policy_skill etc.; the prefix only keeps FIELDS flat.
 _POLICY_PREFIX = {"high": "high_", "low": "low_"}
 
@@ -113,10 +120,23 @@ def stored_path(field: Field, task: str) -> str:
     return field.path[len(prefix) :] if field.path.startswith(prefix) else field.path
 
 
-def fields(task: str) -> list[tuple[str, Field]]:
-    """(path inside the task group, field) for every field of ``task``."""
+def fields(task: str, params: tuple[str, ...] = DEFAULT_PARAMS) -> list[tuple[str, Field]]:
+    """(path inside the task group, field) for every field of ``task``; ``params`` are the distortion
+    parameters of the build (``file_params`` of a file, ``distortions.param_names(types)`` of a preset)."""
     task_spec(task)
-    return [(stored_path(f, task), f) for f in FIELDS if task in f.tasks]
+    return [(stored_path(f, task), f) for f in _BASE_FIELDS + param_fields(tuple(params)) if task in f.tasks]
+
+
+def file_params(f: h5py.File) -> tuple[str, ...]:
+    """The distortion parameters a file records: from its ``distortion_params`` attribute (type ->
+    names), or the built-ins' for files written before it existed."""
+    raw = f.attrs.get("distortion_params")
+    if raw is None:
+        return DEFAULT_PARAMS
+    table = json.loads(raw) if isinstance(raw, (str, bytes)) else raw
+    if not isinstance(table, dict) or not all(isinstance(v, list) for v in table.values()):
+        raise MyRMBError(f"{f.filename}: malformed distortion_params attribute")
+    return tuple(dict.fromkeys(str(p) for names in table.values() for p in names))
 
 
 def sample_id(task: str, ref_id: int, distortion: str, level: int) -> str:
@@ -211,12 +231,12 @@ def read_references(path: Path) -> ReferenceBatch:
 # --- dataset files -----------------------------------------------------------------------------------
 
 
-def dataset_bytes(counts: dict[str, int]) -> int:
+def dataset_bytes(counts: dict[str, int], params: tuple[str, ...] = DEFAULT_PARAMS) -> int:
     """The uncompressed size of a dataset file's fields for ``counts`` rows per task (a space check)."""
     return sum(
         n * int(np.prod(field.shape, dtype=np.int64)) * field.dtype.itemsize
         for task, n in counts.items()
-        for _, field in fields(task)
+        for _, field in fields(task, params)
     )
 
 
@@ -234,6 +254,10 @@ class DatasetWriter:
         if compression not in COMPRESSIONS:
             raise MyRMBError(f"unknown compression {compression!r}; valid: {', '.join(COMPRESSIONS)}")
         self.f = f
+        table = attrs.get("distortion_params")  # type -> parameter names, from build_attrs
+        self.params = (
+            tuple(dict.fromkeys(p for names in table.values() for p in names)) if table else DEFAULT_PARAMS
+        )
         _set_attrs(
             f,
             {
@@ -247,7 +271,7 @@ class DatasetWriter:
         for task, n in counts.items():
             g = f.create_group(task, track_order=True)
             g.attrs["count"] = n
-            for path, field in fields(task):
+            for path, field in fields(task, self.params):
                 shape = (n, *field.shape)
                 per_row = int(np.prod(field.shape, dtype=np.int64)) * field.dtype.itemsize
                 if not n:  # a shard may hold no rows of a task: an empty dataset takes no chunks
@@ -264,7 +288,7 @@ class DatasetWriter:
     def write(self, task: str, start: int, rows: dict[str, np.ndarray]) -> None:
         g = self.f[task]
         n = None
-        for path, field in fields(task):
+        for path, field in fields(task, self.params):
             if path not in rows:
                 if field.nullable:
                     continue
@@ -403,12 +427,13 @@ def _validate(path: Path, stage) -> dict:
         elif _toolkit(attrs) >= ATTRS_DIGEST_SINCE:
             raise MyRMBError(f"{path}: no attribute digest recorded (toolkit {attrs.get('toolkit_version')})")
         summary: dict = {"tasks": {}}
+        params = file_params(f)
         for task in TASKS:
             if task not in f:
                 raise MyRMBError(f"{path}: missing task group {task!r}")
             g = f[task]
             n = int(g.attrs.get("count", -1))
-            for p, field in fields(task):
+            for p, field in fields(task, params):
                 if p not in g:
                     raise MyRMBError(f"{path}: missing dataset {task}/{p}")
                 ds = g[p]

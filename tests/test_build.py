@@ -332,3 +332,52 @@ def test_content_digest_ignores_storage_layout(tiny_build, tmp_path):
         src.visititems(visit)
     with h5py.File(copy) as f:
         assert content_digest(f) == summary["content_digest"]
+
+
+def test_a_registered_distortion_builds_with_its_parameters_stored(tmp_path, policy_cache, run_cli):
+    import dataclasses
+
+    from myrmb_data import distortions as D
+
+    def wave(img, p, rng):
+        phase = float(rng.uniform(0, 2 * np.pi))
+        x = (
+            img.astype(np.float32)
+            + p["amplitude"] * np.sin(np.arange(img.shape[1]) / 4 + phase)[None, :, None]
+        )
+        return D.to_uint8(x), {"amplitude": p["amplitude"], "phase": phase}
+
+    D.register_distortion(
+        "wave", wave, [{"amplitude": a} for a in (5, 10, 20, 30, 40)], "test", sampled=("phase",)
+    )
+    try:
+        preset = dataclasses.replace(TINY, types=("agn", "wave"))
+        out = tmp_path / "wave.h5"
+        build_dataset(out, BuildConfig("synthetic", preset, seed=0), log=lambda *_: None)
+        code, _, err = run_cli("validate", out)
+        assert code == 0, err
+        with h5py.File(out) as f:
+            g = f["high"]
+            dist = decode(g["distortion"][()])
+            assert sorted(g["params"]) == ["amplitude", "noise_sigma", "phase"]
+            wave_rows, agn_rows = dist == "wave", dist == "agn"
+            amp = g["params/amplitude"][()]
+            assert np.array_equal(amp[wave_rows], np.tile([5, 10, 20, 30, 40], wave_rows.sum() // 5))
+            assert np.isnan(amp[agn_rows]).all() and np.isnan(g["params/noise_sigma"][()][wave_rows]).all()
+            phase = g["params/phase"][()][wave_rows]
+            assert ((phase >= 0) & (phase < 2 * np.pi)).all() and len(np.unique(phase)) > 1
+            assert json.loads(f.attrs["distortion_params"]) == {
+                "agn": ["noise_sigma"],
+                "wave": ["amplitude", "phase"],
+            }
+        ds = MyRMBDataset(out, "high", "train", keys=("params/amplitude", "params/phase"))
+        assert set(ds[0]) == {"params/amplitude", "params/phase"}
+
+        def sloppy(img, p, rng):  # records a parameter it did not declare
+            return img.copy(), {"amplitude": p["amplitude"], "secret": 1.0}
+
+        D.register_distortion("wave", sloppy, [{"amplitude": 1}] * 5, replace=True)
+        with pytest.raises(MyRMBError, match="recorded parameter 'secret', which it does not declare"):
+            D.distort(np.zeros((1, 8, 8, 3), np.uint8), "wave", 1, 0, [("k",)])
+    finally:
+        D.DISTORTIONS.pop("wave", None)

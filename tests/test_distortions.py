@@ -134,9 +134,13 @@ def test_a_user_distortion_registers_like_the_built_ins(views):
         return (255 - np.roll(img, shift, axis=1)).astype(np.uint8), {"shift": shift}
 
     try:
-        D.register_distortion("invert", invert, [{"max_shift": 0}, {"max_shift": 8}], "negative")
+        D.register_distortion(
+            "invert", invert, [{"max_shift": 0}, {"max_shift": 8}], "negative", sampled=("shift",)
+        )
+        assert D.get_distortion("invert").param_names == ("max_shift", "shift")
         out = D.distort(views[:2], "invert", 1, seed=0, keys=_keys(2))
         np.testing.assert_array_equal(out.images, 255 - views[:2])
+        assert out.params["shift"].tolist() == [0.0, 0.0]
         assert "invert" in D.table_markdown()
         with pytest.raises(MyRMBError, match="already registered"):
             D.register_distortion("invert", invert, [{"max_shift": 0}])

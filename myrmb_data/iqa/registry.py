@@ -91,24 +91,30 @@ def describe_methods(weights_dir: Path | None = None) -> list[dict]:
                 "ready": not missing_extra and all(files[k]["state"] in USABLE for k in keys),
             }
         )
+    if importlib.util.find_spec("pyiqa") is None:  # one row saying how to get pyiqa's metrics
+        rows.append(
+            {
+                "name": "pyiqa:NAME",
+                "kind": "fr or nr",
+                "higher_is_better": None,
+                "scope": "view",
+                "description": "any pyiqa metric by name",
+                "extra": "pyiqa",
+                "extra_installed": False,
+                "weights": [],
+                "weights_fetched_by": "pyiqa",
+                "ready": False,
+            }
+        )
     return rows
 
 
 def _pyiqa_methods() -> list[Method]:
-    """pyiqa's metrics as methods where pyiqa is installed; else one line saying how to get them."""
+    """pyiqa's metrics as methods, where pyiqa is installed."""
     import importlib.util
 
     if importlib.util.find_spec("pyiqa") is None:
-        return [
-            Method(
-                "pyiqa:NAME",
-                "fr",
-                True,
-                lambda o: None,
-                description="any pyiqa metric by name",
-                requires=("pyiqa", "pyiqa"),
-            )
-        ]
+        return []
     from myrmb_data.iqa.external import configs, make_method
 
     return [make_method(f"pyiqa:{name}") for name in configs()]
