@@ -22,7 +22,6 @@ validation loss (unweighted NLL, the same yardstick for every variant) is kept.
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -31,10 +30,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from myrmb_data import __version__
+from myrmb_data import __version__, checkpoints
 from myrmb_data.dataset import MyRMBDataset
 from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import atomic_target
 from myrmb_data.iqa.learned import IQAConfig, load_iqa, predict_rows, to_batch
 from myrmb_data.policy import HIDDEN, Policy, PolicyConfig, action_mean, mlp, neg_log_likelihood
 from myrmb_data.presets import DecisionTraining
@@ -308,6 +306,4 @@ def evaluate(
 def save_decision(path: Path, result: dict, dataset_digest: str) -> None:
     info = {k: v for k, v in result.items() if k not in ("state", "per_sample", "test_q")}
     info.update(format=DECISION_FORMAT, toolkit_version=__version__, dataset_digest=dataset_digest)
-    payload = {"info_json": json.dumps(info, sort_keys=True), **result["state"]}
-    with atomic_target(Path(path), force=True) as tmp:
-        torch.save(payload, tmp)
+    checkpoints.save(path, info, result["state"])

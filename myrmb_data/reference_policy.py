@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from myrmb_data import __version__
+from myrmb_data import __version__, checkpoints
 from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import atomic_target, file_sha256
+from myrmb_data.fileio import file_sha256
 from myrmb_data.policy import Policy, PolicyConfig, action_mean, neg_log_likelihood
 from myrmb_data.presets import PolicyTraining
 from myrmb_data.sources.base import ReferenceSource
@@ -103,26 +103,13 @@ def train_reference_policy(
 
 def save_checkpoint(path: Path, policy: Policy, info: dict, force: bool = True) -> str:
     """Write the checkpoint atomically; returns its SHA-256."""
-    payload = {"info_json": json.dumps(info, sort_keys=True), "state_dict": policy.state_dict()}
-    with atomic_target(Path(path), force) as tmp:
-        torch.save(payload, tmp)
-    return file_sha256(path)
+    return checkpoints.save(path, info, {"state_dict": policy.state_dict()}, force=force)
 
 
 def load_checkpoint(path: Path, task: str | None = None) -> tuple[Policy, dict, str]:
     """Load a reference policy (never unpickling arbitrary objects); returns (policy, info, sha256)."""
     path = Path(path)
-    if not path.is_file():
-        raise MyRMBError(f"{path}: no such checkpoint")
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-        info = json.loads(payload["info_json"])
-    except Exception as exc:  # a damaged, truncated or foreign file
-        raise MyRMBError(
-            f"{path}: not a MyRMB reference-policy checkpoint ({type(exc).__name__}: {exc})"
-        ) from None
-    if info.get("format") != CHECKPOINT_FORMAT:
-        raise MyRMBError(f"{path}: checkpoint format {info.get('format')!r}, expected {CHECKPOINT_FORMAT!r}")
+    info, payload = checkpoints.read(path, CHECKPOINT_FORMAT, "reference-policy", ("state_dict",))
     cfg = PolicyConfig(**{**info["config"], "views": tuple(info["config"]["views"])})
     if task is not None and cfg.task != task:
         raise MyRMBError(f"{path}: a {cfg.task}-level policy, but a {task}-level one is needed")

@@ -461,3 +461,23 @@ def test_folder_outputs_need_force(tiny_build, tmp_path, run_cli):
     code, _, err = run_cli("stats", path, "--out", out, "--force")
     assert code == 0, err
     assert sorted(before) == sorted(p.name for p in out.iterdir())
+
+
+def test_a_checkpoint_written_twice_has_the_same_bytes(tmp_path):
+    import torch
+
+    from myrmb_data import checkpoints
+
+    info, tensors = {"format": "myrmb-test/1", "n": 3}, {"state_dict": {"w": torch.arange(6.0).reshape(2, 3)}}
+    a = checkpoints.save(tmp_path / "a.pt", info, tensors)
+    b = checkpoints.save(tmp_path / "b.pt", info, tensors)  # another name, another random temporary file
+    assert a == b == file_sha256(tmp_path / "a.pt")
+    got, payload = checkpoints.read(tmp_path / "a.pt", "myrmb-test/1", "test", ("state_dict",))
+    assert got == info and torch.equal(payload["state_dict"]["w"], tensors["state_dict"]["w"])
+    with pytest.raises(MyRMBError, match="checkpoint format 'myrmb-test/1', expected 'other/1'"):
+        checkpoints.read(tmp_path / "a.pt", "other/1", "test")
+    with pytest.raises(MyRMBError, match="not a MyRMB test checkpoint \\(KeyError: 'optimizer'\\)"):
+        checkpoints.read(tmp_path / "a.pt", "myrmb-test/1", "test", ("optimizer",))
+    (tmp_path / "junk.pt").write_bytes(b"not a zip")
+    with pytest.raises(MyRMBError, match="junk.pt: not a MyRMB test checkpoint"):
+        checkpoints.read(tmp_path / "junk.pt", "myrmb-test/1", "test")

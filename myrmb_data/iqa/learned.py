@@ -16,7 +16,6 @@ training settings and the per-epoch history. Loading refuses another task, model
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -24,9 +23,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from myrmb_data import __version__
+from myrmb_data import __version__, checkpoints
 from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import atomic_target, file_sha256
+from myrmb_data.fileio import file_sha256
 from myrmb_data.policy import HIDDEN, HIST_EMB, Z_DIM, MultiViewEncoder, mlp
 from myrmb_data.store import SCHEMA_VERSION
 from myrmb_data.tasks import HISTORY_LEN, SKILLS, task_spec
@@ -139,29 +138,15 @@ def trainable_state(model: nn.Module) -> dict[str, torch.Tensor]:
     return {k: v.detach().clone() for k, v in model.state_dict().items()}
 
 
-def save_iqa(path: Path, model: nn.Module, info: dict) -> str:
+def save_iqa(path: Path, model: nn.Module, info: dict, force: bool = True) -> str:
     """Write an IQA checkpoint atomically; returns its SHA-256."""
-    payload = {"info_json": json.dumps(info, sort_keys=True), "state_dict": trainable_state(model)}
-    with atomic_target(Path(path), force=True) as tmp:
-        torch.save(payload, tmp)
-    return file_sha256(path)
+    return checkpoints.save(path, info, {"state_dict": trainable_state(model)}, force=force)
 
 
 def read_iqa_checkpoint(path: Path) -> tuple[dict, dict]:
     """(info, state) of an IQA checkpoint, refusing files that are not one."""
-    path = Path(path)
-    if not path.is_file():
-        raise MyRMBError(f"{path}: no such checkpoint")
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-        info = json.loads(payload["info_json"])
-        state = payload["state_dict"]
-    except Exception as exc:  # damaged, truncated or foreign
-        raise MyRMBError(f"{path}: not a MyRMB IQA checkpoint ({type(exc).__name__}: {exc})") from None
-    if not isinstance(info, dict) or info.get("format") != IQA_FORMAT:
-        got = info.get("format") if isinstance(info, dict) else None
-        raise MyRMBError(f"{path}: checkpoint format {got!r}, expected {IQA_FORMAT!r}")
-    return info, state
+    info, payload = checkpoints.read(path, IQA_FORMAT, "IQA", ("state_dict",))
+    return info, payload["state_dict"]
 
 
 def load_iqa(

@@ -24,6 +24,7 @@ import pandas as pd
 import torch
 from torch import nn
 
+from myrmb_data import checkpoints
 from myrmb_data.dataset import MyRMBDataset
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import atomic_target, check_writable
@@ -32,6 +33,7 @@ from myrmb_data.iqa.learned import (
     build_model,
     load_trainable,
     new_info,
+    read_iqa_checkpoint,
     save_iqa,
     to_batch,
     trainable_state,
@@ -141,8 +143,9 @@ def train_iqa(
     info = new_info(cfg, {"preset": preset, **tr.to_dict()}, data)
     start_epoch, best = 0, float("inf")
     if resume:
-        saved = torch.load(state_path, map_location="cpu", weights_only=True)
-        saved_info = json.loads(saved["info_json"])
+        saved_info, saved = checkpoints.read(
+            state_path, RESUME_FORMAT, "IQA resume-state", ("model", "optimizer", "scheduler")
+        )
         for key in ("config", "training", "data"):
             if saved_info.get(key) != info[key]:
                 raise MyRMBError(
@@ -203,15 +206,8 @@ def train_iqa(
 
 
 def _save_state(path: Path, model: nn.Module, opt, sched, info: dict) -> None:
-    payload = {
-        "format": RESUME_FORMAT,
-        "info_json": json.dumps(info, sort_keys=True),
-        "model": trainable_state(model),
-        "optimizer": opt.state_dict(),
-        "scheduler": sched.state_dict(),
-    }
-    with atomic_target(path, force=True) as tmp:
-        torch.save(payload, tmp)
+    state = {"model": trainable_state(model), "optimizer": opt.state_dict(), "scheduler": sched.state_dict()}
+    checkpoints.save(path, {**info, "format": RESUME_FORMAT}, state)
 
 
 def _write_csv(path: Path, history: list[dict]) -> None:
@@ -221,10 +217,7 @@ def _write_csv(path: Path, history: list[dict]) -> None:
 
 def _finish(out: Path, info: dict, force: bool) -> dict:
     """Publish the best checkpoint at ``out``, its record holding the whole run's history."""
-    payload = torch.load(best_so_far(out), map_location="cpu", weights_only=True)
-    best_info = json.loads(payload["info_json"])
+    best_info, state = read_iqa_checkpoint(best_so_far(out))
     best_info.update(history=info["history"], best_val_loss=info["best_val_loss"], finished=True)
-    payload["info_json"] = json.dumps(best_info, sort_keys=True)
-    with atomic_target(out, force) as tmp:
-        torch.save(payload, tmp)
+    checkpoints.save(out, best_info, {"state_dict": state}, force=force)
     return best_info

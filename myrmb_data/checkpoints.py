@@ -1,0 +1,50 @@
+"""One door for every checkpoint the toolkit writes: reference policies, IQA models and their resume
+state, decision models.
+
+A checkpoint is a ``torch.save`` dict of tensors and plain types whose ``info_json`` is a JSON record
+with a ``format`` tag (``myrmb-reference-policy/1``, ``myrmb-iqa/1``, ...). It is written atomically
+(``fileio.atomic_target``), read with ``torch.load(weights_only=True)`` so that nothing is unpickled, and
+identified by its SHA-256. A missing, damaged, foreign or other-format file is one line naming it; the
+refusals that depend on what a checkpoint holds (another task, model or schema) stay with its owner.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+
+from myrmb_data.errors import MyRMBError
+from myrmb_data.fileio import atomic_target, file_sha256
+
+
+def save(path: Path, info: dict, tensors: dict, *, force: bool = True) -> str:
+    """Write ``{"info_json": json(info), **tensors}`` atomically; returns the file's SHA-256."""
+    payload = {"info_json": json.dumps(info, sort_keys=True), **tensors}
+    # through a file object: torch.save names the archive inside after a path it is given, and the
+    # temporary file's name is random, which would make the bytes (and the SHA-256) differ per run
+    with atomic_target(Path(path), force) as tmp, open(tmp, "wb") as fh:
+        torch.save(payload, fh)
+    return file_sha256(path)
+
+
+def read(path: Path, fmt: str, what: str, keys: tuple[str, ...] = ()) -> tuple[dict, dict]:
+    """(info, payload) of a checkpoint of format ``fmt`` holding ``keys``; ``what`` names the kind in
+    the one-line refusal (e.g. "IQA" -> "not a MyRMB IQA checkpoint")."""
+    path = Path(path)
+    if not path.is_file():
+        raise MyRMBError(f"{path}: no such checkpoint")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+        info = json.loads(payload["info_json"])
+        missing = [k for k in keys if k not in payload]
+        if missing:
+            raise KeyError(", ".join(missing))
+    except Exception as exc:  # a damaged, truncated or foreign file
+        msg = " ".join(str(exc).split())[:160]
+        raise MyRMBError(f"{path}: not a MyRMB {what} checkpoint ({type(exc).__name__}: {msg})") from None
+    if not isinstance(info, dict) or info.get("format") != fmt:
+        got = info.get("format") if isinstance(info, dict) else None
+        raise MyRMBError(f"{path}: checkpoint format {got!r}, expected {fmt!r}")
+    return info, payload
