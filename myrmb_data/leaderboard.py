@@ -453,6 +453,7 @@ def render_html(recs: list[dict]) -> str:
 
 
 BOARD_FORMAT = "myrmb-board/1"
+_ENTRY_KEYS = ("meta", "result", "predictions", "predictions_sha256", "toolkit_version")  # record -> entry
 
 
 class BoardEntry(BaseModel):
@@ -487,9 +488,7 @@ def board_json(recs: list[dict]) -> dict:
     entries = []
     for task in TASKS:
         for rank, r in enumerate(_rows(recs, task), 1):
-            entry = {
-                k: r[k] for k in ("meta", "result", "predictions", "predictions_sha256", "toolkit_version")
-            }
+            entry = {k: r[k] for k in _ENTRY_KEYS}
             entries.append(
                 {"task": task, "rank": rank, "slug": r["_path"].stem, "evaluation": "verified", **entry}
             )
@@ -511,7 +510,7 @@ def read_board_json(path: Path) -> list[dict]:
         ) from None
     return [
         {
-            **{k: e[k] for k in ("meta", "result", "predictions", "predictions_sha256", "toolkit_version")},
+            **{k: e[k] for k in _ENTRY_KEYS},
             "format": SUBMISSION_FORMAT,
             "_path": path.parent / "submissions" / f"{e['slug']}.json",
         }
