@@ -31,8 +31,8 @@ import numpy as np
 
 from myrmb_data import __version__
 from myrmb_data.errors import MyRMBError, require_extra
-from myrmb_data.fileio import TEMP_SUFFIX, same_file
-from myrmb_data.store import KIND_DATASET, SPLITS, decode, fields, file_params, open_file
+from myrmb_data.fileio import TEMP_SUFFIX, check_writable, remove_stale_temps
+from myrmb_data.store import SPLITS, decode, fields, file_params, open_complete
 from myrmb_data.tasks import TASKS, task_spec
 
 FORMATS = ("hf", "iqa-folder")
@@ -56,18 +56,17 @@ def column(path: str) -> str:
 def _folder_target(out: Path, force: bool, source: Path) -> Iterator[Path]:
     """A temporary folder beside ``out`` that becomes ``out`` when the block completes."""
     out = Path(out)
-    if same_file(out, source) or Path(source).resolve().is_relative_to(out.resolve()):
-        raise MyRMBError(f"{out}: holds or is the dataset being exported; export elsewhere")
-    if out.exists() and not force:
-        raise MyRMBError(f"{out}: already exists (pass --force to replace it)")
+    if Path(source).resolve().is_relative_to(out.resolve()):
+        raise MyRMBError(f"{out}: is or holds the dataset being exported; export elsewhere")
+    check_writable(out, force, [source])
+    remove_stale_temps(out)
     parent = out.parent if str(out.parent) else Path(".")
-    if not parent.is_dir() or not os.access(parent, os.W_OK):
-        raise MyRMBError(f"{out}: folder {parent} does not exist or is not writable")
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.{os.getpid()}.", suffix=TEMP_SUFFIX, dir=parent))
     try:
         yield tmp
         if out.exists():  # --force: the old export stays whole until the new one is complete
-            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", suffix=TEMP_SUFFIX, dir=parent))
+            stem = f".{out.name}.{os.getpid()}.old."
+            old = Path(tempfile.mkdtemp(prefix=stem, suffix=TEMP_SUFFIX, dir=parent))
             old.rmdir()
             os.rename(out, old)
             os.rename(tmp, out)
@@ -90,21 +89,13 @@ def _record(out: Path, fmt: str, source: Path, f: h5py.File, counts: dict) -> No
     (out / "export.json").write_text(json.dumps(info, indent=1, sort_keys=True) + "\n")
 
 
-def _open_complete(path: Path) -> h5py.File:
-    f = open_file(path, KIND_DATASET)
-    if not f.attrs.get("complete"):
-        f.close()
-        raise MyRMBError(f"{path}: incomplete dataset file")
-    return f
-
-
 def export(path: Path, fmt: str, out: Path, force: bool = False, progress=None) -> dict:
     """Export the dataset file ``path`` as ``fmt`` into the folder ``out``; returns rows per task/split."""
     if fmt not in FORMATS:
         raise MyRMBError(f"unknown export format {fmt!r}; valid: {', '.join(FORMATS)}")
     if fmt == "hf":
         require_extra("datasets", "hf", "export --format hf")
-    with _open_complete(path) as f, _folder_target(out, force, path) as tmp:
+    with open_complete(path) as f, _folder_target(out, force, path) as tmp:
         counts = (export_hf if fmt == "hf" else export_iqa_folder)(f, tmp, progress)
         _record(tmp, fmt, path, f, counts)
     return counts
@@ -162,8 +153,9 @@ def export_hf(f: h5py.File, out: Path, progress=None) -> dict:
     for task in TASKS:
         counts[task] = {}
         files = []
+        splits = decode(f[task]["split"][()])
         for split in SPLITS:
-            n = int((decode(f[task]["split"][()]) == split).sum())
+            n = int((splits == split).sum())
             counts[task][split] = n
             if not n:
                 continue

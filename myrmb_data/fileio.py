@@ -103,14 +103,17 @@ def _pid_alive(pid: int) -> bool:
 
 
 def remove_stale_temps(target: Path) -> list[Path]:
-    """Remove the temporary files of ``target`` whose writer is gone (killed by SIGKILL or a power cut);
-    a live writer's file is left alone. Returns what was removed."""
+    """Remove the temporary files (or folders) of ``target`` whose writer is gone (killed by SIGKILL or
+    a power cut); a live writer's are left alone. Returns what was removed."""
     target = Path(target)
     removed = []
     for tmp in target.parent.glob(f".{glob.escape(target.name)}.*{TEMP_SUFFIX}"):
         pid = tmp.name[len(target.name) + 2 :].split(".", 1)[0]
         if pid.isdigit() and not _pid_alive(int(pid)):
-            tmp.unlink(missing_ok=True)
+            if tmp.is_dir():
+                shutil.rmtree(tmp, ignore_errors=True)
+            else:
+                tmp.unlink(missing_ok=True)
             removed.append(tmp)
     return removed
 

@@ -136,6 +136,11 @@ def file_params(f: h5py.File) -> tuple[str, ...]:
     table = json.loads(raw) if isinstance(raw, (str, bytes)) else raw
     if not isinstance(table, dict) or not all(isinstance(v, list) for v in table.values()):
         raise MyRMBError(f"{f.filename}: malformed distortion_params attribute")
+    return params_of(table)
+
+
+def params_of(table: dict[str, list[str]]) -> tuple[str, ...]:
+    """The stored parameters of a ``distortion_params`` table (type -> names): their ordered union."""
     return tuple(dict.fromkeys(str(p) for names in table.values() for p in names))
 
 
@@ -207,11 +212,18 @@ def open_file(path: Path, kind: str) -> h5py.File:
     return f
 
 
+def open_complete(path: Path) -> h5py.File:
+    """Open a dataset file that a build finished (an incomplete one is refused with one line)."""
+    f = open_file(path, KIND_DATASET)
+    if not f.attrs.get("complete"):
+        f.close()
+        raise MyRMBError(f"{path}: incomplete dataset file")
+    return f
+
+
 def dataset_digest(path: Path) -> str:
     """The recorded content digest of a complete dataset file (an incomplete one is refused)."""
-    with open_file(path, KIND_DATASET) as f:
-        if not f.attrs.get("complete"):
-            raise MyRMBError(f"{path}: incomplete dataset file")
+    with open_complete(path) as f:
         return str(f.attrs["content_digest"])
 
 
@@ -255,9 +267,7 @@ class DatasetWriter:
             raise MyRMBError(f"unknown compression {compression!r}; valid: {', '.join(COMPRESSIONS)}")
         self.f = f
         table = attrs.get("distortion_params")  # type -> parameter names, from build_attrs
-        self.params = (
-            tuple(dict.fromkeys(p for names in table.values() for p in names)) if table else DEFAULT_PARAMS
-        )
+        self.params = params_of(table) if table else DEFAULT_PARAMS
         _set_attrs(
             f,
             {

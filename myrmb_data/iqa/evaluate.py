@@ -30,7 +30,7 @@ from myrmb_data.criteria import FITS, bootstrap, criteria, minmax
 from myrmb_data.errors import MyRMBError, require_extra
 from myrmb_data.iqa.registry import MethodOptions, get_method
 from myrmb_data.iqa.weights import locate
-from myrmb_data.store import KIND_DATASET, SPLITS, decode, open_file
+from myrmb_data.store import KIND_DATASET, SPLITS, decode, open_complete, open_file
 from myrmb_data.tasks import TASKS, task_spec
 
 VIEW_POOLS = ("mean", "min")
@@ -228,9 +228,7 @@ def evaluate(
     stage = stage or _no_stage
     task = task_spec(task).name
     start = time.perf_counter()
-    with open_file(dataset, KIND_DATASET) as f:
-        if not f.attrs.get("complete"):
-            raise MyRMBError(f"{dataset}: incomplete dataset file")
+    with open_complete(dataset) as f:
         rows = select_rows(f, task, split, include_references)
         if len(rows.index) < 3:
             raise MyRMBError(f"{dataset}: only {len(rows.index)} {task}-level samples in split {split!r}")
