@@ -22,12 +22,16 @@ from myrmb_data.policy import Policy, PolicyConfig, images_to_input
 from myrmb_data.sources import get_source
 
 
-def _plain_fp32(policy: Policy, arrays: dict, batch: int = 64) -> None:
+def _plain_fp32(policy: Policy, arrays: dict, batch: int = 64, device: str = "cpu") -> None:
     """The peer: the same network, NCHW, fp32, no autocast."""
-    net = copy.deepcopy(policy).to(memory_format=torch.contiguous_format)
+    net = copy.deepcopy(policy).to(device, memory_format=torch.contiguous_format)
     with torch.inference_mode():
         for a in range(0, len(arrays["z"]), batch):
-            b = {k: torch.from_numpy(np.ascontiguousarray(v[a : a + batch])) for k, v in arrays.items()}
+            b = {
+                k: torch.from_numpy(np.ascontiguousarray(v[a : a + batch])).to(device)
+                for k, v in arrays.items()
+                if k in net.input_keys
+            }
             feats = [
                 net.encoder.nets[v](images_to_input(b[f"images/{v}"]).contiguous()) for v in net.cfg.views
             ]

@@ -15,15 +15,15 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
-import h5py
 import numpy as np
 import torch
 
 from myrmb_data import __version__
 from myrmb_data import distortions as D
+from myrmb_data.devices import device_name, label_kernels
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import atomic_target, check_writable
-from myrmb_data.policy import Policy, action_mean
+from myrmb_data.policy import Policy, decide
 from myrmb_data.presets import Preset
 from myrmb_data.progress import StageTimer
 from myrmb_data.reference_policy import (
@@ -47,11 +47,13 @@ from myrmb_data.store import (
     STRING,
     DatasetWriter,
     dataset_bytes,
-    finish,
-    normalise_q,
+    decision_rows,
+    hdf5_versions,
     sample_id,
+    write_references,
 )
 from myrmb_data.tasks import TASKS, task_spec
+from myrmb_data.training import autocast, to_device
 
 PRECISIONS = ("fp32", "bf16")
 
@@ -65,6 +67,7 @@ class BuildConfig:
     compression: str = DEFAULT_COMPRESSION  # of the images in the file
     label_threads: int = 2  # torch threads of the label embeddings (their last bits depend on it)
     trust_pickle: bool = False  # allow sources whose files are pickles (luo-raw)
+    device: str = "cpu"  # policy training and label embeddings (recorded as ``label_device``)
 
     def __post_init__(self) -> None:
         if self.precision not in PRECISIONS:
@@ -122,7 +125,7 @@ def resolve_policy(
         )
         with timer.stage(f"train policy {task}", train.steps) as step:
             policy, info = train_reference_policy(
-                task, source, cfg.seed, train, workers=workers, progress=step
+                task, source, cfg.seed, train, workers=workers, device=cfg.device, progress=step
             )
         save_checkpoint(path, policy, info)
     policy, info, sha = load_checkpoint(path, task)
@@ -142,7 +145,12 @@ def torch_threads(n: int):
 
 @torch.inference_mode()
 def run_policy(
-    policy: Policy, arrays: dict[str, np.ndarray], precision: str, threads: int | None = None, batch: int = 64
+    policy: Policy,
+    arrays: dict[str, np.ndarray],
+    precision: str,
+    threads: int | None = None,
+    batch: int = 64,
+    device: str = "cpu",
 ):
     """(head outputs, decision embeddings) of every row, as float32 numpy arrays.
 
@@ -150,17 +158,25 @@ def run_policy(
     thread count (measured: ED differed by ~1e-6 between 1 and 2 threads, and between 2 and 3). Labels
     are therefore computed on a fixed ``threads`` (the build's ``label_threads``, recorded in the file):
     the same bytes on any machine of the same kind; more speed comes from more processes (Dask workers).
+    On a GPU (``device``) the labels are computed with deterministic, TF32-free kernels
+    (``devices.label_kernels``): the same bytes on the same GPU model and software, close to but not
+    bit-equal with the CPU's.
     """
     outs, embs = [], []
     n = len(arrays["z"])
     inputs = {k: arrays[k] for k in policy.input_keys}
-    with torch_threads(threads) if threads is not None else contextlib.nullcontext():
+    dev = torch.device(device)
+    policy = policy.to(dev)
+    with (
+        torch_threads(threads) if threads is not None else contextlib.nullcontext(),
+        label_kernels(dev),
+    ):
         for a in range(0, n, batch):
-            b = to_torch(inputs, slice(a, a + batch))
-            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16"):
+            b = to_device(to_torch(inputs, slice(a, a + batch)), dev)
+            with autocast(dev, precision == "bf16"):
                 out, emb = policy(b)
-            outs.append(out.float().numpy())
-            embs.append(emb.float().numpy())
+            outs.append(out.float().cpu().numpy())
+            embs.append(emb.float().cpu().numpy())
     return np.concatenate(outs), np.concatenate(embs)
 
 
@@ -199,7 +215,7 @@ def label_chunk(
             idx = base + j
             for v in spec.views:
                 keys = [(task, int(r), v) for r in ref_ids]
-                res = D.distort(refs.arrays[f"images/{v}"], name, level, cfg.seed, keys)
+                res = D.distort(refs.arrays[f"images/{v}"], name, level, seed=cfg.seed, keys=keys)
                 images[v][idx] = res.images
                 for p, values in res.params.items():
                     # every view of a sample draws its own angle; the stored one is the first view's
@@ -214,20 +230,14 @@ def label_chunk(
         ).encode()
     for v in spec.views:
         rows[f"images/{v}"] = images[v]
-    out, emb = run_policy(policy, rows, cfg.precision, cfg.label_threads)
+    out, emb = run_policy(policy, rows, cfg.precision, cfg.label_threads, device=cfg.device)
     ed = np.linalg.norm(emb - emb[base[rep]], axis=1).astype(np.float32)
     ed[base] = 0.0
     rows["ed"] = ed
     for p, values in params.items():
         rows[f"params/{p}"] = values
-    if task == "high":
-        pred = out.argmax(1).astype(np.int8)
-        rows["policy_skill"] = pred
-        rows["policy_correct"] = pred == rows["skill"]
-    else:
-        act = action_mean(torch.from_numpy(out)).numpy().astype(np.float32)
-        rows["policy_action"] = act
-        rows["policy_mae"] = np.abs(act - rows["action"]).mean(1).astype(np.float32)
+    decision = decide(policy.cfg, torch.from_numpy(out)).numpy()
+    rows.update(decision_rows(task, decision, rows[spec.label]))
     return rows
 
 
@@ -240,8 +250,7 @@ def versions() -> dict[str, str]:
         "torch": torch.__version__,
         "opencv": cv2.__version__,
         "simplejpeg": simplejpeg.__version__,
-        "h5py": h5py.__version__,
-        "hdf5": h5py.version.hdf5_version,
+        **hdf5_versions(),
     }
 
 
@@ -269,6 +278,7 @@ def build_attrs(cfg: BuildConfig, source: ReferenceSource, loaded: dict[str, Loa
         "distortion_params": {n: list(D.get_distortion(n).param_names) for n in cfg.preset.types},
         "jpeg_encoder": D.jpeg_encoder(),
         "versions": versions(),
+        "label_device": device_name(cfg.device),
         "policies": {
             t: {
                 "sha256": p.sha256,
@@ -319,13 +329,11 @@ def build_dataset(
             "ranges": {t: [r.start, r.stop] for t, r in ranges.items()},
         }
     need = dataset_bytes(counts, D.param_names(cfg.preset.types)) if cfg.compression == "none" else 0
+    kind = KIND_DATASET if shard is None else KIND_SHARD
     with (
         atomic_target(out, force, policies.values(), need) as tmp,
-        h5py.File(tmp, "w", track_order=True) as f,
+        DatasetWriter(tmp, counts, attrs, cfg.compression, kind=kind) as writer,
     ):
-        writer = DatasetWriter(
-            f, counts, attrs, cfg.compression, KIND_DATASET if shard is None else KIND_SHARD
-        )
         for task in TASKS:
             n_refs, r = cfg.preset.count(task), ranges[task]
             splits = assign_splits(n_refs, cfg.seed, task, cfg.preset.split)
@@ -335,10 +343,7 @@ def build_dataset(
                     rows = label_chunk(task, ids, cfg, source, loaded[task].policy, splits)
                     writer.write(task, (a - r.start) * cfg.per_reference, rows)
                     step(len(ids))
-        if shard is None:
-            with timer.stage("normalise q"):
-                f.attrs["ed_range"] = json.dumps(normalise_q(f))
-        digest = finish(f, timer)
+        digest = writer.finish(normalise=shard is None, timer=timer)
     manifest = {
         "file": str(out),
         "content_digest": digest,
@@ -352,6 +357,93 @@ def build_dataset(
         with atomic_target(out.with_name(out.name + ".build.json"), force=True) as tmp:
             tmp.write_text(json.dumps(manifest, indent=2))
     return manifest
+
+
+def write_reference_file(
+    source: ReferenceSource,
+    task: str,
+    count: int,
+    out: Path,
+    *,
+    seed: int = 0,
+    workers: int = 1,
+    force: bool = False,
+    timer: StageTimer | None = None,
+) -> None:
+    """``myrmb references``: ``count`` clean references of ``task`` into an HDF5 references file."""
+    spec = task_spec(task)
+    check_writable(out, force)
+    timer = timer or StageTimer(show=False)
+    with timer.stage(f"render {task}", count) as step:
+        batch = source.references(spec.name, range(count), seed, workers=workers, progress=step)
+    with timer.stage("write"):
+        attrs = {"source": source.describe(), "seed": seed, "count": count}
+        write_references(out, batch, attrs, force=force)
+
+
+EXECUTORS = ("local", "dask")
+
+
+def parse_shard(text: str) -> tuple[int, int]:
+    """``"I/N"`` -> (I, N), 1 <= I <= N."""
+    try:
+        i, n = (int(x) for x in text.split("/"))
+    except ValueError:
+        raise MyRMBError(f"--shard must be I/N (e.g. 1/4), got {text!r}") from None
+    if n < 1 or not 1 <= i <= n:
+        raise MyRMBError(f"--shard {text}: need 1 <= I <= N")
+    return i, n
+
+
+@dataclass(frozen=True)
+class Execution:
+    """Where a build runs: here (all of it, or one ``shard`` "I/N"), or as ``shards`` Dask tasks."""
+
+    executor: str = "local"
+    shard: str | None = None
+    shards: int | None = None
+    workers: int = 1
+    scheduler: str | None = None
+    shard_dir: Path | None = None
+
+    def __post_init__(self) -> None:
+        if self.executor not in EXECUTORS:
+            raise MyRMBError(f"unknown executor {self.executor!r}; valid: {', '.join(EXECUTORS)}")
+        if self.executor == "dask" and self.shard is not None:
+            raise MyRMBError("--shard builds one shard by hand; --executor dask builds them all")
+
+
+def run_build(
+    out: Path,
+    cfg: BuildConfig,
+    run: Execution,
+    *,
+    policies: dict[str, Path | None] | None = None,
+    force: bool = False,
+    timer: StageTimer | None = None,
+    log=print,
+) -> dict:
+    """``myrmb build-dataset``: the build (or one shard of it) here, or its shards on Dask, then merged."""
+    check_writable(out, force)
+    if run.executor == "dask":
+        from myrmb_data.distributed import build_with_dask
+
+        return build_with_dask(
+            out,
+            cfg,
+            policies,
+            shards=run.shards,
+            workers=run.workers,
+            scheduler=run.scheduler,
+            shard_dir=run.shard_dir,
+            force=force,
+            timer=timer,
+            log=log,
+        )
+    shard = parse_shard(run.shard) if run.shard else None
+    return build_dataset(
+        out, cfg, policies, force=force, workers=run.workers, timer=timer, log=log, shard=shard
+    )
 
 
 def create_dataset(

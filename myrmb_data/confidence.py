@@ -33,10 +33,22 @@ from torch import nn
 from myrmb_data import __version__, checkpoints
 from myrmb_data.dataset import MyRMBDataset
 from myrmb_data.errors import MyRMBError
+from myrmb_data.fileio import check_writable
 from myrmb_data.iqa.learned import IQAConfig, load_iqa, predict_rows, to_batch
-from myrmb_data.policy import HIDDEN, Policy, PolicyConfig, action_mean, mlp, neg_log_likelihood
+from myrmb_data.policy import (
+    HIDDEN,
+    Policy,
+    PolicyConfig,
+    decide,
+    decision_score,
+    mlp,
+    neg_log_likelihood,
+)
 from myrmb_data.presets import DecisionTraining
 from myrmb_data.seeding import rng, shuffled
+from myrmb_data.store import dataset_digest
+from myrmb_data.tasks import task_spec
+from myrmb_data.training import Optimisation, Trainer, average_gradients, is_main, predict
 
 VARIANTS = ("baseline", "quality", "confidence")
 DECISION_FORMAT = "myrmb-decision/1"
@@ -66,7 +78,8 @@ class ConfidenceGenerator(nn.Module):
         """(c, u): c detached in (0, 1); u the Gaussian draw whose log-probability REINFORCE uses."""
         with torch.no_grad():
             mu, log_std = self(q)
-            u = (mu + log_std.exp() * torch.randn(mu.shape, generator=generator)).clamp(-U_MAX, U_MAX)
+            z = torch.randn(mu.shape, generator=generator).to(mu.device)  # the seeded CPU stream
+            u = (mu + log_std.exp() * z).clamp(-U_MAX, U_MAX)
         return torch.sigmoid(u), u
 
 
@@ -150,16 +163,85 @@ class SplitData:
         return to_batch([self.ds[int(i)] for i in idx], self.keys)
 
 
-def _label_keys(task: str) -> tuple[str, ...]:
-    return ("skill",) if task == "high" else ("action",)
+class ConfidenceStep:
+    """The framework's part of a training step: the per-sample confidence c of the variant (1, q^, or
+    a draw of the generator), and for ``confidence`` the generator's REINFORCE update, which runs after
+    the decision model's (``after_step``) on that step's detached c, u and NLL."""
+
+    def __init__(self, cfg: DecisionConfig, pcfg: PolicyConfig, tr: DecisionTraining, seed: int) -> None:
+        self.cfg, self.pcfg = cfg, pcfg
+        self.gen = ConfidenceGenerator()
+        self.opt = torch.optim.AdamW(self.gen.parameters(), lr=tr.generator_lr, weight_decay=0.0)
+        self.noise = torch.Generator().manual_seed(
+            int(rng(seed, "decision-noise", cfg.task).integers(1 << 62))
+        )
+        self.last: dict = {}
+
+    def loss(self, out: torch.Tensor, b: dict) -> tuple[torch.Tensor, dict]:
+        nll = neg_log_likelihood(self.pcfg, out, b)
+        if self.cfg.variant == "baseline":
+            c = torch.ones_like(nll)
+        elif self.cfg.variant == "quality":
+            c = b["qhat"].clamp(Q_FLOOR, 1.0)
+        else:
+            c, self.last["u"] = self.gen.sample(b["qhat"], self.noise)
+        self.last.update(c=c, nll=nll, qhat=b.get("qhat"))
+        return weighted_loss(nll, c), {"mean_confidence": float(c.sum())}
+
+    def after_step(self) -> None:
+        if self.cfg.variant != "confidence":
+            return
+        s = self.last
+        gloss = reinforce_loss(self.gen.log_prob(s["qhat"], s["u"]), confidence_reward(s["c"], s["nll"]))
+        self.opt.zero_grad(set_to_none=True)
+        gloss.backward()
+        average_gradients(self.gen)  # under torchrun; the decision model's are DDP's
+        self.opt.step()
+
+
+class DecisionData:
+    """The splits of a decision run: seeded epoch orders of the train split, and the fixed validation
+    and test subsets (seed 0 for every seed and variant, so runs pair up); batches carry the IQA
+    model's q^ (and embedding) where the variant needs them."""
+
+    def __init__(self, dataset: Path, cfg: DecisionConfig, tr: DecisionTraining, seed: int, iqa) -> None:
+        keys = Policy.keys_of(PolicyConfig.for_task(cfg.task)) + (task_spec(cfg.task).label, "q")
+        self.train, self.val, self.test = (
+            SplitData(dataset, cfg.task, s, keys) for s in ("train", "val", "test")
+        )
+        if min(len(self.train.rows), len(self.val.rows), len(self.test.rows)) == 0:
+            raise MyRMBError(f"{dataset}: the {cfg.task}-level train, val and test splits must be non-empty")
+        self.vidx = np.sort(shuffled(len(self.val.rows), tr.val_samples, 0, "decision-val", cfg.task))
+        self.tidx = np.sort(shuffled(len(self.test.rows), tr.test_samples, 0, "decision-test", cfg.task))
+        self.epochs = [
+            shuffled(len(self.train.rows), tr.samples_per_epoch or None, seed, "decision-epoch", cfg.task, e)
+            for e in range(tr.epochs)
+        ]
+        self.iqa, self.embedding = iqa, cfg.quality_embedding
+        if iqa is not None:
+            orders = self.train.rows[np.concatenate(self.epochs)]
+            iqa.prepare(np.concatenate([orders, self.val.rows[self.vidx], self.test.rows[self.tidx]]))
+
+    def collate(self, split: SplitData):
+        def rows_to_batch(idx: np.ndarray) -> dict:
+            b = split.batch(idx)
+            if self.iqa is not None:
+                b["qhat"], emb = self.iqa.get(split.rows[idx])
+                if self.embedding:
+                    b["extra"] = emb
+            return b
+
+        return rows_to_batch
 
 
 def train_decision(
     dataset: Path,
     cfg: DecisionConfig,
     tr: DecisionTraining,
+    *,
     seed: int = 0,
     iqa: IQAFeatures | None = None,
+    device: str = "cpu",
     progress=None,
     log=None,
 ) -> dict:
@@ -174,100 +256,42 @@ def train_decision(
     model = Policy(pcfg, extra_dim=HIDDEN[-1] if cfg.quality_embedding else 0).to(
         memory_format=torch.channels_last
     )
-    gen = ConfidenceGenerator()
-    keys = model.input_keys + _label_keys(cfg.task) + ("q",)
-    train = SplitData(dataset, cfg.task, "train", keys)
-    val = SplitData(dataset, cfg.task, "val", keys)
-    test = SplitData(dataset, cfg.task, "test", keys)
-    if min(len(train.rows), len(val.rows), len(test.rows)) == 0:
-        raise MyRMBError(f"{dataset}: the {cfg.task}-level train, val and test splits must be non-empty")
-    # the same validation and test subsets for every seed and variant (seed 0), so runs pair up
-    vidx = np.sort(shuffled(len(val.rows), tr.val_samples, 0, "decision-val", cfg.task))
-    tidx = np.sort(shuffled(len(test.rows), tr.test_samples, 0, "decision-test", cfg.task))
-    epochs_idx = [
-        shuffled(len(train.rows), tr.samples_per_epoch or None, seed, "decision-epoch", cfg.task, e)
-        for e in range(tr.epochs)
-    ]
-    per_epoch = len(epochs_idx[0])
-    if iqa is not None:
-        needed = np.concatenate([train.rows[np.concatenate(epochs_idx)], val.rows[vidx], test.rows[tidx]])
-        iqa.prepare(needed)
-    steps = tr.epochs * -(-per_epoch // tr.batch)
-    opt = torch.optim.AdamW(model.parameters(), lr=tr.lr, weight_decay=tr.weight_decay)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=tr.lr, total_steps=steps, pct_start=0.1)
-    gopt = torch.optim.AdamW(gen.parameters(), lr=tr.generator_lr, weight_decay=0.0)
-    noise = torch.Generator().manual_seed(int(rng(seed, "decision-noise", cfg.task).integers(1 << 62)))
-
-    def inputs(split: SplitData, idx: np.ndarray) -> tuple[dict, torch.Tensor | None]:
-        b = split.batch(idx)
-        qhat = None
-        if iqa is not None:
-            qhat, emb = iqa.get(split.rows[idx])
-            if cfg.quality_embedding:
-                b["extra"] = emb
-        return b, qhat
-
-    history, best, best_state, t0 = [], float("inf"), None, time.perf_counter()
-    for epoch in range(tr.epochs):
-        model.train()
-        stats = {"loss": 0.0, "c_mean": 0.0, "n": 0}
-        order = epochs_idx[epoch]
-        for a in range(0, len(order), tr.batch):
-            b, qhat = inputs(train, order[a : a + tr.batch])
-            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=tr.bf16):
-                out, _ = model(b)
-            nll = neg_log_likelihood(pcfg, out, b)
-            if cfg.variant == "baseline":
-                c = torch.ones_like(nll)
-            elif cfg.variant == "quality":
-                c = qhat.clamp(Q_FLOOR, 1.0)
-            else:
-                c, u = gen.sample(qhat, noise)
-            loss = weighted_loss(nll, c)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            sched.step()
-            if cfg.variant == "confidence":
-                gloss = reinforce_loss(gen.log_prob(qhat, u), confidence_reward(c, nll))
-                gopt.zero_grad(set_to_none=True)
-                gloss.backward()
-                gopt.step()
-            stats["loss"] += float(loss.detach()) * len(nll)
-            stats["c_mean"] += float(c.sum())
-            stats["n"] += len(nll)
-            if progress:
-                progress(1)
-        v = evaluate(model, pcfg, val, vidx, inputs, tr)["nll"]
-        history.append(
-            {
-                "epoch": epoch + 1,
-                "train_loss": stats["loss"] / stats["n"],
-                "val_nll": v,
-                "mean_confidence": stats["c_mean"] / stats["n"],
-            }
+    step = ConfidenceStep(cfg, pcfg, tr, seed)  # the generator's initial weights follow the model's
+    data = DecisionData(dataset, cfg, tr, seed, iqa)
+    opt = Optimisation(tr.lr, tr.weight_decay, pct_start=0.1, bf16=tr.bf16)
+    steps = tr.epochs * -(-len(data.epochs[0]) // tr.batch)
+    trainer = Trainer(model, opt, total_steps=steps, device=device)
+    step.gen.to(trainer.device)
+    best_state, t0 = None, time.perf_counter()
+    name = f"{cfg.task} {cfg.variant}{'+qe' if cfg.quality_embedding else ''} seed {seed}"
+    for epoch, order in enumerate(data.epochs):
+        started = time.perf_counter()
+        train_batches = data.collate(data.train)
+        means = trainer.run_epoch(
+            order, tr.batch, train_batches, step.loss, after_step=step.after_step, progress=progress
         )
+        v = evaluate(trainer, pcfg, data.collate(data.val), data.vidx, tr)["nll"]
+        record = {"train_loss": means["loss"], "val_nll": v, "mean_confidence": means["mean_confidence"]}
+        if trainer.end_epoch(record, v, started):
+            best_state = {
+                "model": {k: t.detach().cpu().clone() for k, t in model.state_dict().items()},
+                "generator": {k: t.detach().cpu().clone() for k, t in step.gen.state_dict().items()},
+            }
         if log:
             log(
-                f"{cfg.task} {cfg.variant}{'+qe' if cfg.quality_embedding else ''} seed {seed} epoch "
-                f"{epoch + 1}/{tr.epochs}: train {history[-1]['train_loss']:.4f} val NLL {v:.4f} "
-                f"mean c {history[-1]['mean_confidence']:.3f}"
+                f"{name} epoch {epoch + 1}/{tr.epochs}: train {record['train_loss']:.4f} val NLL {v:.4f} "
+                f"mean c {record['mean_confidence']:.3f}"
             )
-        if v < best:
-            best = v
-            best_state = {
-                "model": {k: t.detach().clone() for k, t in model.state_dict().items()},
-                "generator": {k: t.detach().clone() for k, t in gen.state_dict().items()},
-            }
     model.load_state_dict(best_state["model"])
-    gen.load_state_dict(best_state["generator"])
-    res = evaluate(model, pcfg, test, tidx, inputs, tr, per_sample=True)
+    step.gen.load_state_dict(best_state["generator"])
+    res = evaluate(trainer, pcfg, data.collate(data.test), data.tidx, tr, per_sample=True)
+    kept = ("epoch", "train_loss", "val_nll", "mean_confidence")
     return {
         "config": asdict(cfg),
         "training": tr.to_dict(),
         "seed": seed,
-        "best_val_nll": best,
-        "history": history,
+        "best_val_nll": trainer.history.best,
+        "history": [{k: r[k] for k in kept} for r in trainer.history.epochs],
         "test": {k: v for k, v in res.items() if k not in ("per_sample", "q")},
         "per_sample": res["per_sample"],
         "test_q": res["q"],
@@ -279,25 +303,17 @@ def train_decision(
 
 @torch.no_grad()
 def evaluate(
-    model, pcfg, split: SplitData, idx: np.ndarray, inputs, tr: DecisionTraining, per_sample=False
+    trainer: Trainer, pcfg, collate, idx: np.ndarray, tr: DecisionTraining, per_sample=False
 ) -> dict:
-    """Unweighted NLL and accuracy (high) or action MAE (low) on ``idx`` of ``split``."""
-    model.eval()
+    """Unweighted NLL and the task's decision metric (accuracy or action MAE) on rows ``idx``."""
+    spec = task_spec(pcfg.task)
     nlls, scores, qs = [], [], []
-    for a in range(0, len(idx), 64):
-        b, _ = inputs(split, idx[a : a + 64])
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=tr.bf16):
-            out, _ = model(b)
-        out = out.float()
+    for out, b in predict(trainer.model, idx, collate, trainer.device, bf16=tr.bf16):
         nlls.append(neg_log_likelihood(pcfg, out, b).numpy())
-        if pcfg.task == "high":
-            scores.append((out.argmax(1) == b["skill"].long()).float().numpy())
-        else:
-            scores.append((action_mean(out) - b["action"]).abs().mean(1).numpy())
+        scores.append(decision_score(pcfg, decide(pcfg, out), b[spec.label]).numpy())
         qs.append(b["q"].numpy())
     s = np.concatenate(scores)
-    metric = "accuracy" if pcfg.task == "high" else "mae"
-    out = {"nll": float(np.concatenate(nlls).mean()), metric: float(s.mean()), "n": int(len(s))}
+    out = {"nll": float(np.concatenate(nlls).mean()), spec.metric: float(s.mean()), "n": int(len(s))}
     if per_sample:
         out["per_sample"], out["q"] = s, np.concatenate(qs)
     return out
@@ -307,3 +323,26 @@ def save_decision(path: Path, result: dict, dataset_digest: str) -> None:
     info = {k: v for k, v in result.items() if k not in ("state", "per_sample", "test_q")}
     info.update(format=DECISION_FORMAT, toolkit_version=__version__, dataset_digest=dataset_digest)
     checkpoints.save(path, info, result["state"])
+
+
+def train_policy(
+    dataset: Path,
+    cfg: DecisionConfig,
+    tr: DecisionTraining,
+    out: Path,
+    *,
+    seed: int = 0,
+    iqa_checkpoint: Path | None = None,
+    device: str = "cpu",
+    force: bool = False,
+    progress=None,
+    log=None,
+) -> dict:
+    """``myrmb train-policy``: train one decision model and write its checkpoint (rank 0 only)."""
+    check_writable(out, force, [dataset] + ([iqa_checkpoint] if iqa_checkpoint else []))
+    digest = dataset_digest(dataset)
+    features = IQAFeatures(iqa_checkpoint, dataset, cfg.task) if iqa_checkpoint is not None else None
+    res = train_decision(dataset, cfg, tr, seed=seed, iqa=features, device=device, progress=progress, log=log)
+    if is_main():
+        save_decision(out, res, digest)
+    return res

@@ -74,6 +74,7 @@ def bootstrap(
     progress: Callable[[int], None] | None = None,
 ) -> dict[str, tuple[float, float]]:
     """Percentile intervals of each criterion, resampling whole references (``groups``) with replacement."""
+    # not seeding.rng: the stored baselines' and leaderboard's intervals were drawn from this stream
     rng = np.random.default_rng(seed)
     uniq, inverse = np.unique(groups, return_inverse=True)
     members: Sequence[np.ndarray] = [np.flatnonzero(inverse == g) for g in range(len(uniq))]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import re
 
 from myrmb_data.errors import MyRMBError
@@ -27,3 +28,47 @@ def resolve_device(spec: str) -> str:
     if index >= torch.cuda.device_count():
         raise MyRMBError(f"--device {spec}: only {torch.cuda.device_count()} CUDA device(s) here")
     return f"cuda:{index}"
+
+
+def device_name(device: str) -> str:
+    """What a file records about the device that computed it: ``cpu (x86_64)``, ``cuda (NVIDIA H100 ...)``."""
+    import platform
+
+    import torch
+
+    dev = torch.device(device)
+    if dev.type == "cuda":
+        return f"cuda ({torch.cuda.get_device_name(dev)}, CUDA {torch.version.cuda})"
+    return f"{dev.type} ({platform.machine()})"
+
+
+@contextlib.contextmanager
+def label_kernels(device):
+    """Deterministic GPU kernels without TF32 for label embeddings (nothing to do on the CPU).
+
+    cuDNN's autotuner picks convolution algorithms by timing, so two runs may sum in different orders;
+    TF32 would round fp32 matmuls and convolutions to 10-bit mantissas. Both are turned off while labels
+    are computed and restored after.
+    """
+    import torch
+
+    if torch.device(device).type != "cuda":
+        yield
+        return
+    saved = (
+        torch.backends.cudnn.benchmark,
+        torch.backends.cudnn.deterministic,
+        torch.backends.cudnn.allow_tf32,
+        torch.backends.cuda.matmul.allow_tf32,
+    )
+    torch.backends.cudnn.benchmark, torch.backends.cudnn.deterministic = False, True
+    torch.backends.cudnn.allow_tf32 = torch.backends.cuda.matmul.allow_tf32 = False
+    try:
+        yield
+    finally:
+        (
+            torch.backends.cudnn.benchmark,
+            torch.backends.cudnn.deterministic,
+            torch.backends.cudnn.allow_tf32,
+            torch.backends.cuda.matmul.allow_tf32,
+        ) = saved

@@ -22,6 +22,7 @@ import numpy as np
 import simplejpeg
 
 from myrmb_data.errors import MyRMBError
+from myrmb_data.images import check_images
 from myrmb_data.seeding import rng as make_rng
 
 # One image (H, W, 3) uint8, its level's parameters and its own generator -> (image, sampled parameters).
@@ -303,21 +304,6 @@ BUILTIN_TYPES = ("agn", "gb", "mb", "jpeg", "md")
 class DistortedBatch:
     images: np.ndarray  # (N, H, W, 3) uint8
     params: dict[str, np.ndarray]  # name -> (N,) float32, NaN where an image did not use the parameter
-
-
-def check_images(images: np.ndarray, what: str = "images") -> np.ndarray:
-    if (
-        not isinstance(images, np.ndarray)
-        or images.dtype != np.uint8
-        or images.ndim != 4
-        or images.shape[-1] != 3
-    ):
-        shape = getattr(images, "shape", None)
-        dtype = getattr(images, "dtype", type(images).__name__)
-        raise MyRMBError(
-            f"{what}: expected a uint8 array of shape (N, H, W, 3), got shape {shape} dtype {dtype}"
-        )
-    return images
 
 
 class _LazyRng:

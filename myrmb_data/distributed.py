@@ -96,7 +96,10 @@ def build_with_dask(
     folder.mkdir(parents=True, exist_ok=True)
     source = get_source(cfg.source, cfg.trust_pickle)
     policies = policies or {}
-    loaded = {t: resolve_policy(t, cfg, source, policies.get(t), timer, workers, log) for t in TASKS}
+    loaded = {
+        t: resolve_policy(t, cfg, source, policies.get(t), timer=timer, workers=workers, log=log)
+        for t in TASKS
+    }
     shipped = {}
     for t, p in loaded.items():  # the workers read the policies from the shared folder
         dest = folder / f"policy-{t}-{p.sha256[:16]}.pt"

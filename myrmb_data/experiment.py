@@ -23,9 +23,10 @@ import pandas as pd
 from myrmb_data.confidence import VARIANTS, DecisionConfig, IQAFeatures, train_decision
 from myrmb_data.fileio import atomic_target, check_folder
 from myrmb_data.presets import get_decision_preset
+from myrmb_data.tasks import TASKS
 
 GROUPS = ("bad", "poor", "fair", "good", "excellent")
-METRIC = {"high": "accuracy", "low": "mae"}
+METRIC = {t: spec.metric for t, spec in TASKS.items()}  # the decision metric per task (TaskSpec)
 
 
 def runs_plan(tasks: list[str]) -> list[tuple[str, str, bool]]:
@@ -69,8 +70,10 @@ def run_experiment(
     dataset: Path,
     checkpoints: dict[str, Path],
     out: Path,
+    *,
     preset: str = "cpu",
     seeds: int = 3,
+    device: str = "cpu",
     log=print,
     progress=None,
     force: bool = False,
@@ -79,15 +82,14 @@ def run_experiment(
     there are refused without ``force``, before any training)."""
     out = Path(out)
     check_folder(out, OUTPUTS, force, [dataset, *checkpoints.values()])
-    tasks = [t for t in ("high", "low") if t in checkpoints]
+    tasks = [t for t in TASKS if t in checkpoints]
     features = {t: IQAFeatures(checkpoints[t], dataset, t) for t in tasks}
     records, groups = [], []
     for task, variant, qe in runs_plan(tasks):
         tr = get_decision_preset(preset, task)
         for seed in range(seeds):
-            res = train_decision(
-                dataset, DecisionConfig(task, variant, qe), tr, seed, features[task], log=log
-            )
+            cfg = DecisionConfig(task, variant, qe)
+            res = train_decision(dataset, cfg, tr, seed=seed, iqa=features[task], device=device, log=log)
             m = METRIC[task]
             records.append(
                 {
@@ -190,7 +192,8 @@ def _plot_groups(agg: pd.DataFrame, tasks: list[str], path: Path) -> None:
             ax.bar(x + i * width, s["mean"], width, yerr=s["std"].fillna(0), label=v, capsize=2)
         ax.set_xticks(x + width * (len(variants) - 1) / 2, GROUPS)
         ax.set_title(f"{task}-level task")
-        ax.set_ylabel(METRIC[task] + (" (higher is better)" if task == "high" else " (lower is better)"))
+        better = "higher" if TASKS[task].higher_is_better else "lower"
+        ax.set_ylabel(f"{METRIC[task]} ({better} is better)")
         ax.set_xlabel("test samples by quality q (five equal groups)")
         ax.legend(fontsize=7)
     fig.tight_layout()

@@ -26,13 +26,13 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
-import h5py
 import numpy as np
 
 from myrmb_data import __version__
 from myrmb_data.errors import MyRMBError, require_extra
 from myrmb_data.fileio import TEMP_SUFFIX, check_writable, remove_stale_temps
-from myrmb_data.store import SPLITS, decode, fields, file_params, open_complete
+from myrmb_data.progress import no_stage
+from myrmb_data.store import INDEX_COLUMNS, SPLITS, DatasetFile, fields
 from myrmb_data.tasks import TASKS, task_spec
 
 FORMATS = ("hf", "iqa-folder")
@@ -78,35 +78,33 @@ def _folder_target(out: Path, force: bool, source: Path) -> Iterator[Path]:
             shutil.rmtree(tmp)
 
 
-def _record(out: Path, fmt: str, source: Path, f: h5py.File, counts: dict) -> None:
+def _record(out: Path, fmt: str, source: Path, f: DatasetFile, counts: dict) -> None:
     info = {
         "format": fmt,
         "source": str(source),
-        "source_content_digest": str(f.attrs["content_digest"]),
+        "source_content_digest": f.digest,
         "toolkit_version": __version__,
         "rows": counts,
     }
     (out / "export.json").write_text(json.dumps(info, indent=1, sort_keys=True) + "\n")
 
 
-def export(path: Path, fmt: str, out: Path, force: bool = False, progress=None) -> dict:
-    """Export the dataset file ``path`` as ``fmt`` into the folder ``out``; returns rows per task/split."""
+def export(path: Path, fmt: str, out: Path, *, force: bool = False, progress=None, stage=None) -> dict:
+    """Export the dataset file ``path`` as ``fmt`` into the folder ``out``; returns rows per task/split.
+    ``stage`` (``StageTimer.stage``) shows it as one progress bar over every row."""
     if fmt not in FORMATS:
         raise MyRMBError(f"unknown export format {fmt!r}; valid: {', '.join(FORMATS)}")
     if fmt == "hf":
         require_extra("datasets", "hf", "export --format hf")
-    with open_complete(path) as f, _folder_target(out, force, path) as tmp:
-        counts = (export_hf if fmt == "hf" else export_iqa_folder)(f, tmp, progress)
-        _record(tmp, fmt, path, f, counts)
+    with DatasetFile(path, complete=True) as f:
+        total = sum(f.count(t) for t in f.tasks)
+        with (
+            (stage or no_stage)(f"export {fmt}", total) as step,
+            _folder_target(out, force, path) as tmp,
+        ):
+            counts = (export_hf if fmt == "hf" else export_iqa_folder)(f, tmp, progress or step)
+            _record(tmp, fmt, path, f, counts)
     return counts
-
-
-def _rows(g: h5py.Group, index: np.ndarray, paths: list[str]) -> Iterator[dict[str, np.ndarray]]:
-    """Blocks of ``paths`` at the (sorted) row numbers ``index``, read contiguously where they can be."""
-    for a in range(0, len(index), BLOCK):
-        sel = index[a : a + BLOCK]
-        lo, hi = int(sel[0]), int(sel[-1]) + 1
-        yield {p: g[p][lo:hi][sel - lo] for p in paths}
 
 
 # ---- Hugging Face -----------------------------------------------------------------------------------
@@ -127,25 +125,21 @@ def hf_features(task: str, params: tuple[str, ...]):
 
 
 def _hf_examples(path: str, task: str, split: str) -> Iterator[dict]:
-    with h5py.File(path, "r") as f:
-        g = f[task]
-        index = np.flatnonzero(decode(g["split"][()]) == split)
-        names = [p for p, _ in fields(task, file_params(f))]
-        for block in _rows(g, index, names):
-            for i in range(len(block["level"])):
+    with DatasetFile(path) as f:
+        names = f.fields(task)
+        for block in f.blocks(task, names, f.rows(task, split), BLOCK):
+            for i in range(len(block[names[0]])):
                 row = {}
                 for p in names:
                     v = block[p][i]
                     if p.startswith("images/"):
                         row[column(p)] = {"bytes": png_bytes(v), "path": None}
-                    elif v.dtype.kind == "S":
-                        row[column(p)] = v.decode()
                     else:
                         row[column(p)] = v.tolist()
                 yield row
 
 
-def export_hf(f: h5py.File, out: Path, progress=None) -> dict:
+def export_hf(f: DatasetFile, out: Path, progress=None) -> dict:
     ds = require_extra("datasets", "hf", "export --format hf")
     counts: dict = {}
     configs = []
@@ -153,7 +147,7 @@ def export_hf(f: h5py.File, out: Path, progress=None) -> dict:
     for task in TASKS:
         counts[task] = {}
         files = []
-        splits = decode(f[task]["split"][()])
+        splits = f.index(task)["split"].to_numpy()
         for split in SPLITS:
             n = int((splits == split).sum())
             counts[task][split] = n
@@ -161,8 +155,8 @@ def export_hf(f: h5py.File, out: Path, progress=None) -> dict:
                 continue
             data = ds.Dataset.from_generator(
                 _hf_examples,
-                gen_kwargs={"path": f.filename, "task": task, "split": split},
-                features=hf_features(task, file_params(f)),
+                gen_kwargs={"path": str(f.path), "task": task, "split": split},
+                features=hf_features(task, f.params),
                 cache_dir=str(cache),
                 keep_in_memory=False,
             )
@@ -175,14 +169,18 @@ def export_hf(f: h5py.File, out: Path, progress=None) -> dict:
             if progress:
                 progress(n)
         configs.append(
-            {"config_name": task, "data_files": files, **({"default": True} if task == "high" else {})}
+            {
+                "config_name": task,
+                "data_files": files,
+                **({"default": True} if task == next(iter(TASKS)) else {}),
+            }
         )
     shutil.rmtree(cache, ignore_errors=True)
     (out / "README.md").write_text(_hf_card(f, configs))
     return counts
 
 
-def _hf_card(f: h5py.File, configs: list[dict]) -> str:
+def _hf_card(f: DatasetFile, configs: list[dict]) -> str:
     lines = ["---", "configs:"]
     for c in configs:
         lines.append(f"- config_name: {c['config_name']}")
@@ -197,7 +195,7 @@ def _hf_card(f: h5py.File, configs: list[dict]) -> str:
         "# MyRMB",
         "",
         "Exported by `myrmb export --format hf` (toolkit "
-        f"{__version__}) from a build with content digest `{f.attrs['content_digest']}`.",
+        f"{__version__}) from a build with content digest `{f.digest}`.",
         'Load it with `datasets.load_dataset(PATH, "high")` or `"low"`; the views are `Image` features,',
         "`q` is the quality label (1 = harmless to the reference policy), `ed` the raw embedding distance.",
         "See the toolkit's DATASET_CARD.md for every field.",
@@ -209,25 +207,23 @@ def _hf_card(f: h5py.File, configs: list[dict]) -> str:
 # ---- KADID / pyiqa image folder ---------------------------------------------------------------------
 
 
-def export_iqa_folder(f: h5py.File, out: Path, progress=None) -> dict:
+def export_iqa_folder(f: DatasetFile, out: Path, progress=None) -> dict:
     counts: dict = {}
     with open(out / "meta_info.csv", "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(META_COLUMNS)
         for task in TASKS:
-            g = f[task]
             views = task_spec(task).views
             folder = out / "images" / task
             folder.mkdir(parents=True)
-            split, ids = decode(g["split"][()]), decode(g["sample_id"][()])
-            level, ref = g["level"][()], g["ref_id"][()]
-            ref_ids = {int(r): ids[i] for i, (r, lv) in enumerate(zip(ref, level)) if lv == 0}
-            counts[task] = {s: int((split == s).sum()) for s in SPLITS}  # rows exported, references too
-            paths = [f"images/{v}" for v in views] + ["q", "ed", "distortion", "level", "sample_id", "ref_id"]
-            paths.append("split")
-            for block in _rows(g, np.arange(len(level)), paths):
+            idx = f.index(task)
+            ids = idx["sample_id"].to_numpy()
+            ref_ids = {r: ids[row] for r, row in f.reference_rows(task).items()}
+            counts[task] = {s: int((idx["split"] == s).sum()) for s in SPLITS}  # references too
+            keys = [f"images/{v}" for v in views] + ["q", "ed", *INDEX_COLUMNS]
+            for block in f.blocks(task, keys, np.arange(len(idx)), BLOCK):
                 for i in range(len(block["level"])):
-                    sid, lv = block["sample_id"][i].decode(), int(block["level"][i])
+                    sid, lv = str(block["sample_id"][i]), int(block["level"][i])
                     for v in views:
                         (folder / f"{sid}_{v}.png").write_bytes(png_bytes(block[f"images/{v}"][i]))
                         if lv == 0:
@@ -238,10 +234,10 @@ def export_iqa_folder(f: h5py.File, out: Path, progress=None) -> dict:
                                 f"images/{task}/{sid}_{v}.png",
                                 f"{float(block['q'][i]):.8g}",
                                 f"{float(block['ed'][i]):.8g}",
-                                block["split"][i].decode(),
+                                str(block["split"][i]),
                                 task,
                                 v,
-                                block["distortion"][i].decode(),
+                                str(block["distortion"][i]),
                                 lv,
                                 sid,
                             )

@@ -28,8 +28,8 @@ from myrmb_data import __version__
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import atomic_target, file_sha256
 from myrmb_data.iqa.evaluate import MAX_PREDICTIONS_BYTES, evaluate
-from myrmb_data.store import KIND_DATASET, dataset_digest, decode, open_file
-from myrmb_data.tasks import TASKS
+from myrmb_data.store import DatasetFile, dataset_digest
+from myrmb_data.tasks import TASKS, task_spec
 
 BOARD_SPLIT = "test"
 MAX_META_BYTES = 64 << 10
@@ -46,19 +46,26 @@ class SubmissionMeta(BaseModel):
 
     model_config = ConfigDict(extra="forbid", strict=True)
 
-    method: str = Field(min_length=1, max_length=64, description="method name, shown on the board")
-    authors: list[str] = Field(min_length=1, description="who made the submission")
+    method: str = Field(
+        min_length=1, max_length=64, description="method name, shown on the board", examples=["My method"]
+    )
+    authors: list[str] = Field(min_length=1, description="who made the submission", examples=[["A. Author"]])
     paper: str = Field("", max_length=300, description="paper URL (http or https), or empty")
     code: str = Field("", max_length=300, description="code URL (http or https), or empty")
-    task: Literal["high", "low"]
-    reference: Literal["full", "no"] = Field(description="full-reference or no-reference method")
-    higher_is_better: bool
+    task: Literal[tuple(TASKS)]  # type: ignore[valid-type]
+    reference: Literal["full", "no"] = Field(
+        description="full-reference or no-reference method", examples=["no"]
+    )
+    higher_is_better: bool = Field(description="whether a higher score means better quality", examples=[True])
     dataset_digest: str = Field(pattern=r"^[0-9a-f]{64}$", description="content digest of the build")
     split: Literal["test"] = "test"
     training_data: Literal["none", "myrmb-train", "external"] = Field(
-        description="what the method learned from: nothing, MyRMB's train split, or other data"
+        description="what the method learned from: nothing, MyRMB's train split, or other data",
+        examples=["none"],
     )
-    architecture: str = Field(min_length=1, max_length=120, description="e.g. ResNet-18, hand-crafted")
+    architecture: str = Field(
+        min_length=1, max_length=120, description="e.g. ResNet-18, hand-crafted", examples=["hand-crafted"]
+    )
     venue: str = Field("", max_length=120, description="where the method was published, or empty")
     notes: str = Field("", max_length=500)
 
@@ -166,10 +173,10 @@ def check_ids_belong(preds: Path, dataset: Path, task: str) -> None:
         ids = pd.read_csv(preds, usecols=["sample_id"], dtype=str, keep_default_na=False)["sample_id"]
     except (ValueError, pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError):
         return  # read_predictions gives the precise error
-    with open_file(dataset, KIND_DATASET) as f:
+    with DatasetFile(dataset) as f:
         for t in TASKS:
-            g = f[t]
-            split = pd.Series(decode(g["split"][()]), index=decode(g["sample_id"][()]))
+            idx = f.index(t)
+            split = pd.Series(idx["split"].to_numpy(), index=idx["sample_id"].to_numpy())
             mine = ids[ids.isin(split.index)]
             if len(mine) and t != task:
                 raise MyRMBError(
@@ -232,6 +239,16 @@ def _check_board(board: Path, slug: str, meta: SubmissionMeta, replace: bool) ->
                 f"{rec['_path']}: the name {slug!r} belongs to method {rec['meta']['method']!r}; "
                 "--replace replaces only a submission of the same method; choose another name"
             )
+
+
+def metadata_template(dataset: Path, task: str) -> dict:
+    """A ``META.json`` to fill in: every field of ``SubmissionMeta`` with its example or default, and the
+    build's digest and the task set."""
+    known = {"dataset_digest": dataset_digest(dataset), "task": task_spec(task).name}
+    return {
+        name: known.get(name, f.examples[0] if f.examples else f.default)
+        for name, f in SubmissionMeta.model_fields.items()
+    }
 
 
 def submit(preds: Path, meta_path: Path, dataset: Path, board: Path, replace: bool = False) -> Path:

@@ -44,7 +44,12 @@ class PolicyConfig:
     @classmethod
     def for_task(cls, task: str) -> PolicyConfig:
         spec = task_spec(task)
-        return cls(task, spec.views, "mean" if task == "high" else "concat", task == "high")
+        return cls(task, spec.views, spec.fusion, "history" in spec.input_names)
+
+    @property
+    def categorical(self) -> bool:
+        """A skill classifier (logits) rather than an action distribution (Gaussian parameters)."""
+        return task_spec(self.task).head == "categorical"
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -103,13 +108,16 @@ class Policy(nn.Module):
             self.hist_emb = nn.Embedding(len(SKILLS) + 1, HIST_EMB)
             width += HIST_EMB * HISTORY_LEN
         self.mlp = mlp(width)
-        self.head = nn.Linear(HIDDEN[-1], len(SKILLS) if cfg.task == "high" else 2 * ACTION_DIM)
+        self.head = nn.Linear(HIDDEN[-1], len(SKILLS) if cfg.categorical else 2 * ACTION_DIM)
+
+    @staticmethod
+    def keys_of(cfg: PolicyConfig) -> tuple[str, ...]:
+        """The batch fields a policy of ``cfg`` reads: its views, z and (high level) the history."""
+        return tuple(f"images/{v}" for v in cfg.views) + ("z",) + (("history",) if cfg.history else ())
 
     @property
     def input_keys(self) -> tuple[str, ...]:
-        return (
-            tuple(f"images/{v}" for v in self.cfg.views) + ("z",) + (("history",) if self.cfg.history else ())
-        )
+        return self.keys_of(self.cfg)
 
     def features(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """The MLP's input: fused view features, z embedding and (high level) history embedding."""
@@ -151,7 +159,21 @@ def action_mean(out: torch.Tensor) -> torch.Tensor:
 
 
 def neg_log_likelihood(cfg: PolicyConfig, out: torch.Tensor, batch: dict[str, torch.Tensor]) -> torch.Tensor:
-    """Per-sample -log pi(a* | obs): cross-entropy (high) or tanh-Gaussian NLL (low)."""
-    if cfg.task == "high":
-        return F.cross_entropy(out.float(), batch["skill"].long(), reduction="none")
-    return -tanh_gaussian_log_prob(out, batch["action"])
+    """Per-sample -log pi(a* | obs): cross-entropy (skills) or tanh-Gaussian NLL (actions)."""
+    label = batch[task_spec(cfg.task).label]
+    if cfg.categorical:
+        return F.cross_entropy(out.float(), label.long(), reduction="none")
+    return -tanh_gaussian_log_prob(out, label)
+
+
+def decide(cfg: PolicyConfig, out: torch.Tensor) -> torch.Tensor:
+    """The policy's deterministic decision: the most likely skill, or the squashed mean action."""
+    return out.argmax(1) if cfg.categorical else action_mean(out)
+
+
+def decision_score(cfg: PolicyConfig, decision: torch.Tensor, label: torch.Tensor) -> torch.Tensor:
+    """Per sample, the task's metric (``TaskSpec.metric``): 1.0 if the skill is right, else the mean
+    absolute error of the action."""
+    if cfg.categorical:
+        return (decision == label.long()).float()
+    return (decision - label.float()).abs().mean(1)

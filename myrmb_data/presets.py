@@ -34,10 +34,10 @@ class Preset:
     chunk: int = 16  # references processed together (memory is bounded by this, not by the dataset size)
 
     def count(self, task: str) -> int:
-        return self.n_high if task == "high" else self.n_low
+        return {"high": self.n_high, "low": self.n_low}[task]
 
     def policy(self, task: str) -> PolicyTraining:
-        return self.policy_high if task == "high" else self.policy_low
+        return {"high": self.policy_high, "low": self.policy_low}[task]
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -77,6 +77,10 @@ class IQATraining:
     samples_per_epoch: int | None = None  # None: the whole train split each epoch; else a seeded subset
     val_samples: int | None = None  # None: the whole val split; else a fixed seeded subset
     bf16: bool = False  # bf16 autocast (CPU AMX / GPU); the paper's settings train in fp32
+
+    def steps(self) -> int | None:
+        """Optimiser steps of the whole run (a progress bar's total); None where it depends on the data."""
+        return self.epochs * -(-self.samples_per_epoch // self.batch) if self.samples_per_epoch else None
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -122,6 +126,10 @@ class DecisionTraining:
     val_samples: int | None = None  # fixed seeded subsets; None: the whole split
     test_samples: int | None = None
     bf16: bool = False
+
+    def steps(self) -> int | None:
+        """Optimiser steps of the whole run (a progress bar's total); None where it depends on the data."""
+        return self.epochs * -(-self.samples_per_epoch // self.batch) if self.samples_per_epoch else None
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -7,9 +7,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from myrmb_data.fileio import atomic_target
+from myrmb_data.errors import MyRMBError
+from myrmb_data.fileio import atomic_target, check_writable
 from myrmb_data.sources.base import ReferenceBatch
-from myrmb_data.tasks import SKILLS
+from myrmb_data.tasks import SKILLS, task_spec
 
 LABEL_H = 14
 
@@ -22,7 +23,7 @@ def _caption(tile: np.ndarray, text: str) -> np.ndarray:
 
 def sample_label(batch: ReferenceBatch, i: int) -> str:
     a = batch.arrays
-    if batch.task == "high":
+    if batch.spec.label == "skill":
         hist = "".join(str(int(t)) for t in a["history"][i])
         return f"#{i} {SKILLS[int(a['skill'][i])]} z={a['z'][i]:.3f} h={hist}"
     act = " ".join(f"{v:+.2f}" for v in a["action"][i])
@@ -69,7 +70,7 @@ def distortion_sheet(image: np.ndarray, seed: int, key: tuple, scale: int = 2) -
     for name, spec in DISTORTIONS.items():
         tiles = []
         for level in range(1, len(spec.levels) + 1):
-            res = distort(image[None], name, level, seed, [key])
+            res = distort(image[None], name, level, seed=seed, keys=[key])
             params = {k: float(v[0]) for k, v in res.params.items()}
             tile = cv2.resize(res.images[0], None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
             tile = _caption(tile, f"{name} L{level}")
@@ -79,3 +80,36 @@ def distortion_sheet(image: np.ndarray, seed: int, key: tuple, scale: int = 2) -
     return np.vstack(
         [np.pad(r, ((0, 0), (0, width - r.shape[1]), (0, 0)), constant_values=255) for r in rows]
     )
+
+
+def preview_sheet(
+    source, task: str, out: Path, *, count: int = 8, seed: int = 0, force: bool = False
+) -> None:
+    """``myrmb preview``: a contact sheet of ``count`` samples of the source's preview stream."""
+    spec = task_spec(task)
+    check_writable(out, force)
+    batch = source.references(spec.name, range(count), seed, stream="preview")
+    write_png(out, contact_sheet(batch, list(range(count))), force)
+
+
+def distortions_sheet(
+    source,
+    task: str,
+    out: Path,
+    *,
+    view: str | None = None,
+    index: int = 0,
+    seed: int = 0,
+    force: bool = False,
+) -> None:
+    """``myrmb show-distortions``: every type (rows) at every level (columns) on one reference view."""
+    spec = task_spec(task)
+    view = view or spec.views[0]
+    if view not in spec.views:
+        raise MyRMBError(f"task {task!r} has no view {view!r}; its views: {', '.join(spec.views)}")
+    if index < 0:
+        raise MyRMBError(f"--index must be >= 0, got {index}")
+    check_writable(out, force)
+    batch = source.references(spec.name, [index], seed)
+    image = batch.arrays[f"images/{view}"][0]
+    write_png(out, distortion_sheet(image, seed, (spec.name, index, view)), force)

@@ -21,6 +21,12 @@ console = Console(stderr=True)
 QUIET_SECONDS = 2.0  # without a terminal, a stage quicker than this prints no progress lines
 
 
+@contextlib.contextmanager
+def no_stage(name: str, total: float | None = None) -> Iterator[Callable[[float], None]]:
+    """A ``StageTimer.stage`` stand-in for a library caller who asked for no progress or timings."""
+    yield lambda n=1: None
+
+
 class StageTimer:
     """Collects (stage, seconds) pairs; ``stage()`` shows a progress bar for one stage."""
 

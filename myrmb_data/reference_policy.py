@@ -18,10 +18,12 @@ import torch
 
 from myrmb_data import __version__, checkpoints
 from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import file_sha256
-from myrmb_data.policy import Policy, PolicyConfig, action_mean, neg_log_likelihood
+from myrmb_data.fileio import check_writable, file_sha256
+from myrmb_data.policy import Policy, PolicyConfig, decide, decision_score, neg_log_likelihood
 from myrmb_data.presets import PolicyTraining
 from myrmb_data.sources.base import ReferenceSource
+from myrmb_data.tasks import TASKS, task_spec
+from myrmb_data.training import Optimisation, Trainer, is_main
 
 CHECKPOINT_FORMAT = "myrmb-reference-policy/1"
 
@@ -32,18 +34,16 @@ def to_torch(arrays: dict[str, np.ndarray], rows=slice(None)) -> dict[str, torch
 
 @torch.no_grad()
 def evaluate(policy: Policy, arrays: dict[str, np.ndarray], batch: int = 64) -> dict[str, float]:
-    """Held-out accuracy (high) or action MAE (low) of the policy's deterministic output."""
+    """The held-out decision metric of the policy's deterministic output (``TaskSpec.metric``)."""
     policy.eval()
+    spec = task_spec(policy.cfg.task)
     n = len(arrays["z"])
-    hits, err = 0.0, 0.0
+    total = 0.0
     for a in range(0, n, batch):
         b = to_torch(arrays, slice(a, a + batch))
         out, _ = policy(b)
-        if policy.cfg.task == "high":
-            hits += (out.argmax(1) == b["skill"].long()).sum().item()
-        else:
-            err += (action_mean(out) - b["action"]).abs().mean(1).sum().item()
-    return {"accuracy": hits / n} if policy.cfg.task == "high" else {"mae": err / n}
+        total += decision_score(policy.cfg, decide(policy.cfg, out), b[spec.label]).sum().item()
+    return {spec.metric: total / n}
 
 
 def train_reference_policy(
@@ -51,37 +51,38 @@ def train_reference_policy(
     source: ReferenceSource,
     seed: int,
     train: PolicyTraining,
+    *,
     workers: int = 1,
+    device: str = "cpu",
     progress=None,
     log=None,
 ) -> tuple[Policy, dict]:
-    """Train a policy of ``task`` on ``train.n_train`` clean samples of the source's policy stream."""
+    """Train a policy of ``task`` on ``train.n_train`` clean samples of the source's policy stream:
+    ``train.steps`` AdamW steps of ``train.batch`` rows drawn with replacement (one "epoch" of the
+    training loop), then its held-out metric on ``train.n_val`` samples."""
     data = source.references(task, range(train.n_train), seed, stream="policy", workers=workers).arrays
     val = source.references(task, range(train.n_val), seed, stream="policy-val", workers=workers).arrays
     torch.manual_seed(seed)
-    gen = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(7, 1 if task == "high" else 2)))
+    stream = 1 + list(TASKS).index(task)
+    # not seeding.rng: the default build's judges were trained on this stream, and changing it retrains
+    # them (a new default build); it moves with the next judges (issue 18)
+    gen = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(7, stream)))
+    order = np.concatenate([gen.integers(0, train.n_train, train.batch) for _ in range(train.steps)])
     cfg = PolicyConfig.for_task(task)
     policy = Policy(cfg).to(memory_format=torch.channels_last)
-    opt = torch.optim.AdamW(policy.parameters(), lr=train.lr, weight_decay=train.weight_decay)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=train.lr, total_steps=train.steps, pct_start=0.15)
-    policy.train()
-    losses = []
-    for step in range(train.steps):
-        rows = gen.integers(0, train.n_train, train.batch)
-        batch = to_torch(data, rows)
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=train.bf16):
-            out, _ = policy(batch)
-        loss = neg_log_likelihood(cfg, out, batch).mean()
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        sched.step()
-        losses.append(float(loss.detach()))
-        if progress:
-            progress(1)
-        if log and (step + 1) % max(1, train.steps // 10) == 0:
-            log(f"{task} step {step + 1}/{train.steps} loss {np.mean(losses[-20:]):.4f}")
-    policy.eval()
+    opt = Optimisation(train.lr, train.weight_decay, pct_start=0.15, bf16=train.bf16)
+    trainer = Trainer(policy, opt, total_steps=train.steps, device=device)
+    trainer.run_epoch(
+        order,
+        train.batch,
+        lambda rows: to_torch(data, rows),
+        lambda out, batch: neg_log_likelihood(cfg, out, batch).mean(),
+        progress=progress,
+        log_every=max(1, train.steps // 10),
+        log=(lambda s: log(f"{task} {s}")) if log else None,
+    )
+    policy = policy.cpu().eval()
+    losses = trainer.history.step_losses
     metrics = {"final_loss": float(np.mean(losses[-20:])), **evaluate(policy, val)}
     info = {
         "format": CHECKPOINT_FORMAT,
@@ -99,6 +100,26 @@ def train_reference_policy(
         "metrics": metrics,
     }
     return policy, info
+
+
+def train_and_save(
+    task: str,
+    source: ReferenceSource,
+    train: PolicyTraining,
+    out: Path,
+    *,
+    seed: int = 0,
+    workers: int = 1,
+    device: str = "cpu",
+    force: bool = False,
+    progress=None,
+) -> tuple[dict, str | None]:
+    """``myrmb train-reference-policy``: train and write the checkpoint (rank 0); (info, its SHA-256)."""
+    check_writable(out, force)
+    policy, info = train_reference_policy(
+        task, source, seed, train, workers=workers, device=device, progress=progress
+    )
+    return info, save_checkpoint(out, policy, info, force=True) if is_main() else None
 
 
 def save_checkpoint(path: Path, policy: Policy, info: dict, force: bool = True) -> str:

@@ -12,21 +12,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import h5py
-
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import atomic_target, check_writable
 from myrmb_data.progress import StageTimer
-from myrmb_data.store import (
-    KIND_SHARD,
-    DatasetWriter,
-    fields,
-    file_params,
-    finish,
-    normalise_q,
-    open_file,
-    read_attrs,
-)
+from myrmb_data.store import KIND_SHARD, DatasetFile, DatasetWriter
 from myrmb_data.tasks import TASKS
 
 # Attributes every shard of one build must agree on (versions are recorded, not compared: a lab's
@@ -55,8 +44,8 @@ def shard_config(attrs: dict) -> dict:
 
 def read_shard(path: Path) -> dict:
     """The attributes of a complete shard file, or one MyRMBError naming it."""
-    with open_file(path, KIND_SHARD) as f:
-        attrs = read_attrs(f)
+    with DatasetFile(path, kind=KIND_SHARD) as f:
+        attrs = f.attrs
     if not attrs.get("complete"):
         raise MyRMBError(f"{path}: incomplete shard file (its build did not finish); rebuild this shard")
     if not isinstance(attrs.get("shard"), dict):
@@ -133,26 +122,22 @@ def merge(paths: list[Path], out: Path, force: bool = False, timer: StageTimer |
     }
     attrs["merged_from"] = [{"index": a["shard"]["index"], "versions": a["versions"]} for _, a in ordered]
     counts = {t: int(first["counts"][t]) for t in TASKS}
-    with atomic_target(out, force, paths) as tmp, h5py.File(tmp, "w", track_order=True) as f:
-        writer = DatasetWriter(f, counts, attrs, first["compression"])
+    with (
+        atomic_target(out, force, paths) as tmp,
+        DatasetWriter(tmp, counts, attrs, first["compression"]) as writer,
+    ):
         with timer.stage("merge shards", len(ordered)) as step:
             for p, a in ordered:
-                with h5py.File(p, "r") as src:
+                with DatasetFile(p, kind=KIND_SHARD) as src:
                     for task in TASKS:
                         base = a["shard"]["ranges"][task][0] * per
-                        n = len(src[task]["level"])
+                        keys = [k for k in src.fields(task) if k != "q"]
+                        n = src.count(task)
                         for lo in range(0, n, COPY_ROWS):
-                            hi = min(n, lo + COPY_ROWS)
-                            rows = {
-                                path: src[task][path][lo:hi]
-                                for path, _ in fields(task, file_params(src))
-                                if path != "q"
-                            }
+                            rows = src.block(task, keys, lo, min(n, lo + COPY_ROWS), raw=True)
                             writer.write(task, base + lo, rows)
                 step(1)
-        with timer.stage("normalise q"):
-            f.attrs["ed_range"] = json.dumps(normalise_q(f))
-        digest = finish(f, timer)
+        digest = writer.finish(timer=timer)
     return {"content_digest": digest, "counts": counts, "shards": len(ordered)}
 
 

@@ -10,13 +10,14 @@ import pandas as pd
 from scipy import stats as sps
 
 from myrmb_data.fileio import atomic_target, check_folder
-from myrmb_data.store import KIND_DATASET, decode, open_file, read_attrs
-from myrmb_data.tasks import TASKS
+from myrmb_data.judge import format_judge, judge_report
+from myrmb_data.store import DatasetFile
+from myrmb_data.tasks import TASKS, task_spec
 
 
 def dataset_info(path: Path) -> dict:
-    with open_file(path, KIND_DATASET) as f:
-        attrs = read_attrs(f)
+    with DatasetFile(path) as f:
+        attrs = f.attrs
         rep = {
             k: attrs.get(k)
             for k in (
@@ -33,11 +34,9 @@ def dataset_info(path: Path) -> dict:
         }
         rep["preset"] = (attrs.get("preset") or {}).get("name")
         rep["tasks"] = {}
-        for task in TASKS:
-            if task not in f:
-                continue
-            g = f[task]
-            dist, level, split = decode(g["distortion"][()]), g["level"][()], decode(g["split"][()])
+        for task in f.tasks:
+            idx = f.index(task)
+            dist, level, split = idx["distortion"], idx["level"], idx["split"]
             pol = (attrs.get("policies") or {}).get(task, {})
             rep["tasks"][task] = {
                 "samples": int(len(level)),
@@ -52,35 +51,32 @@ def dataset_info(path: Path) -> dict:
 
 
 def cell_table(path: Path, task: str) -> pd.DataFrame:
-    """One row per (type, level) and for the references: mean ED, and accuracy (high) or MAE (low)."""
-    with open_file(path, KIND_DATASET) as f:
-        g = f[task]
-        df = pd.DataFrame(
-            {"distortion": decode(g["distortion"][()]), "level": g["level"][()], "ed": g["ed"][()]}
-        )
-        if task == "high":
-            df["accuracy"] = g["policy_correct"][()].astype(float)
-        else:
-            df["mae"] = g["policy_mae"][()]
+    """One row per (type, level) and for the references: mean ED, and the frozen policy's decision
+    metric (``TaskSpec.metric``: accuracy or MAE)."""
+    metric = task_spec(task).metric
+    with DatasetFile(path) as f:
+        df = f.index(task)[["distortion", "level"]].assign(ed=f.column(task, "ed"))
+        df[metric] = f.decision_score(task)
     table = df.groupby(["distortion", "level"], sort=False).mean().reset_index()
     table.insert(2, "n", df.groupby(["distortion", "level"], sort=False).size().values)
     return table
 
 
 def label_checks(table: pd.DataFrame, task: str) -> dict:
-    """Spearman(mean ED, accuracy drop or MAE rise) over the distorted cells; ED monotonic within types."""
+    """Spearman(mean ED, harm: accuracy drop or MAE rise) over the distorted cells; ED monotonic
+    within types."""
+    spec = task_spec(task)
     ref = table[table.level == 0].iloc[0]
     cells = table[table.level > 0]
-    metric = "accuracy" if task == "high" else "mae"
-    harm = (ref[metric] - cells[metric]) if task == "high" else (cells[metric] - ref[metric])
+    harm = spec.harm(ref[spec.metric], cells[spec.metric])
     rho = float(sps.spearmanr(cells["ed"], harm).statistic)
     mono = {}
     for name, grp in cells.groupby("distortion", sort=False):
         ed = grp.sort_values("level")["ed"].to_numpy()
         mono[name] = bool(np.all(np.diff(ed) > 0))
     return {
-        "metric": metric,
-        "reference": float(ref[metric]),
+        "metric": spec.metric,
+        "reference": float(ref[spec.metric]),
         "spearman_ed_vs_harm": rho,
         "ed_rises_with_level": mono,
     }
@@ -111,12 +107,9 @@ def plot_cells(
     plt.close(fig)
 
 
-STATS_METRIC = {"high": ("accuracy", "frozen-policy accuracy"), "low": ("mae", "frozen-policy MAE")}
-
-
 def stats_files() -> list[str]:
-    names = [f"{t}_{n}" for t in TASKS for n in ("cells.csv", f"{STATS_METRIC[t][0]}.png", "ed.png")]
-    return names + ["stats.json"]
+    names = [f"{t}_{n}" for t, s in TASKS.items() for n in ("cells.csv", f"{s.metric}.png", "ed.png")]
+    return names + ["stats.json", "judge.json"]
 
 
 def _nulls(obj):
@@ -139,10 +132,43 @@ def write_stats(path: Path, out_dir: Path, force: bool = False) -> dict:
         table = cell_table(path, task)
         with atomic_target(out_dir / f"{task}_cells.csv", force) as tmp:
             table.to_csv(tmp, index=False, float_format="%.6g")
-        metric, label = STATS_METRIC[task]
-        plot_cells(table, task, metric, label, out_dir / f"{task}_{metric}.png", force)
+        spec = task_spec(task)
+        plot_cells(table, task, spec.metric, spec.metric_label, out_dir / f"{task}_{spec.metric}.png", force)
         plot_cells(table, task, "ed", "mean Euclidean distance (ED)", out_dir / f"{task}_ed.png", force)
         report[task] = label_checks(table, task)
     with atomic_target(out_dir / "stats.json", force) as tmp:
         tmp.write_text(json.dumps(_nulls(report), indent=2, allow_nan=False))
-    return report
+    judge = judge_report(path)
+    with atomic_target(out_dir / "judge.json", force) as tmp:
+        tmp.write_text(json.dumps(_nulls(judge), indent=2, allow_nan=False))
+    return {"tasks": report, "judge": judge}
+
+
+def format_info(path: Path, rep: dict) -> list[str]:
+    """``dataset_info`` as the lines ``myrmb info`` prints."""
+    lines = [
+        f"{path}: schema {rep['schema_version']}, toolkit {rep['toolkit_version']}, "
+        f"source {rep['source'].get('source')}, preset {rep['preset']}, seed {rep['seed']}",
+        f"content digest {rep['content_digest']}",
+    ]
+    for task, t in rep["tasks"].items():
+        lines.append(
+            f"{task}: {t['samples']} samples ({t['references']} references); splits "
+            + ", ".join(f"{k} {v}" for k, v in t["splits"].items())
+        )
+        lines.append("  " + ", ".join(f"{k} {v}" for k, v in t["types"].items()))
+        lines.append(f"  policy sha256 {t['policy_sha256']}, held-out {t['policy_metrics']}")
+    return lines
+
+
+def format_checks(report: dict) -> list[str]:
+    """``write_stats``'s label checks and judge report as the lines ``myrmb stats`` prints."""
+    lines = []
+    for task, r in report["tasks"].items():
+        mono = ", ".join(f"{k} {'yes' if v else 'NO'}" for k, v in r["ed_rises_with_level"].items())
+        lines.append(
+            f"{task}: reference {r['metric']} {r['reference']:.4f}; Spearman(mean ED, "
+            f"{TASKS[task].harm_label}) over the 25 cells = {r['spearman_ed_vs_harm']:.3f}; "
+            f"ED rises with level: {mono}"
+        )
+    return lines + format_judge(report["judge"])

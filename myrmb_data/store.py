@@ -16,17 +16,20 @@ import contextlib
 import hashlib
 import json
 import math
+import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import h5py
 import numpy as np
+import pandas as pd
 
 from myrmb_data import __version__
 from myrmb_data.distortions import BUILTIN_TYPES, param_names
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import atomic_target
+from myrmb_data.progress import no_stage
 from myrmb_data.sources.base import PROVENANCE, ReferenceBatch
 from myrmb_data.tasks import IMAGE_SIZE, TASKS, task_spec
 
@@ -144,6 +147,11 @@ def params_of(table: dict[str, list[str]]) -> tuple[str, ...]:
     return tuple(dict.fromkeys(str(p) for names in table.values() for p in names))
 
 
+def hdf5_versions() -> dict[str, str]:
+    """The versions of the HDF5 stack that writes the files (recorded in every build)."""
+    return {"h5py": h5py.__version__, "hdf5": h5py.version.hdf5_version}
+
+
 def sample_id(task: str, ref_id: int, distortion: str, level: int) -> str:
     return f"{task}-{ref_id:05d}-{distortion}-{level}"
 
@@ -227,6 +235,198 @@ def dataset_digest(path: Path) -> str:
         return str(f.attrs["content_digest"])
 
 
+# --- reading a dataset file: the one door -------------------------------------------------------------
+
+INDEX_COLUMNS = ("sample_id", "ref_id", "distortion", "level", "split")
+# the per-sample score of the frozen policy's decision, by the task's decision metric
+_DECISION_FIELD = {"accuracy": "policy_correct", "mae": "policy_mae"}
+
+
+def _direct_codec(ds: h5py.Dataset) -> str | None:
+    """The codec ("none" or "gzip") when each row is one chunk that can be read raw, else None."""
+    if ds.chunks != (1, *ds.shape[1:]) or ds.shuffle or ds.fletcher32 or ds.scaleoffset:
+        return None
+    return {None: "none", "gzip": "gzip"}.get(ds.compression)
+
+
+def decision_rows(task: str, decision: np.ndarray, label: np.ndarray) -> dict[str, np.ndarray]:
+    """The stored fields of the frozen policy's decisions (``policy.decide``) against the labels."""
+    if task_spec(task).metric == "accuracy":
+        pred = decision.astype(np.int8)
+        return {"policy_skill": pred, "policy_correct": pred == label}
+    act = decision.astype(np.float32)
+    return {"policy_action": act, "policy_mae": np.abs(act - label).mean(1).astype(np.float32)}
+
+
+class DatasetFile:
+    """Every module outside this one reads a dataset (or shard) file through this class.
+
+    It checks kind and schema version on open (``complete=True`` also refuses an unfinished build),
+    selects rows by task, split and level, reads columns (byte strings decoded), row blocks and single
+    images, and reports the attributes, the distortion parameters and the content digest. With
+    ``lazy=True`` nothing is opened until first use, and a pickled copy holds no handle, so a
+    DataLoader worker opens its own (robomimic's habit).
+    """
+
+    def __init__(
+        self, path: str | Path, *, kind: str = KIND_DATASET, complete: bool = False, lazy: bool = False
+    ) -> None:
+        self.path, self.kind, self.require_complete = Path(path), kind, complete
+        self._f: h5py.File | None = None
+        self._index: dict[str, pd.DataFrame] = {}
+        self._images: dict[tuple[str, str], tuple[h5py.Dataset, str | None]] = {}
+        if not lazy:
+            self._open()
+
+    def _open(self) -> h5py.File:
+        if self._f is None:
+            f = open_file(self.path, self.kind)
+            if self.require_complete and not f.attrs.get("complete"):
+                f.close()
+                raise MyRMBError(f"{self.path}: incomplete dataset file")
+            self._f = f
+        return self._f
+
+    def close(self) -> None:
+        if self._f is not None:
+            self._f.close()
+        self._f, self._images = None, {}
+
+    def __enter__(self) -> DatasetFile:
+        self._open()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __getstate__(self) -> dict:  # never send an open handle to another process
+        return {**self.__dict__, "_f": None, "_index": {}, "_images": {}}
+
+    # -- the file as a whole
+    @property
+    def attrs(self) -> dict:
+        return read_attrs(self._open())
+
+    @property
+    def params(self) -> tuple[str, ...]:
+        return file_params(self._open())
+
+    @property
+    def complete(self) -> bool:
+        return bool(self._open().attrs.get("complete"))
+
+    @property
+    def digest(self) -> str:
+        """The recorded content digest (refused if the build never finished)."""
+        f = self._open()
+        if not f.attrs.get("complete") or "content_digest" not in f.attrs:
+            raise MyRMBError(f"{self.path}: incomplete dataset file")
+        return str(f.attrs["content_digest"])
+
+    @property
+    def tasks(self) -> tuple[str, ...]:
+        f = self._open()
+        return tuple(t for t in TASKS if t in f)
+
+    def fields(self, task: str) -> list[str]:
+        """The field names (paths inside the task) this file holds for ``task``."""
+        return [p for p, _ in fields(task, self.params)]
+
+    def count(self, task: str) -> int:
+        return len(self._group(task)["level"])
+
+    def _group(self, task: str) -> h5py.Group:
+        f = self._open()
+        if task_spec(task).name not in f:
+            raise MyRMBError(f"{self.path}: no {task}-level task in this file")
+        return f[task]
+
+    def _check(self, task: str, keys) -> None:
+        known = set(self.fields(task))
+        unknown = [k for k in keys if k not in known]
+        if unknown:
+            raise MyRMBError(f"{self.path}: task {task!r} has no field(s) {', '.join(unknown)}")
+
+    # -- rows
+    def index(self, task: str) -> pd.DataFrame:
+        """sample_id, ref_id, distortion, level and split of every row of ``task``, in file order."""
+        if task not in self._index:
+            g = self._group(task)
+            self._index[task] = pd.DataFrame({c: decode(g[c][()]) for c in INDEX_COLUMNS})
+        return self._index[task]
+
+    def rows(self, task: str, split: str | None = None, include_references: bool = True) -> np.ndarray:
+        """Row numbers of ``task`` in ``split`` (all splits with None), references kept or not."""
+        if split is not None and split not in SPLITS:
+            raise MyRMBError(f"unknown split {split!r}; valid splits: {', '.join(SPLITS)}")
+        idx = self.index(task)
+        mask = np.ones(len(idx), bool) if split is None else np.array(idx["split"] == split, bool)
+        if not include_references:
+            mask &= idx["level"].to_numpy() > 0
+        return np.flatnonzero(mask)
+
+    def reference_rows(self, task: str) -> dict[int, int]:
+        """ref_id -> the row of its clean reference."""
+        idx = self.index(task)
+        refs = idx[idx["level"] == 0]
+        return dict(zip(refs["ref_id"].astype(int), refs.index.astype(int)))
+
+    # -- values
+    def column(self, task: str, key: str, rows: np.ndarray | None = None) -> np.ndarray:
+        """One field of ``task`` (all rows, or the sorted ``rows``); byte strings come back as str."""
+        self._check(task, [key])
+        ds = self._group(task)[key]
+        data = ds[()] if rows is None else self._take(ds, np.asarray(rows, np.int64))
+        return decode(data)
+
+    def decision_score(self, task: str) -> np.ndarray:
+        """The frozen policy's per-sample decision score in the task's metric (1/0 correct, or MAE)."""
+        spec = task_spec(task)
+        return self.column(task, _DECISION_FIELD[spec.metric]).astype(np.float64)
+
+    def block(self, task: str, keys, lo: int, hi: int, raw: bool = False) -> dict[str, np.ndarray]:
+        """Rows ``lo:hi`` of ``keys`` (decoded unless ``raw``: the stored bytes, for copying)."""
+        self._check(task, keys)
+        g = self._group(task)
+        return {k: g[k][lo:hi] if raw else decode(g[k][lo:hi]) for k in keys}
+
+    def blocks(self, task: str, keys, rows: np.ndarray, size: int = 256):
+        """Blocks of ``keys`` at the sorted ``rows``, each read as one contiguous slice."""
+        self._check(task, keys)
+        g = self._group(task)
+        for a in range(0, len(rows), size):
+            sel = np.asarray(rows[a : a + size], np.int64)
+            yield {k: decode(self._take(g[k], sel)) for k in keys}
+
+    @staticmethod
+    def _take(ds: h5py.Dataset, sel: np.ndarray) -> np.ndarray:
+        if not len(sel):
+            return ds[0:0]
+        lo, hi = int(sel.min()), int(sel.max()) + 1
+        return ds[lo:hi][sel - lo]
+
+    def sample(self, task: str, keys, row: int) -> dict[str, np.ndarray]:
+        """One row of ``keys``: images by a raw chunk read where the layout allows (one row per chunk)."""
+        g = self._group(task)
+        return {k: self.image(task, k, row) if g[k].ndim >= 3 else g[k][row] for k in keys}
+
+    def image(self, task: str, key: str, row: int) -> np.ndarray:
+        if (task, key) not in self._images:
+            ds = self._group(task)[key]
+            self._images[task, key] = ds, _direct_codec(ds)
+        ds, codec = self._images[task, key]
+        if codec is not None:  # one row per chunk: read the chunk's bytes, skipping h5py's selection path
+            mask, raw = ds.id.read_direct_chunk((row,) + (0,) * (ds.ndim - 1))
+            if mask == 0:
+                data = raw if codec == "none" else zlib.decompress(raw)
+                # bytearray: a writable buffer, so torch.from_numpy needs no warning (one 49 KB copy)
+                return np.frombuffer(bytearray(data), ds.dtype).reshape(ds.shape[1:])
+        return ds[row]
+
+    def is_image(self, task: str, key: str) -> bool:
+        return self._group(task)[key].ndim >= 3
+
+
 def read_references(path: Path) -> ReferenceBatch:
     with open_file(path, KIND_REFERENCES) as f:
         try:
@@ -253,11 +453,13 @@ def dataset_bytes(counts: dict[str, int], params: tuple[str, ...] = DEFAULT_PARA
 
 
 class DatasetWriter:
-    """Creates every field of a dataset file at its final size and writes rows in slices."""
+    """Creates a dataset file with every field at its final size, writes rows in slices, and finishes
+    it (q normalised, digests, ``complete``). Use as a context manager around ``fileio.atomic_target``'s
+    temporary path: ``with DatasetWriter(tmp, counts, attrs) as w: w.write(...); w.finish()``."""
 
     def __init__(
         self,
-        f: h5py.File,
+        path: Path,
         counts: dict[str, int],
         attrs: dict,
         compression: str = DEFAULT_COMPRESSION,
@@ -265,7 +467,7 @@ class DatasetWriter:
     ) -> None:
         if compression not in COMPRESSIONS:
             raise MyRMBError(f"unknown compression {compression!r}; valid: {', '.join(COMPRESSIONS)}")
-        self.f = f
+        self.f = f = h5py.File(path, "w", track_order=True)
         table = attrs.get("distortion_params")  # type -> parameter names, from build_attrs
         self.params = params_of(table) if table else DEFAULT_PARAMS
         _set_attrs(
@@ -295,6 +497,12 @@ class DatasetWriter:
                     path, shape=shape, dtype=field.dtype, track_times=False, fillvalue=fill, **kw
                 )
 
+    def __enter__(self) -> DatasetWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.f.close()
+
     def write(self, task: str, start: int, rows: dict[str, np.ndarray]) -> None:
         g = self.f[task]
         n = None
@@ -308,6 +516,21 @@ class DatasetWriter:
             if len(data) != n:
                 raise ValueError(f"{task}/{path}: {len(data)} rows, expected {n}")
             g[path][start : start + n] = data.astype(field.dtype, copy=False)
+
+    def finish(self, normalise: bool = True, timer=None) -> str:
+        """The last step of every build and merge (a shard keeps raw ``ed`` and skips ``normalise``):
+        q from ed, the content digest, ``complete``, then the attribute digest over all of it. Returns
+        the content digest."""
+        stage = timer.stage if timer is not None else no_stage
+        if normalise:
+            with stage("normalise q"):
+                self.f.attrs["ed_range"] = json.dumps(normalise_q(self.f))
+        with stage("content digest"):
+            digest = content_digest(self.f)
+        self.f.attrs["content_digest"] = digest
+        self.f.attrs["complete"] = True
+        self.f.attrs["attrs_digest"] = attrs_digest(self.f)
+        return digest
 
 
 def normalise_q(f: h5py.File) -> dict[str, tuple[float, float]]:
@@ -363,20 +586,6 @@ def attrs_digest(f: h5py.File) -> str:
         raw = v.encode() if isinstance(v, str) else a.tobytes() + str(a.dtype).encode()
         h.update(f"{k}|{len(raw)}|".encode() + raw)
     return h.hexdigest()
-
-
-def finish(f: h5py.File, timer=None) -> str:
-    """The last step of every build and merge: the content digest, ``complete``, then the attribute
-    digest over all of it. Returns the content digest."""
-    if timer is None:
-        digest = content_digest(f)
-    else:
-        with timer.stage("content digest"):
-            digest = content_digest(f)
-    f.attrs["content_digest"] = digest
-    f.attrs["complete"] = True
-    f.attrs["attrs_digest"] = attrs_digest(f)
-    return digest
 
 
 def read_attrs(f: h5py.File) -> dict:

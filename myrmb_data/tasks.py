@@ -25,15 +25,46 @@ class Feature:
 
 @dataclass(frozen=True)
 class TaskSpec:
+    """What a task is: its inputs, its label, and how a decision on it is judged.
+
+    ``label`` is the expert's target; the policy's ``head`` is a categorical over the skills or a
+    tanh-squashed Gaussian over the action; ``metric`` is how a decision is scored per sample (accuracy:
+    1 if the skill is right; mae: mean absolute action error), ``higher_is_better`` its direction;
+    ``fusion`` is how the policy combines its views (Luo et al.: averaged at the high level,
+    concatenated at the low level).
+    """
+
     name: str
     views: tuple[str, ...]
     features: tuple[Feature, ...]  # non-image features; each view is an image feature too
     description: str
+    label: str
+    head: str  # "categorical" or "tanh-gaussian"
+    metric: str  # "accuracy" or "mae"
+    higher_is_better: bool
+    fusion: str  # "mean" or "concat"
 
     def image_feature(self, view: str) -> Feature:
         return Feature(
             f"images/{view}", np.dtype(np.uint8), (IMAGE_SIZE, IMAGE_SIZE, 3), f"{view} camera, RGB"
         )
+
+    @property
+    def metric_label(self) -> str:
+        return f"frozen-policy {'accuracy' if self.metric == 'accuracy' else self.metric.upper()}"
+
+    @property
+    def harm_label(self) -> str:
+        return f"{self.metric_label.split()[-1]} {'drop' if self.higher_is_better else 'rise'}"
+
+    @property
+    def input_names(self) -> tuple[str, ...]:
+        """The non-image inputs of the task's policy: every feature but the label."""
+        return tuple(f.name for f in self.features if f.name != self.label)
+
+    def harm(self, reference, value):
+        """How much worse ``value`` is than ``reference`` in the metric (positive = worse)."""
+        return reference - value if self.higher_is_better else value - reference
 
     @property
     def all_features(self) -> tuple[Feature, ...]:
@@ -59,6 +90,11 @@ TASKS: dict[str, TaskSpec] = {
             ),
         ),
         "high-level skill selection",
+        label="skill",
+        head="categorical",
+        metric="accuracy",
+        higher_is_better=True,
+        fusion="mean",
     ),
     "low": TaskSpec(
         "low",
@@ -70,6 +106,11 @@ TASKS: dict[str, TaskSpec] = {
             ),
         ),
         "low-level cable routing",
+        label="action",
+        head="tanh-gaussian",
+        metric="mae",
+        higher_is_better=False,
+        fusion="concat",
     ),
 }
 

@@ -16,6 +16,7 @@ import torch
 
 from myrmb_data import distortions as D
 from myrmb_data.errors import MyRMBError
+from myrmb_data.images import check_images
 
 
 def corrupt(image: np.ndarray, type: str, level: int, rng: np.random.Generator | None = None) -> np.ndarray:
@@ -24,7 +25,7 @@ def corrupt(image: np.ndarray, type: str, level: int, rng: np.random.Generator |
     (noise field, motion angle), a fresh generator by default."""
     spec = D.get_distortion(type)
     params = spec.params(level)
-    D.check_images(image[None] if isinstance(image, np.ndarray) else image, "corrupt: image")
+    check_images(image[None] if isinstance(image, np.ndarray) else image, "corrupt: image")
     out, _ = spec.fn(image, params, rng if rng is not None else np.random.default_rng())
     return out
 
@@ -83,4 +84,4 @@ class MyRMBDistortion(torch.nn.Module):
         else:
             call = next(self._calls)
             keys = [(call,)] if len(images) == 1 else [(call, j) for j in range(len(images))]
-        return D.distort(images, self.type, self.level, self.seed, keys).images
+        return D.distort(images, self.type, self.level, seed=self.seed, keys=keys).images

@@ -1,4 +1,5 @@
 import json
+import shutil
 
 import h5py
 import numpy as np
@@ -381,3 +382,47 @@ def test_a_registered_distortion_builds_with_its_parameters_stored(tmp_path, pol
             D.distort(np.zeros((1, 8, 8, 3), np.uint8), "wave", 1, 0, [("k",)])
     finally:
         D.DISTORTIONS.pop("wave", None)
+
+
+def test_the_dataset_reader_agrees_with_h5py(tiny_build, tmp_path):
+    """``store.DatasetFile``, the one door to a build, against h5py reading the same file itself."""
+    import pickle
+
+    import h5py
+
+    from myrmb_data.store import DatasetFile
+
+    path, _ = tiny_build
+    with h5py.File(path, "r") as raw, DatasetFile(path, complete=True) as f:
+        g = raw["low"]
+        assert f.digest == raw.attrs["content_digest"] and f.tasks == ("high", "low")
+        split = g["split"][()].astype(str)
+        level = g["level"][()]
+        expected = np.flatnonzero((split == "val") & (level > 0))
+        assert np.array_equal(f.rows("low", "val", include_references=False), expected)
+        assert np.array_equal(f.column("low", "ed", expected), g["ed"][()][expected])
+        assert list(f.index("low")["sample_id"]) == list(g["sample_id"][()].astype(str))
+        refs = f.reference_rows("low")
+        assert all(level[row] == 0 and g["ref_id"][row] == r for r, row in refs.items())
+        row = int(expected[3])
+        assert np.array_equal(f.image("low", "images/wrist45", row), g["images/wrist45"][row])
+        block = f.block("low", ["images/wrist225", "distortion"], 5, 9)
+        assert np.array_equal(block["images/wrist225"], g["images/wrist225"][5:9])
+        assert list(block["distortion"]) == list(g["distortion"][5:9].astype(str))
+        assert np.array_equal(f.decision_score("low"), g["policy_mae"][()].astype(np.float64))
+        with pytest.raises(MyRMBError, match="no field"):
+            f.column("low", "skill")
+        with pytest.raises(MyRMBError, match="unknown split"):
+            f.rows("low", "dev")
+    lazy = DatasetFile(path, lazy=True)
+    clone = pickle.loads(pickle.dumps(lazy))  # what a DataLoader worker receives: no open handle
+    assert clone._f is None and clone.count("high") == 260
+    clone.close()
+    unfinished = tmp_path / "unfinished.h5"
+    shutil.copyfile(path, unfinished)
+    with h5py.File(unfinished, "r+") as raw:
+        raw.attrs["complete"] = False
+    with pytest.raises(MyRMBError, match="incomplete"):
+        DatasetFile(unfinished, complete=True)
+    with DatasetFile(unfinished) as f, pytest.raises(MyRMBError, match="incomplete"):
+        _ = f.digest

@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 import pytest
+import torch
 
 MYRMB = shutil.which("myrmb")
 
@@ -181,3 +182,25 @@ def test_signal_ends_worker_processes(exe, tmp_path, sig, to_group, code):
     assert "Traceback" not in stdout + stderr, stderr
     _wait_for(lambda: not any(_alive(w) for w in workers), timeout=10)
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="checks the refusal on a machine without CUDA")
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["build-dataset", "--preset", "tiny"],
+        ["train-reference-policy", "--task", "low", "--out", "p.pt"],
+        ["train-iqa", "--out", "m.pt"],
+        ["predict-iqa", "m.pt", "--out", "p.csv"],
+        ["gradient-maps", "m.pt"],
+        ["train-policy", "--out", "d.pt"],
+        ["experiment", "decision", "--iqa", "m.pt"],
+        ["judge-agreement", "x.h5", "--policy-low", "p.pt"],
+        ["eval-iqa", "--method", "psnr"],
+    ],
+)
+def test_every_heavy_command_refuses_cuda_without_a_gpu(exe, tmp_path, args):
+    res = run(exe, *args, "--device", "cuda", cwd=tmp_path)
+    lines = [line for line in res.stderr.splitlines() if line.strip()]
+    assert res.returncode == 2 and len(lines) == 1, res.stderr
+    assert "no CUDA GPU" in lines[0] and list(tmp_path.iterdir()) == []

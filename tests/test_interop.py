@@ -197,15 +197,15 @@ def test_pyiqa_metrics_by_name_agree_with_pyiqa_itself(tiny_build, run_cli, metr
 
     from myrmb_data.criteria import criteria, minmax
     from myrmb_data.iqa.evaluate import per_sample_scores, select_rows
-    from myrmb_data.store import KIND_DATASET, open_file
+    from myrmb_data.store import KIND_DATASET, DatasetFile, open_file
 
     path, _ = tiny_build
     task = "high"
     ours = per_sample_scores(path, task, f"pyiqa:{metric}")
     direct = pyiqa.create_metric(metric, device="cpu")
     views = myrmb_data.tasks.task_spec(task).views
-    with open_file(path, KIND_DATASET) as f:
-        rows = select_rows(f, task, "test", False)
+    with open_file(path, KIND_DATASET) as f, DatasetFile(path) as ds:
+        rows = select_rows(ds, task, "test", False)
         g = f[task]
         lv, refs = g["level"][()], g["ref_id"][()]
         expected = []

@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from myrmb_data import leaderboard as lb
 from myrmb_data.errors import MyRMBError
 from myrmb_data.iqa.evaluate import per_sample_scores, read_predictions, select_rows
-from myrmb_data.store import KIND_DATASET, decode, open_file
+from myrmb_data.store import KIND_DATASET, DatasetFile, decode, open_file
 
 
 @pytest.fixture(scope="module")
@@ -200,7 +200,7 @@ def test_meta_parser_on_structured_input(obj):
 
 @pytest.fixture(scope="module")
 def test_rows(tiny_build):
-    with open_file(tiny_build[0], KIND_DATASET) as f:
+    with DatasetFile(tiny_build[0]) as f:
         return select_rows(f, "high", "test", False)
 
 

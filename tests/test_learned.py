@@ -66,7 +66,7 @@ def test_interrupted_training_resumes_to_the_same_result(tiny_build, tmp_path):
     with pytest.raises(MyRMBError, match="pass --resume"):
         train_iqa(path, cfg, tr, out, seed=3)
     with pytest.raises(MyRMBError, match="different training"):
-        train_iqa(path, cfg, IQATraining(4, 8, 1e-3, 0, 24, 16), out, 3, resume=True)
+        train_iqa(path, cfg, IQATraining(4, 8, 1e-3, 0, 24, 16), out, seed=3, resume=True)
     resumed = train_iqa(path, cfg, tr, out, seed=3, resume=True)
 
     assert resumed["best_val_loss"] == whole["best_val_loss"]

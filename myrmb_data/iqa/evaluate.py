@@ -13,14 +13,13 @@
 
 from __future__ import annotations
 
-import contextlib
+import dataclasses
+import json
 import platform
 import time
-from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
-import h5py
 import numpy as np
 import pandas as pd
 import torch
@@ -28,9 +27,11 @@ import torch
 from myrmb_data import __version__
 from myrmb_data.criteria import FITS, bootstrap, criteria, minmax
 from myrmb_data.errors import MyRMBError, require_extra
+from myrmb_data.fileio import atomic_target, check_writable
 from myrmb_data.iqa.registry import MethodOptions, get_method
 from myrmb_data.iqa.weights import locate
-from myrmb_data.store import KIND_DATASET, SPLITS, decode, open_complete, open_file
+from myrmb_data.progress import no_stage
+from myrmb_data.store import DatasetFile
 from myrmb_data.tasks import TASKS, task_spec
 
 VIEW_POOLS = ("mean", "min")
@@ -49,27 +50,47 @@ class Rows:
     q: np.ndarray
 
 
-def select_rows(f: h5py.File, task: str, split: str | None, include_references: bool) -> Rows:
-    if split is not None and split not in SPLITS:
-        raise MyRMBError(f"unknown split {split!r}; valid splits: {', '.join(SPLITS)}")
-    g = f[task]
-    level = g["level"][()]
-    mask = np.ones(len(level), bool) if split is None else decode(g["split"][()]) == split
-    if not include_references:
-        mask &= level > 0
-    idx = np.flatnonzero(mask)
+def select_rows(f: DatasetFile, task: str, split: str | None, include_references: bool) -> Rows:
+    idx = f.rows(task, split, include_references)
+    meta = f.index(task).iloc[idx]
     return Rows(
         idx,
-        decode(g["sample_id"][()])[idx],
-        g["ref_id"][()][idx],
-        decode(g["distortion"][()])[idx],
-        level[idx],
-        g["q"][()][idx].astype(np.float64),
+        meta["sample_id"].to_numpy(str),
+        meta["ref_id"].to_numpy(),
+        meta["distortion"].to_numpy(str),
+        meta["level"].to_numpy(),
+        f.column(task, "q", idx).astype(np.float64),
+    )
+
+
+def relabel(rows: Rows, path: Path, task: str) -> Rows:
+    """``rows`` restricted to the samples of ``task`` that the labels CSV ``path`` holds, with its q."""
+    path = Path(path)
+    if not path.is_file():
+        raise MyRMBError(f"{path}: no such file")
+    try:
+        df = pd.read_csv(path, dtype={"task": str, "sample_id": str}, keep_default_na=False)
+        q = dict(zip(df.loc[df["task"] == task, "sample_id"], pd.to_numeric(df.loc[df["task"] == task, "q"])))
+    except (KeyError, ValueError, pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+        raise MyRMBError(f"{path}: not a labels CSV with columns task,sample_id,q ({exc})") from None
+    values = np.array(list(q.values()), np.float64)
+    if not np.all(np.isfinite(values)) or np.any((values < 0) | (values > 1)):
+        raise MyRMBError(f"{path}: q must be finite and within [0, 1]")
+    keep = np.array([s in q for s in rows.sample_id], bool)
+    if not keep.any():
+        raise MyRMBError(f"{path}: labels no {task}-level sample of this split")
+    return Rows(
+        rows.index[keep],
+        rows.sample_id[keep],
+        rows.ref_id[keep],
+        rows.distortion[keep],
+        rows.level[keep],
+        np.array([q[s] for s in rows.sample_id[keep]], np.float64),
     )
 
 
 def method_scores(
-    f: h5py.File,
+    f: DatasetFile,
     task: str,
     rows: Rows,
     method_name: str,
@@ -87,21 +108,20 @@ def method_scores(
         raise MyRMBError(f"unknown view pool {view_pool!r}; valid: {', '.join(VIEW_POOLS)}")
     scorer = method.make(opts)
     if method.scope == "sample":
-        return scorer.score_samples(Path(f.filename), task, rows.index, progress)
-    g = f[task]
+        return scorer.score_samples(f.path, task, rows.index, progress)
     views = task_spec(task).views
-    all_level, all_ref = g["level"][()], g["ref_id"][()]
+    ref_row = f.reference_rows(task)
     per_view = np.empty((len(views), len(rows.index)))
     for r in np.unique(rows.ref_id):
         mine = np.flatnonzero(rows.ref_id == r)
         file_rows = rows.index[mine]
-        (ref_row,) = np.flatnonzero((all_ref == r) & (all_level == 0))
-        lo, hi = min(file_rows.min(), ref_row), max(file_rows.max(), ref_row) + 1
+        ref = ref_row[int(r)]
+        lo, hi = min(file_rows.min(), ref), max(file_rows.max(), ref) + 1
         for vi, v in enumerate(views):
-            block = g[f"images/{v}"][lo:hi]
+            block = f.block(task, [f"images/{v}"], lo, hi)[f"images/{v}"]
             dist = block[file_rows - lo]
             if method.kind == "fr":
-                per_view[vi, mine] = scorer.score_group(block[ref_row - lo], dist)
+                per_view[vi, mine] = scorer.score_group(block[ref - lo], dist)
             else:
                 per_view[vi, mine] = scorer.score(dist)
         if progress:
@@ -184,7 +204,9 @@ def score_report(
     pred = minmax(raw, higher_is_better)
     out = {"n": int(len(pred)), "criteria": criteria(pred, rows.q, fit)}
     if n_boot:
-        out["intervals"] = bootstrap(pred, rows.q, rows.ref_id, n_boot, seed, fit, progress=progress)
+        out["intervals"] = bootstrap(
+            pred, rows.q, rows.ref_id, n=n_boot, seed=seed, fit=fit, progress=progress
+        )
     per_type = {}
     for name in dict.fromkeys(rows.distortion):
         sel = rows.distortion == name
@@ -192,11 +214,6 @@ def score_report(
             per_type[name] = {"n": int(sel.sum()), **criteria(pred[sel], rows.q[sel], fit)}
     out["per_type"] = per_type
     return out
-
-
-@contextlib.contextmanager
-def _no_stage(name: str, total: int | None = None) -> Iterator[Callable[[int], None]]:
-    yield lambda n=1: None
 
 
 def evaluate(
@@ -212,11 +229,14 @@ def evaluate(
     fit: str = "none",
     n_boot: int = 1000,
     higher_is_better: bool = True,
+    labels: Path | None = None,
     stage=None,
 ) -> dict:
     """One task's result: the method's (or the predictions') criteria against q, with metadata.
 
-    ``stage`` (``progress.StageTimer.stage``) shows the scoring and the bootstrap as progress bars.
+    ``labels`` (a ``task,sample_id,q`` CSV, e.g. a second judge's from ``myrmb judge-agreement
+    --out``) replaces the stored q and restricts the rows to those it labels. ``stage``
+    (``progress.StageTimer.stage``) shows the scoring and the bootstrap as progress bars.
     """
     if (method is None) == (predictions is None):
         raise MyRMBError("give exactly one of --method and --predictions")
@@ -225,14 +245,16 @@ def evaluate(
     if view_pool not in VIEW_POOLS:
         raise MyRMBError(f"unknown view pool {view_pool!r}; valid: {', '.join(VIEW_POOLS)}")
     opts = opts or MethodOptions()
-    stage = stage or _no_stage
+    stage = stage or no_stage
     task = task_spec(task).name
     start = time.perf_counter()
-    with open_complete(dataset) as f:
+    with DatasetFile(dataset, complete=True) as f:
         rows = select_rows(f, task, split, include_references)
+        if labels is not None:
+            rows = relabel(rows, labels, task)
         if len(rows.index) < 3:
             raise MyRMBError(f"{dataset}: only {len(rows.index)} {task}-level samples in split {split!r}")
-        digest = f.attrs.get("content_digest")
+        digest = f.digest
         if method is not None:
             spec = get_method(method)
             units = len(rows.index) if spec.scope == "sample" else len(np.unique(rows.ref_id))
@@ -258,6 +280,7 @@ def evaluate(
         "fit": fit,
         "view_pool": view_pool,
         "include_references": include_references,
+        **({"labels": str(labels)} if labels is not None else {}),
         "higher_is_better": hib,
         "options": {"net": opts.net} if method == "lpips" else {},
         "dataset_digest": digest,
@@ -291,7 +314,83 @@ def per_sample_scores(
     dataset: Path, task: str, method: str, split: str | None = "test", opts: MethodOptions | None = None
 ) -> pd.DataFrame:
     """``sample_id,score`` of a method (the raw scores; a predictions file for the leaderboard)."""
-    with open_file(dataset, KIND_DATASET) as f:
+    with DatasetFile(dataset) as f:
         rows = select_rows(f, task, split, False)
         raw = method_scores(f, task, rows, method, opts or MethodOptions())
     return pd.DataFrame({"sample_id": rows.sample_id, "score": raw})
+
+
+@dataclass(frozen=True)
+class EvalRequest:
+    """What ``myrmb eval-iqa`` asks for: a method (or a predictions file) on one task or both."""
+
+    dataset: Path
+    method: str | None = None
+    predictions: Path | None = None
+    task: str = "both"
+    split: str | None = "test"
+    opts: MethodOptions = field(default_factory=MethodOptions)
+    checkpoints: tuple[Path, ...] = ()  # with method "learned": one IQA checkpoint per task
+    include_references: bool = False
+    view_pool: str = "mean"
+    fit: str = "none"
+    n_boot: int = 1000
+    higher_is_better: bool = True
+    labels: Path | None = None  # a task,sample_id,q CSV to score against instead of the stored q
+    out: Path | None = None  # the result JSON
+    force: bool = False
+
+
+def checkpoints_by_task(paths) -> dict[str, Path]:
+    """task -> IQA checkpoint, read from each checkpoint's own config (two of one task are refused)."""
+    from myrmb_data.iqa.learned import read_iqa_checkpoint
+
+    out: dict[str, Path] = {}
+    for p in paths:
+        t = read_iqa_checkpoint(p)[0]["config"]["task"]
+        if t in out:
+            raise MyRMBError(f"{p}: a second {t}-level checkpoint (the first: {out[t]})")
+        out[t] = Path(p)
+    return out
+
+
+def run_eval(req: EvalRequest, stage=None) -> list[dict]:
+    """Every task's result of ``req``; with ``req.out`` also written there as JSON (checked first)."""
+    inputs = [req.dataset, req.predictions, req.labels, *req.checkpoints]
+    if req.out is not None:
+        check_writable(req.out, req.force, inputs)
+    plan = tasks_to_score(req.task, req.method, checkpoints_by_task(req.checkpoints))
+    results = [
+        evaluate(
+            req.dataset,
+            t,
+            method=req.method,
+            predictions=req.predictions,
+            split=req.split,
+            opts=dataclasses.replace(req.opts, checkpoint=ckpt),
+            include_references=req.include_references,
+            view_pool=req.view_pool,
+            fit=req.fit,
+            n_boot=req.n_boot,
+            higher_is_better=req.higher_is_better,
+            labels=req.labels,
+            stage=stage,
+        )
+        for t, ckpt in plan
+    ]
+    if req.out is not None:
+        payload = results[0] if len(results) == 1 else results
+        with atomic_target(req.out, req.force, inputs) as tmp:
+            tmp.write_text(json.dumps(payload, indent=2, allow_nan=False) + "\n")
+    return results
+
+
+def format_result(r: dict) -> str:
+    """One line per result: the four criteria with their bootstrap intervals."""
+    c, ci = r["criteria"], r.get("intervals", {})
+
+    def cell(k: str) -> str:
+        return f"{c[k]:.4f}" + (f" [{ci[k][0]:.3f}, {ci[k][1]:.3f}]" if k in ci else "")
+
+    head = f"{r['method']} {r['task']} ({r['split']}, n={r['n']})"
+    return f"{head}: PLCC {cell('plcc')}  SRCC {cell('srcc')}  KRCC {cell('krcc')}  RMSE {cell('rmse')}"

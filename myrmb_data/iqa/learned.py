@@ -29,6 +29,7 @@ from myrmb_data.fileio import file_sha256
 from myrmb_data.policy import HIDDEN, HIST_EMB, Z_DIM, MultiViewEncoder, mlp
 from myrmb_data.store import SCHEMA_VERSION
 from myrmb_data.tasks import HISTORY_LEN, SKILLS, task_spec
+from myrmb_data.training import to_device
 
 IQA_FORMAT = "myrmb-iqa/1"
 MODELS = ("mviqa", "clipiqa+")
@@ -55,7 +56,7 @@ class IQAConfig:
     def input_keys(self) -> tuple[str, ...]:
         keys = tuple(f"images/{v}" for v in self.views)
         if self.multimodal:
-            keys += ("z",) + (("history",) if self.task == "high" else ())
+            keys += task_spec(self.task).input_names  # z and, at the high level, the skill history
         return keys
 
     def to_dict(self) -> dict:
@@ -73,7 +74,7 @@ class MultiViewIQA(nn.Module):
         if cfg.multimodal:
             self.z_fc = nn.Linear(1, Z_DIM)
             width += Z_DIM
-            if cfg.task == "high":
+            if "history" in cfg.input_keys:
                 self.hist_emb = nn.Embedding(len(SKILLS) + 1, HIST_EMB)
                 width += HIST_EMB * HISTORY_LEN
         self.mlp = mlp(width)
@@ -83,7 +84,7 @@ class MultiViewIQA(nn.Module):
         parts = [self.encoder({v: batch[f"images/{v}"] for v in self.cfg.views})]
         if self.cfg.multimodal:
             parts.append(self.z_fc(batch["z"].float().unsqueeze(1)))
-            if self.cfg.task == "high":
+            if "history" in self.cfg.input_keys:
                 parts.append(self.hist_emb(batch["history"].long()).flatten(1))
         emb = self.mlp(torch.cat(parts, dim=1))
         return self.head(emb).squeeze(1), emb
@@ -208,17 +209,19 @@ def predict_rows(
     embeddings: bool = False,
 ):
     """Predicted q (fp32) of the given file rows of ``cfg.task`` (and, with ``embeddings``, the
-    model's quality embeddings, for the confidence framework's ``--quality-embedding``)."""
+    model's quality embeddings, for the confidence framework's ``--quality-embedding``), on the
+    device the model is on."""
     from myrmb_data.dataset import MyRMBDataset
 
     ds = MyRMBDataset(dataset, cfg.task, split=None, keys=cfg.input_keys)
     model.eval()
+    device = next(model.parameters()).device
     out, embs = [], []
     for a in range(0, len(rows), batch):
-        b = to_batch([ds[int(i)] for i in rows[a : a + batch]], cfg.input_keys)
+        b = to_device(to_batch([ds[int(i)] for i in rows[a : a + batch]], cfg.input_keys), device)
         score, emb = model(b)
-        out.append(score.double().numpy())
-        embs.append(emb.float().numpy())
+        out.append(score.double().cpu().numpy())
+        embs.append(emb.float().cpu().numpy())
         if progress:
             progress(len(b[cfg.input_keys[0]]))
     ds.close()
@@ -239,3 +242,35 @@ class LearnedScorer:
     def score_samples(self, dataset: Path, task: str, rows: np.ndarray, progress=None) -> np.ndarray:
         model, info, _ = load_iqa(self.checkpoint, task, weights_dir=self.weights_dir)
         return predict_rows(model, IQAConfig(**info["config"]), dataset, rows, progress=progress)
+
+
+def write_predictions(
+    checkpoint: Path,
+    dataset: Path,
+    out: Path,
+    *,
+    split: str | None = "test",
+    include_references: bool = False,
+    weights_dir: Path | None = None,
+    device: str = "cpu",
+    force: bool = False,
+    stage=None,
+) -> int:
+    """``myrmb predict-iqa``: a ``sample_id,score`` CSV of the model's q^ on a split; returns the rows."""
+    import pandas as pd
+
+    from myrmb_data.fileio import atomic_target, check_writable
+    from myrmb_data.progress import no_stage
+    from myrmb_data.store import DatasetFile
+
+    check_writable(out, force, [dataset, checkpoint])
+    model, info, _ = load_iqa(checkpoint, weights_dir=weights_dir)
+    cfg = IQAConfig(**info["config"])
+    with DatasetFile(dataset) as f:
+        rows = f.rows(cfg.task, split, include_references)
+        ids = f.index(cfg.task)["sample_id"].to_numpy(str)[rows]
+    with (stage or no_stage)(f"predict {cfg.task}", len(rows)) as step:
+        scores = predict_rows(model.to(device), cfg, dataset, rows, progress=step)
+    with atomic_target(out, force, [dataset, checkpoint]) as tmp:
+        pd.DataFrame({"sample_id": ids, "score": scores}).to_csv(tmp, index=False, float_format="%.8g")
+    return len(scores)

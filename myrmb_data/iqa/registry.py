@@ -253,3 +253,20 @@ def _register_builtins() -> None:
 
 
 _register_builtins()
+
+
+def method_line(m: dict) -> str:
+    """One ``describe_methods`` record as the line ``myrmb methods`` and ``weights status`` print."""
+    kind = {"fr": "full-reference", "nr": "no-reference"}.get(m["kind"], m["kind"])
+    better = {True: "higher is better", False: "lower is better", None: "direction per metric"}[
+        m["higher_is_better"]
+    ]
+    if not m["extra_installed"]:
+        state = f"needs pip install 'myrmb[{m['extra']}]'"
+    elif m["weights_fetched_by"]:
+        state = f"weights (if any) fetched by {m['weights_fetched_by']}"
+    elif not m["weights"]:
+        state = "no weights needed"
+    else:
+        state = "ready" if m["ready"] else "weights missing"
+    return f"{m['name']:<9} {kind}, {better}, {state}"

@@ -16,14 +16,15 @@ import torch
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import atomic_target, check_folder
 from myrmb_data.iqa.learned import IQAConfig, load_iqa
-from myrmb_data.store import KIND_DATASET, decode, open_file
+from myrmb_data.store import DatasetFile
 
 
 def saliency(model: torch.nn.Module, cfg: IQAConfig, sample: dict[str, np.ndarray]) -> tuple[float, dict]:
     """(predicted score, {view: (H, W) saliency in [0, 1]}) of one sample."""
+    device = next(model.parameters()).device
     batch = {}
     for k, v in sample.items():
-        t = torch.from_numpy(np.array(v))[None]  # np.array keeps a scalar 0-d
+        t = torch.from_numpy(np.array(v))[None].to(device)  # np.array keeps a scalar 0-d
         if k.startswith("images/"):
             t = t.float().requires_grad_(True)
         batch[k] = t
@@ -32,7 +33,7 @@ def saliency(model: torch.nn.Module, cfg: IQAConfig, sample: dict[str, np.ndarra
     score.sum().backward()
     maps = {}
     for v in cfg.views:
-        g = batch[f"images/{v}"].grad[0].abs().amax(-1).numpy()
+        g = batch[f"images/{v}"].grad[0].abs().amax(-1).cpu().numpy()
         g = cv2.GaussianBlur(g, (0, 0), 1.0)
         top = np.percentile(g, 99)
         maps[v] = np.clip(g / top, 0, 1) if top > 0 else np.zeros_like(g)
@@ -53,6 +54,7 @@ def gradient_maps(
     split: str = "test",
     weights_dir: Path | None = None,
     *,
+    device: str = "cpu",
     force: bool = False,
 ) -> list[Path]:
     """Write one PNG per distortion type (and the reference) plus ``overview.png``; returns the paths.
@@ -66,20 +68,24 @@ def gradient_maps(
     if not 1 <= level <= 5:
         raise MyRMBError(f"--level must be 1..5, got {level}")
     model, info, _ = load_iqa(checkpoint, weights_dir=weights_dir)
+    model = model.to(device)
     cfg = IQAConfig(**info["config"])
-    with open_file(dataset, KIND_DATASET) as f:
-        g = f[cfg.task]
-        refs, lv, splits = g["ref_id"][()], g["level"][()], decode(g["split"][()])
+    with DatasetFile(dataset) as f:
+        idx = f.index(cfg.task)
+        refs, lv = idx["ref_id"].to_numpy(), idx["level"].to_numpy()
         if ref_id is None:
-            candidates = refs[(splits == split) & (lv == 0)]
+            candidates = refs[(idx["split"].to_numpy() == split) & (lv == 0)]
             if not len(candidates):
                 raise MyRMBError(f"{dataset}: no {cfg.task}-level reference in split {split!r}")
             ref_id = int(candidates[0])
         rows = np.flatnonzero((refs == ref_id) & ((lv == 0) | (lv == level)))
         if not len(rows):
             raise MyRMBError(f"{dataset}: no {cfg.task}-level reference {ref_id}")
-        dist = decode(g["distortion"][()])
-        samples = [(str(dist[r]), float(g["q"][r]), {k: g[k][r] for k in cfg.input_keys}) for r in rows]
+        q = f.column(cfg.task, "q", rows)
+        samples = [
+            (str(idx["distortion"].iat[r]), float(qr), f.sample(cfg.task, cfg.input_keys, int(r)))
+            for r, qr in zip(rows, q)
+        ]
     out_dir = Path(out_dir)
 
     def png(name: str) -> str:

@@ -14,7 +14,6 @@ would. The resume state is removed when the run finishes.
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -22,7 +21,6 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import torch
-from torch import nn
 
 from myrmb_data import checkpoints
 from myrmb_data.dataset import MyRMBDataset
@@ -41,6 +39,7 @@ from myrmb_data.iqa.learned import (
 from myrmb_data.presets import IQATraining
 from myrmb_data.seeding import shuffled
 from myrmb_data.store import dataset_digest
+from myrmb_data.training import Optimisation, Trainer, is_main, predict
 
 RESUME_FORMAT = "myrmb-iqa-resume/1"
 
@@ -66,23 +65,16 @@ def val_rows(n: int, seed: int, task: str, limit: int | None) -> np.ndarray:
     return np.sort(shuffled(n, limit, seed, "iqa-val", task))
 
 
-def batches(ds: MyRMBDataset, rows: np.ndarray, size: int, keys: tuple[str, ...]):
-    for a in range(0, len(rows), size):
-        yield to_batch([ds[int(i)] for i in rows[a : a + size]], keys)
+def mse_loss(out: torch.Tensor, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+    return ((out.float() - batch["q"].float()) ** 2).mean()
 
 
-def mse_loss(model: nn.Module, batch: dict[str, torch.Tensor], bf16: bool) -> torch.Tensor:
-    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-        pred, _ = model(batch)
-    return ((pred.float() - batch["q"].float()) ** 2).mean()
-
-
-@torch.no_grad()
-def val_loss(model: nn.Module, ds: MyRMBDataset, rows: np.ndarray, cfg: IQAConfig, tr: IQATraining) -> float:
-    model.eval()
+def val_loss(trainer: Trainer, collate, rows: np.ndarray, tr: IQATraining) -> float:
     total = 0.0
-    for b in batches(ds, rows, max(tr.batch, 64), cfg.input_keys + ("q",)):
-        total += float(mse_loss(model, b, tr.bf16)) * len(b["q"])
+    for out, b in predict(
+        trainer.model, rows, collate, trainer.device, bf16=tr.bf16, batch=max(tr.batch, 64)
+    ):
+        total += float(mse_loss(out, b)) * len(b["q"])
     return total / len(rows)
 
 
@@ -91,34 +83,35 @@ def train_iqa(
     cfg: IQAConfig,
     tr: IQATraining,
     out: Path,
+    *,
     seed: int = 0,
     preset: str = "custom",
     resume: bool = False,
     force: bool = False,
     weights_dir: Path | None = None,
+    device: str = "cpu",
     progress: Callable[[int], None] | None = None,
     log: Callable[[str], None] | None = None,
     on_epoch: Callable[[int], None] | None = None,
 ) -> dict:
-    """Train, keep the best-validation checkpoint at ``out``; returns its info record."""
+    """Train, keep the best-validation checkpoint at ``out``; returns its info record. Under
+    ``torchrun`` the processes share each batch (see ``training``); only rank 0 writes."""
     out = Path(out)
     state_path, csv_path = side_files(out)
-    log = log or (lambda s: None)
+    log = log if log is not None and is_main() else (lambda s: None)
     digest = dataset_digest(dataset)
-    if resume:
-        if not state_path.is_file():
-            raise MyRMBError(f"{state_path}: no resume state (nothing to resume; drop --resume)")
-        check_writable(out, force, inputs=[dataset])
-    elif state_path.exists() and not force:
+    if resume and not state_path.is_file():
+        raise MyRMBError(f"{state_path}: no resume state (nothing to resume; drop --resume)")
+    if not resume and state_path.exists() and not force:
         raise MyRMBError(
             f"{state_path}: an interrupted run left its resume state; pass --resume to continue it "
             "or --force to start over"
         )
-    else:
-        check_writable(out, force, inputs=[dataset])
+    check_writable(out, force, inputs=[dataset])
 
-    train_ds = MyRMBDataset(dataset, cfg.task, "train", keys=cfg.input_keys + ("q",))
-    val_ds = MyRMBDataset(dataset, cfg.task, "val", keys=cfg.input_keys + ("q",))
+    keys = cfg.input_keys + ("q",)
+    train_ds = MyRMBDataset(dataset, cfg.task, "train", keys=keys)
+    val_ds = MyRMBDataset(dataset, cfg.task, "val", keys=keys)
     if len(train_ds) == 0 or len(val_ds) == 0:
         raise MyRMBError(f"{dataset}: the {cfg.task}-level train and val splits must both be non-empty")
     vrows = val_rows(len(val_ds), seed, cfg.task, tr.val_samples)
@@ -127,11 +120,8 @@ def train_iqa(
 
     torch.manual_seed(seed)
     model = build_model(cfg, weights_dir)
-    params = [p for p in model.parameters() if p.requires_grad]
-    opt = torch.optim.AdamW(params, lr=tr.lr, weight_decay=tr.weight_decay)
-    sched = torch.optim.lr_scheduler.OneCycleLR(
-        opt, max_lr=tr.lr, total_steps=tr.epochs * steps_per_epoch, pct_start=0.1
-    )
+    opt = Optimisation(tr.lr, tr.weight_decay, pct_start=0.1, bf16=tr.bf16)
+    trainer = Trainer(model, opt, total_steps=tr.epochs * steps_per_epoch, device=device)
     data = {
         "dataset": str(dataset),
         "dataset_digest": digest,
@@ -141,73 +131,45 @@ def train_iqa(
         "samples_per_epoch": per_epoch,
     }
     info = new_info(cfg, {"preset": preset, **tr.to_dict()}, data)
-    start_epoch, best = 0, float("inf")
+    start_epoch = 0
     if resume:
-        saved_info, saved = checkpoints.read(
-            state_path, RESUME_FORMAT, "IQA resume-state", ("model", "optimizer", "scheduler")
+        expect = {k: info[k] for k in ("config", "training", "data")}
+        start_epoch = trainer.load_state(
+            state_path, RESUME_FORMAT, "IQA resume-state", expect, load_trainable
         )
-        for key in ("config", "training", "data"):
-            if saved_info.get(key) != info[key]:
-                raise MyRMBError(
-                    f"{state_path}: the interrupted run had a different {key} "
-                    f"({json.dumps(saved_info.get(key), sort_keys=True)[:160]}); pass --force to start over"
-                )
-        load_trainable(model, saved["model"])
-        opt.load_state_dict(saved["optimizer"])
-        sched.load_state_dict(saved["scheduler"])
-        info["history"] = saved_info["history"]
-        start_epoch, best = len(info["history"]), saved_info["best_val_loss"]
-        log(f"resuming {state_path} at epoch {start_epoch + 1}/{tr.epochs} (best val loss {best:.5f})")
+        log(
+            f"resuming {state_path} at epoch {start_epoch + 1}/{tr.epochs} "
+            f"(best val loss {trainer.history.best:.5f})"
+        )
 
-    keys = cfg.input_keys + ("q",)
+    def collate_from(ds: MyRMBDataset):
+        return lambda rows: to_batch([ds[int(i)] for i in rows], keys)
+
     for epoch in range(start_epoch, tr.epochs):
         t0 = time.perf_counter()
-        model.train()
-        losses = []
         order = epoch_rows(len(train_ds), seed, cfg.task, epoch, tr.samples_per_epoch)
-        for b in batches(train_ds, order, tr.batch, keys):
-            loss = mse_loss(model, b, tr.bf16)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            sched.step()
-            losses.append(float(loss.detach()) * len(b["q"]))
-            if progress:
-                progress(1)
-        train_loss = sum(losses) / per_epoch
-        v = val_loss(model, val_ds, vrows, cfg, tr)
-        improved = v < best
-        best = min(best, v)
-        info["history"].append(
-            {
-                "epoch": epoch + 1,
-                "train_loss": train_loss,
-                "val_loss": v,
-                "best": improved,
-                "seconds": round(time.perf_counter() - t0, 2),
-            }
-        )
-        info["best_val_loss"] = best
-        if improved:
-            save_iqa(best_so_far(out), model, {**info, "best_epoch": epoch + 1})
-        _save_state(state_path, model, opt, sched, info)
-        _write_csv(csv_path, info["history"])
+        means = trainer.run_epoch(order, tr.batch, collate_from(train_ds), mse_loss, progress=progress)
+        v = val_loss(trainer, collate_from(val_ds), vrows, tr)
+        improved = trainer.end_epoch({"train_loss": means["loss"], "val_loss": v}, v, t0)
+        info.update(history=trainer.history.epochs, best_val_loss=trainer.history.best)
+        if is_main():
+            if improved:
+                save_iqa(best_so_far(out), model, {**info, "best_epoch": epoch + 1})
+            trainer.save_state(state_path, info, RESUME_FORMAT, trainable_state)
+            _write_csv(csv_path, info["history"])
         log(
-            f"{cfg.task} epoch {epoch + 1}/{tr.epochs}: train {train_loss:.5f}  val {v:.5f}"
+            f"{cfg.task} epoch {epoch + 1}/{tr.epochs}: train {means['loss']:.5f}  val {v:.5f}"
             + ("  (best)" if improved else "")
         )
         if on_epoch:
             on_epoch(epoch + 1)
 
+    if not is_main():
+        return info
     final = _finish(out, info, force)
     best_so_far(out).unlink()
     state_path.unlink(missing_ok=True)
     return final
-
-
-def _save_state(path: Path, model: nn.Module, opt, sched, info: dict) -> None:
-    state = {"model": trainable_state(model), "optimizer": opt.state_dict(), "scheduler": sched.state_dict()}
-    checkpoints.save(path, {**info, "format": RESUME_FORMAT}, state)
 
 
 def _write_csv(path: Path, history: list[dict]) -> None:

@@ -134,10 +134,10 @@ class LuoRawSource:
 
     def _traj(self, path: Path) -> dict[str, np.ndarray]:
         d = load_pickled_dict(path, self.trust_pickle)
-        act = check_array(_get(d, "actions", str(path)), str(path), "actions", (4,))
+        act = check_array(_get(d, "actions", str(path)), str(path), "actions", shape_tail=(4,))
         n = len(act)
         pose = check_array(
-            _get(d, "observations/tcp_pose", str(path)), str(path), "observations/tcp_pose", (7,), n
+            _get(d, "observations/tcp_pose", str(path)), str(path), "observations/tcp_pose", (7,), n=n
         )
         out = {"z": pose[:, 2].astype(np.float32), "action": tool_frame_action(act[:, :4], pose[:, :7])}
         for view, key in TRAJ_VIEWS.items():
@@ -160,11 +160,11 @@ class LuoRawSource:
         path = found[0]
         o = str(path)
         d = load_pickled_dict(path, self.trust_pickle)
-        labels = check_array(_get(d, "labels", o), o, "labels", (), kind="i").astype(np.int64)
+        labels = check_array(_get(d, "labels", o), o, "labels", shape_tail=(), kind="i").astype(np.int64)
         n = len(labels)
-        state = check_array(_get(d, "robot_state", o), o, "robot_state", (3,), n)
+        state = check_array(_get(d, "robot_state", o), o, "robot_state", (3,), n=n)
         seq = check_array(
-            _get(d, "primitive_sequence", o), o, "primitive_sequence", (HISTORY_LEN,), n, kind="i"
+            _get(d, "primitive_sequence", o), o, "primitive_sequence", (HISTORY_LEN,), n=n, kind="i"
         )
         k = len(self.skill_map)
         if labels.min(initial=0) < 0 or labels.max(initial=0) >= k:

@@ -87,3 +87,29 @@ def report(high: dict[str, np.ndarray] | None, low: dict[str, np.ndarray] | None
     if low is not None:
         out["low"] = {"n": int(len(low["z"])), "z_r2": z_action_r2(low["z"], low["action"])}
     return out
+
+
+def format_report(rep: dict) -> list[str]:
+    """The report as the lines ``myrmb source-report`` prints."""
+    lines = []
+    if "high" in rep:
+        h = rep["high"]
+        lines.append(f"high-level, {h['n']} samples")
+        lines += [f"  {name:<8} {100 * share:5.1f} %" for name, share in h["skill_distribution"].items()]
+        lines.append(
+            "  majority skill per (history, binned z), held-out accuracy: "
+            f"{100 * h['majority_baseline_accuracy']:.1f} %"
+        )
+    if "low" in rep:
+        lo = rep["low"]
+        lines.append(f"low-level, {lo['n']} samples: held-out R^2 of each action component from z alone")
+        lines += [f"  {name:<3} {r2:+.3f}" for name, r2 in lo["z_r2"].items()]
+    return lines
+
+
+def source_report(source, count: int, seed: int) -> dict:
+    """The report over ``count`` samples per task of a source (images not rendered where it can skip them)."""
+    kw = {"render_images": False} if source.name == "synthetic" else {}
+    high = source.references("high", range(count), seed, **kw).arrays
+    low = source.references("low", range(count), seed, **kw).arrays
+    return report(high, low)

@@ -1,0 +1,98 @@
+"""The ``myrmb`` command line: one module per command group, each command parsing its options into a
+keyword-only call of one package function and printing the result.
+
+- ``data``: references, preview, show-distortions, source-report, build-dataset, merge, info, validate,
+  export, stats, card
+- ``iqa``: eval-iqa, train-iqa, predict-iqa, gradient-maps, report, methods
+- ``learning``: train-reference-policy, train-policy, experiment decision
+- ``leaderboard``: submit, leaderboard render / check / template
+- ``weights``: weights status / import
+
+``run`` maps every way a command can fail to an exit status (user errors and usage: one line, 2;
+Ctrl-C: 130; SIGTERM: 143).
+"""
+
+from __future__ import annotations
+
+import importlib
+import signal
+import sys
+
+from myrmb_data.cli import data, iqa, leaderboard, learning, weights  # noqa: F401  (they register commands)
+from myrmb_data.cli.app import app
+from myrmb_data.errors import MyRMBError, Terminated
+
+__all__ = ["app", "main", "run"]
+
+
+def _exception_types(name: str) -> tuple[type[BaseException], ...]:
+    """``name`` from every Click the installed Typer may raise: its bundled copy (Typer >= 0.26), its own
+    exceptions, and the separate ``click`` package (older Typer)."""
+    found = []
+    for module in ("typer.exceptions", "typer._click.exceptions", "click.exceptions"):
+        try:
+            cls = getattr(importlib.import_module(module), name, None)
+        except ImportError:
+            continue
+        if isinstance(cls, type) and issubclass(cls, BaseException) and cls not in found:
+            found.append(cls)
+    return tuple(found)
+
+
+_terminating = False
+
+
+def _on_sigterm(signum: int, frame: object) -> None:
+    global _terminating
+    _terminating = True
+    raise Terminated()
+
+
+def run(argv: list[str] | None = None) -> int:
+    """Run the command line; return the exit status. User errors and bad usage are one line on stderr
+    and status 2; Ctrl-C is status 130, SIGTERM 143, both after every partial file is removed."""
+    try:
+        rv = app(args=argv, prog_name="myrmb", standalone_mode=False)
+    except MyRMBError as exc:
+        return _fail(str(exc))
+    except Terminated:
+        print("myrmb: terminated", file=sys.stderr)
+        return 143
+    except (KeyboardInterrupt, *_exception_types("Abort")):
+        rv = 130
+    except _exception_types("ClickException") as exc:
+        if type(exc).__name__ == "NoArgsIsHelpError":  # bare `myrmb` or a bare command group
+            text = exc.format_message().strip()  # rich help is printed by Typer itself, plain help is not
+            if text:
+                print(text, file=sys.stderr)
+            return 2
+        ctx = getattr(exc, "ctx", None)
+        hint = f" (see `{ctx.command_path} --help`)" if ctx is not None else ""
+        return _fail(exc.format_message() + hint)
+    except _exception_types("Exit") as exc:
+        rv = exc.exit_code
+    except Exception:
+        # SIGTERM raised inside a C callback (h5py's type conversion, say) comes back as that library's
+        # own error; every `with` has unwound all the same, so it is still a clean termination
+        if _terminating:
+            print("myrmb: terminated", file=sys.stderr)
+            return 143
+        raise
+    if rv == 130:  # Typer turns KeyboardInterrupt into Exit(130)
+        print("myrmb: interrupted", file=sys.stderr)
+    return rv if isinstance(rv, int) else 0
+
+
+def _fail(message: str) -> int:
+    print(f"myrmb: error: {' '.join(message.split())}", file=sys.stderr)
+    return 2
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point of the ``myrmb`` executable."""
+    previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        code = run(argv)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    sys.exit(code)

@@ -1,0 +1,259 @@
+"""Commands that make and inspect data: references, previews, builds, shards, info, exports, stats."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+
+from myrmb_data.cli import options as o
+from myrmb_data.cli.app import app
+from myrmb_data.errors import MyRMBError
+
+
+@app.command()
+def references(
+    task: o.Task = o.TaskOpt,
+    count: int = typer.Option(..., "--count", min=1, help="number of reference samples"),
+    seed: int = o.SeedOpt,
+    out: Path = typer.Option(..., "--out", help="HDF5 file to write"),
+    source: str = o.SourceOpt,
+    trust_pickle: bool = o.TrustOpt,
+    force: bool = o.ForceOpt,
+    workers: int = o.WorkersOpt,
+) -> None:
+    """Write COUNT clean reference samples of TASK to an HDF5 file."""
+    from myrmb_data.build import write_reference_file
+    from myrmb_data.progress import StageTimer
+    from myrmb_data.sources import get_source
+
+    timer = StageTimer()
+    src = get_source(source, trust_pickle)
+    write_reference_file(
+        src, task, count, out, seed=seed, workers=o.workers(workers), force=force, timer=timer
+    )
+    typer.echo(f"wrote {count} {task}-level references to {out}")
+    typer.echo(timer.summary())
+
+
+@app.command()
+def preview(
+    task: o.Task = o.TaskOpt,
+    out: Path = typer.Option(..., "--out", help="PNG file to write"),
+    count: int = typer.Option(8, "--count", min=1, help="samples to show"),
+    seed: int = o.SeedOpt,
+    source: str = o.SourceOpt,
+    trust_pickle: bool = o.TrustOpt,
+    force: bool = o.ForceOpt,
+) -> None:
+    """Draw a contact sheet of random reference samples with their labels."""
+    from myrmb_data.preview import preview_sheet
+    from myrmb_data.sources import get_source
+
+    preview_sheet(get_source(source, trust_pickle), task, out, count=count, seed=seed, force=force)
+    typer.echo(f"wrote {out}")
+
+
+@app.command("show-distortions")
+def show_distortions(
+    out: Path = typer.Option(..., "--out", help="PNG file to write"),
+    task: o.Task = o.TaskOpt,
+    seed: int = o.SeedOpt,
+    view: str = typer.Option(None, "--view", help="camera view (default: the task's first)"),
+    index: int = typer.Option(0, "--index", min=0, help="which reference sample"),
+    source: str = o.SourceOpt,
+    trust_pickle: bool = o.TrustOpt,
+    force: bool = o.ForceOpt,
+) -> None:
+    """Draw every distortion type (rows) at every level (columns) on one reference view."""
+    from myrmb_data.preview import distortions_sheet
+    from myrmb_data.sources import get_source
+
+    src = get_source(source, trust_pickle)
+    distortions_sheet(src, task, out, view=view, index=index, seed=seed, force=force)
+    typer.echo(f"wrote {out}")
+
+
+@app.command("source-report")
+def source_report(
+    count: int = typer.Option(4000, "--count", min=1, help="samples per task"),
+    seed: int = o.SeedOpt,
+    source: str = o.SourceOpt,
+    trust_pickle: bool = o.TrustOpt,
+    as_json: bool = o.JsonOpt,
+) -> None:
+    """How far the labels can be guessed without images: skill balance, majority baseline, z-only R^2."""
+    from myrmb_data.sources import get_source
+    from myrmb_data.sources.report import format_report
+    from myrmb_data.sources.report import source_report as make_report
+
+    rep = make_report(get_source(source, trust_pickle), count, seed)
+    typer.echo(json.dumps(rep, indent=2) if as_json else "\n".join(format_report(rep)))
+
+
+@app.command("build-dataset")
+def build_dataset_cmd(
+    out: Path = typer.Option(Path("myrmb.h5"), "--out", help="HDF5 file to write"),
+    source: str = o.SourceOpt,
+    trust_pickle: bool = o.TrustOpt,
+    preset: o.BuildPreset = typer.Option("paper", "--preset", help="paper: 56,992 samples; tiny: 520"),
+    seed: int = o.SeedOpt,
+    policy_high: Path = typer.Option(None, "--policy-high", help="high-level reference policy checkpoint"),
+    policy_low: Path = typer.Option(None, "--policy-low", help="low-level reference policy checkpoint"),
+    precision: o.Precision = typer.Option("fp32", "--precision", help="label embedding precision"),
+    compression: o.Compression = typer.Option("none", "--compression", help="image compression"),
+    label_threads: int = typer.Option(2, "--label-threads", help="torch threads of the label embeddings"),
+    device: str = o.DeviceOpt,
+    force: bool = o.ForceOpt,
+    workers: int = typer.Option(None, "--workers", min=1, help="processes (default: up to 2); Dask workers"),
+    shard: str = typer.Option(None, "--shard", help="build only shard I/N (1-based) into --out"),
+    executor: o.Executor = typer.Option("local", "--executor", help="dask: shards as Dask tasks"),
+    shards: int = typer.Option(None, "--shards", help="with --executor dask: shard count (2 per worker)"),
+    scheduler: str = typer.Option(None, "--scheduler", help="with --executor dask: a scheduler address"),
+    shard_dir: Path = typer.Option(None, "--shard-dir", help="shared folder for shards (<out>.shards)"),
+) -> None:
+    """Build the MyRMB dataset: references, distortions, frozen-policy labels, into one HDF5 file."""
+    from myrmb_data.build import BuildConfig, Execution, run_build
+    from myrmb_data.presets import get_preset
+    from myrmb_data.progress import StageTimer
+
+    cfg = BuildConfig(
+        source,
+        get_preset(preset),
+        seed=seed,
+        precision=precision,
+        compression=compression,
+        label_threads=label_threads,
+        trust_pickle=trust_pickle,
+        device=o.device(device),
+    )
+    run = Execution(
+        executor=executor,
+        shard=shard,
+        shards=shards,
+        workers=o.workers(workers),
+        scheduler=scheduler,
+        shard_dir=shard_dir,
+    )
+    timer = StageTimer()
+    policies = {"high": policy_high, "low": policy_low}
+    summary = run_build(out, cfg, run, policies=policies, force=force, timer=timer, log=typer.echo)
+    what = f"shard {shard} " if shard else ""
+    n = sum(summary["counts"].values())
+    typer.echo(f"wrote {what}{out}: {n} samples, digest {summary['content_digest'][:16]}")
+    typer.echo(timer.summary())
+
+
+@app.command("merge")
+def merge_cmd(
+    shards: list[Path] = typer.Argument(..., help="the shard files of one build, in any order"),
+    out: Path = typer.Option(..., "--out", help="dataset file to write"),
+    force: bool = o.ForceOpt,
+) -> None:
+    """Merge the shards of a build into the dataset a single machine would have written."""
+    from myrmb_data.progress import StageTimer
+    from myrmb_data.shards import merge
+
+    timer = StageTimer()
+    summary = merge(shards, out, force=force, timer=timer)
+    typer.echo(
+        f"wrote {out} from {summary['shards']} shards: {sum(summary['counts'].values())} samples, "
+        f"digest {summary['content_digest'][:16]}"
+    )
+    typer.echo(timer.summary())
+
+
+@app.command()
+def info(file: Path = o.FileArg, as_json: bool = o.JsonOpt) -> None:
+    """Counts per task, split, type and level; versions; checkpoints; the content digest."""
+    from myrmb_data.stats import dataset_info, format_info
+
+    rep = dataset_info(file)
+    typer.echo(json.dumps(rep, indent=2) if as_json else "\n".join(format_info(file, rep)))
+
+
+@app.command()
+def validate(file: Path = o.FileArg) -> None:
+    """Check schema, counts, ranges, NaN, split disjointness and the content digest."""
+    from myrmb_data.progress import StageTimer
+    from myrmb_data.store import validate as check
+
+    rep = check(file, stage=StageTimer().stage)
+    typer.echo(
+        f"{file}: valid ({', '.join(f'{k} {v}' for k, v in rep['tasks'].items())} rows; "
+        f"digest {rep['content_digest'][:16]})"
+    )
+
+
+@app.command("export")
+def export_cmd(
+    file: Path = o.FileArg,
+    fmt: o.ExportFormat = typer.Option(
+        ..., "--format", help="hf: Parquet for Hugging Face datasets; iqa-folder: PNGs + meta_info.csv"
+    ),
+    out: Path = typer.Option(..., "--out", help="folder to write"),
+    force: bool = o.ForceOpt,
+) -> None:
+    """Export a build for Hugging Face `datasets` or as a KADID/pyiqa-style image folder."""
+    from myrmb_data.exports import export
+    from myrmb_data.progress import StageTimer
+
+    timer = StageTimer()
+    counts = export(file, fmt, out, force=force, stage=timer.stage)
+    rows = ", ".join(f"{t} " + "/".join(str(n) for n in c.values()) for t, c in counts.items())
+    typer.echo(f"wrote {out} ({fmt}; rows train/val/test: {rows})")
+    typer.echo(timer.summary())
+
+
+@app.command()
+def stats(
+    file: Path = o.FileArg,
+    out: Path = typer.Option(Path("stats"), "--out", help="folder for the PNG and CSV files"),
+    force: bool = o.ForceOpt,
+) -> None:
+    """The paper's dataset statistics: frozen-policy accuracy / MAE and mean ED per type and level."""
+    from myrmb_data.stats import format_checks, write_stats
+
+    typer.echo("\n".join(format_checks(write_stats(file, out, force=force))))
+    typer.echo(f"wrote figures and tables to {out}")
+
+
+@app.command()
+def card(check: bool = typer.Option(False, "--check", help="fail if DATASET_CARD.md is out of date")) -> None:
+    """Rewrite the generated tables of DATASET_CARD.md from the code."""
+    from myrmb_data.card import CARD, update
+
+    current = update(CARD, check=check)
+    if check and not current:
+        raise MyRMBError(f"{CARD}: generated blocks are out of date; run `myrmb card`")
+    typer.echo(f"{CARD}: {'up to date' if current else 'updated'}")
+
+
+@app.command("judge-agreement")
+def judge_agreement(
+    file: Path = o.FileArg,
+    policy_high: Path = typer.Option(None, "--policy-high", help="a second high-level judge's checkpoint"),
+    policy_low: Path = typer.Option(None, "--policy-low", help="a second low-level judge's checkpoint"),
+    references: int = typer.Option(200, "--references", min=3, help="references re-labelled per task"),
+    seed: int = typer.Option(0, "--seed", help="which references"),
+    out: Path = typer.Option(None, "--out", help="CSV task,sample_id,ed,q: the second judge's labels"),
+    device: str = o.DeviceOpt,
+    as_json: bool = o.JsonOpt,
+    force: bool = o.ForceOpt,
+) -> None:
+    """Label reliability: a second, independently trained judge re-labels a seeded subset of references;
+    the Spearman of its ED with the build's, per sample and per cell (like inter-rater agreement)."""
+    from myrmb_data.judge import agreement, format_agreement
+    from myrmb_data.progress import StageTimer
+
+    policies = {t: p for t, p in (("high", policy_high), ("low", policy_low)) if p is not None}
+    if not policies:
+        raise MyRMBError(
+            "give --policy-high and/or --policy-low (e.g. `myrmb train-reference-policy --seed 1`)"
+        )
+    kw = dict(references=references, seed=seed, device=o.device(device), out=out, force=force)
+    rep = agreement(file, policies, stage=StageTimer().stage, **kw)
+    typer.echo(json.dumps(rep, indent=2) if as_json else "\n".join(format_agreement(rep)))
+    if out is not None and not as_json:
+        typer.echo(f"wrote {out} (score against it: myrmb eval-iqa --labels {out})")

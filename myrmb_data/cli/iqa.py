@@ -1,0 +1,189 @@
+"""Commands of the IQA benchmark: score methods, train and apply the learned model, report tables."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+
+from myrmb_data.cli import options as o
+from myrmb_data.cli.app import app
+
+
+@app.command("eval-iqa")
+def eval_iqa(
+    method: str = typer.Option(None, "--method", help=o.METHOD_HELP),
+    predictions: Path = typer.Option(None, "--predictions", help="CSV sample_id,score of an external method"),
+    lower_is_better: bool = typer.Option(
+        False, "--lower-is-better", help="with --predictions: lower = better"
+    ),
+    dataset: Path = o.DatasetOpt,
+    task: o.TaskOrBoth = typer.Option("both", "--task", help="the task(s) to score"),
+    split: o.Split = o.SplitOpt,
+    net: str = typer.Option("alex", "--net", help="LPIPS backbone: alex, vgg or squeeze"),
+    view_pool: str = typer.Option("mean", "--view-pool", help="pool the views' scores: mean or min"),
+    fit: str = typer.Option("none", "--fit", help="none or logistic4 (before PLCC and RMSE)"),
+    n_boot: int = typer.Option(
+        1000, "--bootstrap", min=0, help="bootstrap resamples over references (0: none)"
+    ),
+    include_references: bool = o.IncludeRefsOpt,
+    weights_dir: Path = o.WeightsDirOpt,
+    checkpoint: list[Path] = typer.Option(
+        None, "--checkpoint", help="with --method learned: an IQA checkpoint (once per task)"
+    ),
+    labels: Path = typer.Option(
+        None, "--labels", help="score against these labels (task,sample_id,q; `myrmb judge-agreement --out`)"
+    ),
+    device: str = o.DeviceOpt,
+    as_json: bool = typer.Option(False, "--json", help="print the result as JSON"),
+    out: Path = typer.Option(None, "--out", help="write the result JSON here"),
+    force: bool = o.ForceOpt,
+) -> None:
+    """Score an IQA method against MyRMB's quality labels: PLCC, SRCC, KRCC, RMSE, per type, intervals."""
+    from myrmb_data.iqa.evaluate import EvalRequest, format_result, run_eval
+    from myrmb_data.iqa.registry import MethodOptions
+    from myrmb_data.progress import StageTimer
+
+    req = EvalRequest(
+        dataset=dataset,
+        method=method,
+        predictions=predictions,
+        task=task,
+        split=o.split_or_all(split),
+        opts=MethodOptions(device=o.device(device), weights_dir=weights_dir, net=net),
+        checkpoints=tuple(checkpoint or ()),
+        include_references=include_references,
+        view_pool=view_pool,
+        fit=fit,
+        n_boot=n_boot,
+        higher_is_better=not lower_is_better,
+        labels=labels,
+        out=out,
+        force=force,
+    )
+    results = run_eval(req, stage=StageTimer().stage)
+    if as_json:
+        typer.echo(json.dumps(results[0] if len(results) == 1 else results, indent=2))
+        return
+    typer.echo("\n".join(format_result(r) for r in results) + (f"\nwrote {out}" if out else ""))
+
+
+@app.command("train-iqa")
+def train_iqa_cmd(
+    task: o.Task = o.TaskOpt,
+    dataset: Path = o.DatasetOpt,
+    out: Path = typer.Option(..., "--out", help="checkpoint to write (best validation loss)"),
+    model: o.IQAModel = typer.Option(
+        "mviqa", "--model", help="mviqa (the paper's model) or clipiqa+ (fine-tune)"
+    ),
+    multimodal: bool = typer.Option(False, "--multimodal", help="also feed z (and the skill history)"),
+    preset: o.TrainPreset = typer.Option("cpu", "--preset", help="cpu: < 20 min on 2 cores"),
+    seed: int = o.SeedOpt,
+    resume: bool = typer.Option(False, "--resume", help="continue an interrupted run from <stem>.last.pt"),
+    force: bool = typer.Option(False, "--force", help="overwrite --out and start over"),
+    weights_dir: Path = typer.Option(None, "--weights-dir", help="where the CLIP weights are (clipiqa+)"),
+    device: str = o.DeviceOpt,
+) -> None:
+    """Train the learned IQA model on the train split; keep the best-validation checkpoint.
+    Under `torchrun --nproc-per-node N` the N processes share each batch (DDP)."""
+    from myrmb_data.iqa.learned import IQAConfig
+    from myrmb_data.iqa.train import side_files, train_iqa
+    from myrmb_data.presets import get_iqa_preset
+
+    cfg = IQAConfig(task, model, multimodal)
+    tr = get_iqa_preset(preset, cfg.task)
+    with o.training_run(device) as (dev, timer, main):
+        with timer.stage(f"train-iqa {task}", tr.steps()) as step:
+            kw = dict(seed=seed, preset=preset, resume=resume, force=force, weights_dir=weights_dir)
+            info = train_iqa(dataset, cfg, tr, out, device=dev, progress=step, log=typer.echo, **kw)
+        if main:
+            typer.echo(
+                f"wrote {out}: best val loss {info['best_val_loss']:.5f} at epoch {info['best_epoch']}; "
+                f"log {side_files(out)[1]}"
+            )
+            typer.echo(timer.summary())
+
+
+@app.command("predict-iqa")
+def predict_iqa_cmd(
+    checkpoint: Path = typer.Argument(..., help="an IQA checkpoint from `myrmb train-iqa`"),
+    dataset: Path = o.DatasetOpt,
+    split: o.Split = o.SplitOpt,
+    out: Path = typer.Option(..., "--out", help="CSV to write: sample_id,score"),
+    include_references: bool = o.IncludeRefsOpt,
+    weights_dir: Path = typer.Option(None, "--weights-dir", help="where the CLIP weights are (clipiqa+)"),
+    device: str = o.DeviceOpt,
+    force: bool = o.ForceOpt,
+) -> None:
+    """Predict the quality of every sample of a split (a predictions file for eval-iqa and submit)."""
+    from myrmb_data.iqa.learned import write_predictions
+    from myrmb_data.progress import StageTimer
+
+    n = write_predictions(
+        checkpoint,
+        dataset,
+        out,
+        split=o.split_or_all(split),
+        include_references=include_references,
+        weights_dir=weights_dir,
+        device=o.device(device),
+        force=force,
+        stage=StageTimer().stage,
+    )
+    typer.echo(f"wrote {n} predictions to {out}")
+
+
+@app.command("gradient-maps")
+def gradient_maps_cmd(
+    checkpoint: Path = typer.Argument(..., help="an IQA checkpoint from `myrmb train-iqa`"),
+    dataset: Path = o.DatasetOpt,
+    out: Path = typer.Option(Path("gradient_maps"), "--out", help="folder for the PNG files"),
+    ref: int = typer.Option(None, "--ref", help="reference index (default: the first of --split)"),
+    level: int = typer.Option(3, "--level", min=1, max=5, help="distortion level shown"),
+    split: o.Split = typer.Option("test", "--split", help="split to take the default reference from"),
+    weights_dir: Path = typer.Option(None, "--weights-dir", help="where the CLIP weights are (clipiqa+)"),
+    device: str = o.DeviceOpt,
+    force: bool = o.ForceOpt,
+) -> None:
+    """Input-gradient saliency of the predicted score on every view, one reference, each distortion type."""
+    from myrmb_data.iqa.saliency import gradient_maps
+
+    paths = gradient_maps(
+        checkpoint,
+        dataset,
+        out,
+        ref_id=ref,
+        level=level,
+        split=split,
+        weights_dir=weights_dir,
+        device=o.device(device),
+        force=force,
+    )
+    typer.echo(f"wrote {len(paths)} PNG files to {out} ({paths[-1].name} shows them all)")
+
+
+@app.command()
+def report(
+    results: list[Path] = typer.Argument(..., help="result JSON files of eval-iqa"),
+    out: Path = typer.Option(
+        Path("iqa_table.md"), "--out", help="Markdown table (a .csv is written beside it)"
+    ),
+    force: bool = o.ForceOpt,
+) -> None:
+    """Gather eval-iqa result files into the paper's IQA table (Markdown and CSV)."""
+    from myrmb_data.iqa.report import write_report
+
+    typer.echo(write_report(results, out, force=force))
+
+
+@app.command()
+def methods(weights_dir: Path = o.WeightsDirOpt, as_json: bool = o.JsonOpt) -> None:
+    """Every IQA method: full- or no-reference, which way is better, weights needed, and whether it runs."""
+    from myrmb_data.iqa.registry import describe_methods, method_line
+
+    rows = describe_methods(weights_dir)
+    if as_json:
+        typer.echo(json.dumps(rows, indent=2))
+        return
+    typer.echo("\n".join(f"{method_line(m)}  ({m['description']})" for m in rows))

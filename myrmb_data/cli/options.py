@@ -1,0 +1,82 @@
+"""Options and argument types shared by the commands, each declared once.
+
+Choices come from their owners (tasks, splits, presets, compressions, methods, export formats), so
+``--help`` lists them and a typo is refused before any work. The few whose owners import torch
+(precision, executor, IQA model, variant) are spelled here, so that ``--help`` stays fast, and
+``tests/test_structure.py`` checks them against the owners.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Literal
+
+import typer
+
+from myrmb_data.devices import DEVICE_HELP, resolve_device
+from myrmb_data.exports import FORMATS
+from myrmb_data.iqa.registry import METHODS
+from myrmb_data.presets import IQA_PRESETS, PRESETS
+from myrmb_data.store import COMPRESSIONS, SPLITS
+from myrmb_data.tasks import TASKS
+
+Task = Literal[tuple(TASKS)]  # type: ignore[valid-type]
+TaskOrBoth = Literal[(*TASKS, "both")]  # type: ignore[valid-type]
+Split = Literal[(*SPLITS, "all")]  # type: ignore[valid-type]
+BuildPreset = Literal[tuple(PRESETS)]  # type: ignore[valid-type]
+TrainPreset = Literal[tuple(IQA_PRESETS)]  # type: ignore[valid-type]
+Compression = Literal[tuple(COMPRESSIONS)]  # type: ignore[valid-type]
+ExportFormat = Literal[FORMATS]  # type: ignore[valid-type]
+Precision = Literal["fp32", "bf16"]  # build.PRECISIONS
+Executor = Literal["local", "dask"]  # build.EXECUTORS
+IQAModel = Literal["mviqa", "clipiqa+"]  # iqa.learned.MODELS
+Variant = Literal["baseline", "quality", "confidence"]  # confidence.VARIANTS
+
+TaskOpt = typer.Option("high", "--task", help="high (skill selection) or low (routing)")
+SeedOpt = typer.Option(0, "--seed", help="dataset seed")
+SourceOpt = typer.Option(
+    "synthetic", "--source", help="synthetic, luo-raw:PATH, rlds:PATH, or high=SPEC,low=SPEC"
+)
+TrustOpt = typer.Option(
+    False, "--trust-pickle", help="allow pickled source files (luo-raw): they can run code"
+)
+ForceOpt = typer.Option(False, "--force", help="replace an existing output (kept until the new one is whole)")
+WorkersOpt = typer.Option(None, "--workers", min=1, help="processes (default: up to 2)")
+DatasetOpt = typer.Option(Path("myrmb.h5"), "--dataset", help="a MyRMB dataset file")
+FileArg = typer.Argument(..., help="a MyRMB dataset file")
+DeviceOpt = typer.Option("auto", "--device", help=DEVICE_HELP)
+JsonOpt = typer.Option(False, "--json", help="print JSON")
+WeightsDirOpt = typer.Option(None, "--weights-dir", help="extra folder to look for weight files in")
+SplitOpt = typer.Option("test", "--split", help="the split to score")
+IncludeRefsOpt = typer.Option(False, "--include-references", help="score the references too")
+BoardOpt = typer.Option(Path("leaderboard"), "--board", help="the leaderboard folder")
+METHOD_HELP = f"an IQA method: {', '.join(METHODS)} (`myrmb methods` lists them)"
+
+
+def workers(n: int | None) -> int:
+    """``--workers``, or up to 2 processes by default."""
+    return n if n is not None else min(2, os.cpu_count() or 1)
+
+
+def split_or_all(split: str) -> str | None:
+    return None if split == "all" else split
+
+
+def device(spec: str) -> str:
+    """``--device``, resolved (one line and exit 2 for a device this machine lacks)."""
+    return resolve_device(spec)
+
+
+@contextlib.contextmanager
+def training_run(spec: str) -> Iterator[tuple[str, object, bool]]:
+    """(device, stage timer, is rank 0) of a training command, inside torchrun's process group when
+    launched by it; only rank 0 shows progress."""
+    from myrmb_data.progress import StageTimer
+    from myrmb_data.training import is_main, process_group
+
+    with process_group(device(spec)) as dev:
+        main = is_main()
+        yield dev, StageTimer(show=None if main else False), main

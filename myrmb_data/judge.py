@@ -1,0 +1,256 @@
+"""The frozen reference policy is MyRMB's judge: how competent it is, what its labels mean per sample, and
+how far a second judge agrees with them.
+
+- ``competence``: on the clean references, the judge's decision metric against trivial predictors:
+  accuracy with recall per skill against the majority skill (high level); action MAE against the median
+  action and against a z-only predictor (per-bin mean action over 10 quantile bins of z), both fitted on
+  the train split's references and scored, like the judge, on the val and test references (low level).
+- ``meaning``: per distorted sample, whether ED tracks harm to the decision: the AUC of ED for "the
+  judge's decision goes from right to wrong" (high; among samples whose reference it decided right) and
+  the Spearman of ED with the rise of the judge's action error over its reference's (low), each beside
+  the same figure for PSNR (negated: lower PSNR, more harm); per cell, the Spearman of mean ED with the
+  harm over the distorted cells and the worst cell's harm.
+- ``agreement`` (``myrmb judge-agreement``): a second, independently trained judge re-labels a seeded
+  subset of references; the per-sample and per-cell Spearman of its ED with the build's, like the
+  inter-rater agreement a human IQA dataset reports. It can write the second judge's labels (``q``
+  normalised over the subset as the build normalises its own) for ``eval-iqa --labels``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from scipy import stats as sps
+
+from myrmb_data.errors import MyRMBError
+from myrmb_data.seeding import shuffled
+from myrmb_data.store import DatasetFile
+from myrmb_data.tasks import SKILLS, task_spec
+
+Z_BINS = 10
+
+
+def auc(score: np.ndarray, positive: np.ndarray) -> float:
+    """Area under the ROC curve of ``score`` for ``positive`` (Mann-Whitney U); NaN without both classes."""
+    pos, neg = score[positive], score[~positive]
+    if not len(pos) or not len(neg):
+        return float("nan")
+    u = sps.mannwhitneyu(pos, neg, alternative="two-sided").statistic
+    return float(u / (len(pos) * len(neg)))
+
+
+def spearman(a: np.ndarray, b: np.ndarray) -> float:
+    if len(a) < 3 or np.ptp(a) == 0 or np.ptp(b) == 0:
+        return float("nan")
+    return float(sps.spearmanr(a, b).statistic)
+
+
+def _held_out(idx: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of the train split's references, and of the val and test references."""
+    refs = idx["level"].to_numpy() == 0
+    train = refs & (idx["split"].to_numpy() == "train")
+    return np.flatnonzero(train), np.flatnonzero(refs & ~train)
+
+
+def competence(f: DatasetFile, task: str) -> dict:
+    """The judge's clean decisions against the trivial predictors (see the module docstring)."""
+    spec = task_spec(task)
+    idx = f.index(task)
+    fit, held = _held_out(idx)
+    score = f.decision_score(task)
+    label = f.column(task, spec.label)
+    if spec.head == "categorical":
+        refs = np.concatenate([fit, held])
+        counts = np.bincount(label[fit].astype(int), minlength=len(SKILLS))
+        return {
+            "references": int(len(refs)),
+            "accuracy": float(score[refs].mean()),
+            "recall": {
+                s: float(score[refs][label[refs] == k].mean()) if (label[refs] == k).any() else None
+                for k, s in enumerate(SKILLS)
+            },
+            "majority_skill": SKILLS[int(counts.argmax())],
+            "majority_accuracy": float((label[refs] == counts.argmax()).mean()),
+        }
+    z = f.column(task, "z")
+    median = np.median(label[fit], axis=0)
+    edges = np.quantile(z[fit], np.linspace(0, 1, Z_BINS + 1)[1:-1])
+    bins_fit, bins_held = np.digitize(z[fit], edges), np.digitize(z[held], edges)
+    means = np.stack(
+        [label[fit][bins_fit == b].mean(0) if (bins_fit == b).any() else median for b in range(Z_BINS)]
+    )
+    return {
+        "references": int(len(held)),
+        "mae": float(score[held].mean()),
+        "median_action_mae": float(np.abs(label[held] - median).mean()),
+        "z_only_mae": float(np.abs(label[held] - means[bins_held]).mean()),
+    }
+
+
+def meaning(f: DatasetFile, task: str, psnr: np.ndarray) -> dict:
+    """Whether ED tracks harm per sample (and, for comparison, PSNR: one value per file row, NaN for
+    references) and per cell."""
+    spec = task_spec(task)
+    idx = f.index(task)
+    level = idx["level"].to_numpy()
+    ref_row = f.reference_rows(task)
+    base = np.array([ref_row[int(r)] for r in idx["ref_id"]])
+    score, ed = f.decision_score(task), f.column(task, "ed").astype(np.float64)
+    harm = spec.harm(score[base], score)  # per row, against its own reference
+    dist = level > 0
+    out: dict = {}
+    if spec.head == "categorical":
+        eligible = dist & (score[base] == 1.0)  # the judge was right on the reference
+        flipped = score[eligible] == 0.0
+        out["right_to_wrong"] = int(flipped.sum())
+        out["auc_ed"] = auc(ed[eligible], flipped)
+        out["auc_psnr"] = auc(-psnr[eligible], flipped)
+    else:
+        out["spearman_ed_error_rise"] = spearman(ed[dist], harm[dist])
+        out["spearman_psnr_error_rise"] = spearman(-psnr[dist], harm[dist])
+    cells = pd.DataFrame({"cell": idx["distortion"] + "/" + idx["level"].astype(str), "ed": ed, "m": score})
+    cells = cells[dist].groupby("cell").mean()
+    reference = float(score[level == 0].mean())
+    cell_harm = spec.harm(reference, cells["m"].to_numpy())
+    worst = int(np.argmax(cell_harm))
+    out["cells_spearman_ed_harm"] = spearman(cells["ed"].to_numpy(), cell_harm)
+    out["worst_cell"] = {
+        "cell": str(cells.index[worst]),
+        spec.metric: float(cells["m"].iloc[worst]),
+        "reference": reference,
+        "harm": float(cell_harm[worst]),
+        "relative": float(cell_harm[worst] / reference) if reference else None,
+    }
+    return out
+
+
+def judge_report(path: Path, psnr: dict[str, np.ndarray] | None = None, stage=None) -> dict:
+    """``competence`` and ``meaning`` of both tasks of a build. PSNR per row is computed here (the
+    registry's ``psnr``) unless given."""
+    from myrmb_data.iqa.evaluate import per_sample_scores
+
+    report = {}
+    with DatasetFile(path, complete=True) as f:
+        for task in f.tasks:
+            if psnr is None or task not in psnr:
+                scores = per_sample_scores(path, task, "psnr", split=None)
+                row = dict(zip(f.index(task)["sample_id"], range(f.count(task))))
+                values = np.full(f.count(task), np.nan)
+                values[[row[s] for s in scores["sample_id"]]] = scores["score"].to_numpy()
+            else:
+                values = psnr[task]
+            report[task] = {"competence": competence(f, task), "meaning": meaning(f, task, values)}
+    return report
+
+
+def format_judge(report: dict) -> list[str]:
+    """The judge report as the lines ``myrmb stats`` prints."""
+    lines = []
+    for task, r in report.items():
+        c, m = r["competence"], r["meaning"]
+        if "accuracy" in c:
+            recall = ", ".join(f"{k} {v:.2f}" if v is not None else f"{k} -" for k, v in c["recall"].items())
+            lines.append(
+                f"{task} judge: clean accuracy {c['accuracy']:.3f} (recall {recall}); "
+                f"majority skill ({c['majority_skill']}) {c['majority_accuracy']:.3f}"
+            )
+            lines.append(
+                f"  per sample: AUC for right -> wrong ({m['right_to_wrong']} flips): "
+                f"ED {m['auc_ed']:.3f}, PSNR {m['auc_psnr']:.3f}"
+            )
+        else:
+            lines.append(
+                f"{task} judge: clean MAE {c['mae']:.4f}; median action {c['median_action_mae']:.4f}; "
+                f"z only {c['z_only_mae']:.4f}"
+            )
+            lines.append(
+                f"  per sample: Spearman with the rise of the action error: ED "
+                f"{m['spearman_ed_error_rise']:.3f}, PSNR {m['spearman_psnr_error_rise']:.3f}"
+            )
+        w = m["worst_cell"]
+        lines.append(
+            f"  per cell: Spearman(mean ED, harm) {m['cells_spearman_ed_harm']:.3f}; worst cell {w['cell']}: "
+            f"harm {w['harm']:.4f} ({100 * (w['relative'] or 0):.0f}% of the reference's)"
+        )
+    return lines
+
+
+# --- a second judge ---------------------------------------------------------------------------------------
+
+
+def agreement(
+    path: Path,
+    policies: dict[str, Path],
+    *,
+    references: int = 200,
+    seed: int = 0,
+    device: str = "cpu",
+    out: Path | None = None,
+    force: bool = False,
+    stage=None,
+) -> dict:
+    """Re-label ``references`` seeded references per task with the judges ``policies`` (task ->
+    checkpoint); the per-sample and per-cell Spearman of their ED with the build's. With ``out``, a CSV
+    ``task,sample_id,ed,q`` of the second judge's labels."""
+    from myrmb_data.build import run_policy
+    from myrmb_data.fileio import atomic_target, check_writable
+    from myrmb_data.progress import no_stage
+    from myrmb_data.reference_policy import load_checkpoint
+
+    if out is not None:
+        check_writable(out, force, [path, *policies.values()])
+    stage = stage or no_stage
+    report, tables = {}, []
+    with DatasetFile(path, complete=True) as f:
+        threads = int(f.attrs.get("label_threads", 2))
+        for task, ckpt in policies.items():
+            policy, _, sha = load_checkpoint(ckpt, task)
+            if sha == (f.attrs.get("policies") or {}).get(task, {}).get("sha256"):
+                raise MyRMBError(f"{ckpt}: the {task}-level judge that labelled {path}; give another")
+            idx = f.index(task)
+            ref_ids = np.unique(idx["ref_id"].to_numpy())
+            chosen = np.sort(ref_ids[shuffled(len(ref_ids), references, seed, "judge-agreement", task)])
+            rows = np.flatnonzero(np.isin(idx["ref_id"].to_numpy(), chosen))
+            ed2 = np.empty(len(rows))
+            ref_row = f.reference_rows(task)
+            with stage(f"relabel {task}", len(chosen)) as step:
+                for r in chosen:
+                    mine = np.flatnonzero(idx["ref_id"].to_numpy()[rows] == r)
+                    arrays = next(f.blocks(task, policy.input_keys, rows[mine], size=len(mine)))
+                    _, emb = run_policy(policy, arrays, "fp32", threads, device=device)
+                    base = int(np.flatnonzero(rows[mine] == ref_row[int(r)])[0])
+                    ed2[mine] = np.linalg.norm(emb - emb[base], axis=1)
+                    step(1)
+            table = idx.iloc[rows][["sample_id", "distortion", "level"]].assign(
+                ed=f.column(task, "ed", rows).astype(np.float64), ed2=ed2
+            )
+            report[task] = _agreement(table, sha, len(chosen))
+            lo, hi = ed2.min(), ed2.max()
+            q2 = (hi - ed2) / (hi - lo) if hi > lo else np.ones_like(ed2)
+            tables.append(pd.DataFrame({"task": task, "sample_id": table["sample_id"], "ed": ed2, "q": q2}))
+    if out is not None:
+        with atomic_target(out, force, [path, *policies.values()]) as tmp:
+            pd.concat(tables).to_csv(tmp, index=False, float_format="%.8g")
+    return report
+
+
+def _agreement(table: pd.DataFrame, sha: str, n_refs: int) -> dict:
+    dist = table[table.level > 0]
+    cells = dist.groupby(["distortion", "level"])[["ed", "ed2"]].mean()
+    return {
+        "second_judge_sha256": sha,
+        "references": n_refs,
+        "samples": int(len(dist)),
+        "spearman_per_sample": spearman(dist["ed"].to_numpy(), dist["ed2"].to_numpy()),
+        "spearman_per_cell": spearman(cells["ed"].to_numpy(), cells["ed2"].to_numpy()),
+    }
+
+
+def format_agreement(report: dict) -> list[str]:
+    return [
+        f"{task}: a second judge on {r['references']} references ({r['samples']} distorted samples): "
+        f"Spearman of ED per sample {r['spearman_per_sample']:.3f}, per cell {r['spearman_per_cell']:.3f}"
+        for task, r in report.items()
+    ]

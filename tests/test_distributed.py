@@ -1,0 +1,130 @@
+"""Training under torchrun (issue 19): two CPU processes (gloo) against one, on the installed CLI."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from myrmb_data.iqa.learned import read_iqa_checkpoint
+
+
+def _myrmb(args, cwd, launcher=()):
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    cmd = [*launcher, "-m", "myrmb_data", *args] if launcher else ["myrmb", *args]
+    return subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
+
+
+@pytest.mark.skipif(not torch.distributed.is_available(), reason="this torch has no torch.distributed")
+def test_train_iqa_under_torchrun_matches_one_process(tiny_build, tmp_path):
+    path, _ = tiny_build
+    common = ["train-iqa", "--task", "low", "--preset", "tiny", "--dataset", str(path), "--device", "cpu"]
+    one = _myrmb([*common, "--out", "one.pt"], tmp_path)
+    assert one.returncode == 0, one.stderr
+    torchrun = (sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2")
+    two = _myrmb([*common, "--out", "two.pt"], tmp_path, torchrun)
+    assert two.returncode == 0, two.stderr
+    # only rank 0 writes and prints
+    assert two.stdout.count("wrote two.pt") == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["one.log.csv", "one.pt", "two.log.csv", "two.pt"]
+    # the same batches, split over two processes: the same run up to floating-point reduction order
+    log1, log2 = (pd.read_csv(tmp_path / f"{n}.log.csv") for n in ("one", "two"))
+    assert np.allclose(log1.val_loss, log2.val_loss, rtol=1e-3)
+    assert np.allclose(log1.train_loss, log2.train_loss, rtol=1e-3)
+    assert list(log1.best) == list(log2.best)
+    (i1, s1), (i2, s2) = read_iqa_checkpoint(tmp_path / "one.pt"), read_iqa_checkpoint(tmp_path / "two.pt")
+    assert i1["best_epoch"] == i2["best_epoch"] and s1.keys() == s2.keys()
+    worst = max((s1[k].float() - s2[k].float()).abs().max().item() for k in s1)
+    assert worst < 5e-3  # AdamW normalises each update: ~1e-7 gradient rounding moves small weights ~1e-4
+
+
+@pytest.mark.skipif(not torch.distributed.is_available(), reason="this torch has no torch.distributed")
+def test_train_reference_policy_and_train_policy_under_torchrun(tiny_build, tmp_path):
+    path, _ = tiny_build
+    torchrun = (sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2")
+    ref = ["train-reference-policy", "--task", "low", "--preset", "tiny", "--device", "cpu", "--seed", "3"]
+    one = _myrmb([*ref, "--out", "one.pt"], tmp_path)
+    two = _myrmb([*ref, "--out", "two.pt"], tmp_path, torchrun)
+    assert one.returncode == 0 and two.returncode == 0, two.stderr
+    assert two.stdout.count("wrote two.pt") == 1
+    from myrmb_data.reference_policy import load_checkpoint
+
+    i1, i2 = (load_checkpoint(tmp_path / f"{n}.pt")[1] for n in ("one", "two"))
+    # the policy trains under bf16 autocast: the halved per-process batch changes bf16 rounding
+    assert i1["metrics"]["mae"] == pytest.approx(i2["metrics"]["mae"], rel=2e-3)
+    assert i1["metrics"]["final_loss"] == pytest.approx(i2["metrics"]["final_loss"], rel=2e-3)
+    dec = [
+        "train-policy",
+        "--task",
+        "high",
+        "--variant",
+        "baseline",
+        "--preset",
+        "tiny",
+        "--dataset",
+        str(path),
+    ]
+    res = _myrmb([*dec, "--device", "cpu", "--out", "dec.pt"], tmp_path, torchrun)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.count("wrote dec.pt") == 1 and (tmp_path / "dec.pt").is_file()
+
+
+class _Tiny(torch.nn.Module):
+    """A model with the loop's (head output, embedding) interface."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.net = torch.nn.Sequential(torch.nn.Linear(6, 16), torch.nn.Tanh(), torch.nn.Linear(16, 1))
+
+    def forward(self, batch):
+        out = self.net(batch["x"]).squeeze(1)
+        return out, out
+
+
+def _fit_tiny(rank: int = 0, size: int = 1, init: str = "") -> dict:
+    from myrmb_data.training import Optimisation, Trainer
+
+    if size > 1:
+        torch.distributed.init_process_group("gloo", init_method=init, rank=rank, world_size=size)
+    g = np.random.default_rng(0)
+    x, y = g.normal(size=(40, 6)).astype(np.float32), g.normal(size=40).astype(np.float32)
+    torch.manual_seed(0)
+    trainer = Trainer(_Tiny(), Optimisation(1e-2, 1e-4), total_steps=40)
+    for epoch in range(2):
+        order = np.random.default_rng(epoch).permutation(40)
+        means = trainer.run_epoch(
+            order,
+            8,
+            lambda rows: {"x": torch.from_numpy(x[rows]), "y": torch.from_numpy(y[rows])},
+            lambda out, b: ((out - b["y"]) ** 2).mean(),
+        )
+    state = {k: v.clone() for k, v in trainer.model.state_dict().items()}
+    if size > 1:
+        torch.distributed.destroy_process_group()
+    return {"state": state, "loss": means["loss"], "steps": list(trainer.history.step_losses)}
+
+
+def _worker(rank: int, size: int, init: str, out: str) -> None:
+    res = _fit_tiny(rank, size, init)
+    if rank == 0:
+        torch.save(res, out)
+
+
+@pytest.mark.skipif(not torch.distributed.is_available(), reason="this torch has no torch.distributed")
+def test_the_loop_with_two_processes_equals_one_in_fp32(tmp_path):
+    """The loop's arithmetic: each process takes half of every batch, DDP averages the gradients; in fp32
+    the result equals one process's with the whole batch up to float32 reduction order."""
+    one = _fit_tiny()
+    out = tmp_path / "two.pt"
+    init = f"file://{tmp_path / 'rendezvous'}"
+    torch.multiprocessing.spawn(_worker, args=(2, init, str(out)), nprocs=2, join=True)
+    two = torch.load(out, weights_only=True)
+    for k, v in one["state"].items():
+        assert torch.allclose(v, two["state"][k], rtol=1e-5, atol=1e-6), k
+    assert two["loss"] == pytest.approx(one["loss"], rel=1e-6)
+    assert np.allclose(two["steps"], one["steps"], rtol=1e-6)

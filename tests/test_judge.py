@@ -1,0 +1,146 @@
+"""The judge's report (`myrmb stats`) and label reliability (`myrmb judge-agreement`), issue 18."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import subprocess
+
+import h5py
+import numpy as np
+import pandas as pd
+import pytest
+from scipy import stats as sps
+
+from myrmb_data.judge import auc, judge_report
+
+
+def _brute_auc(score, positive):
+    pairs = list(itertools.product(score[positive], score[~positive]))
+    return np.mean([1.0 if p > n else 0.5 if p == n else 0.0 for p, n in pairs])
+
+
+def test_auc_counts_ordered_pairs_with_ties_as_halves():
+    g = np.random.default_rng(3)
+    score = g.integers(0, 6, 40).astype(float)  # many ties
+    positive = g.random(40) < 0.4
+    assert auc(score, positive) == pytest.approx(_brute_auc(score, positive))
+    assert np.isnan(auc(score, np.zeros(40, bool)))
+
+
+def test_judge_report_against_the_file_read_directly(tiny_build):
+    path, _ = tiny_build
+    psnr = {"high": None, "low": None}
+    with h5py.File(path, "r") as f:
+        for task in ("high", "low"):
+            g = f[task]
+            n = len(g["level"])
+            psnr[task] = np.linspace(40, 10, n)  # a stand-in score per row, known to the test
+        g = f["high"]
+        lv, correct, skill = g["level"][()], g["policy_correct"][()], g["skill"][()]
+        lo = f["low"]
+        llv, act, split = lo["level"][()], lo["action"][()], lo["split"][()].astype(str)
+        mae = lo["policy_mae"][()]
+    rep = judge_report(path, psnr=psnr)
+    c = rep["high"]["competence"]
+    assert c["accuracy"] == pytest.approx(correct[lv == 0].mean())
+    for k, name in enumerate(("route", "pickup", "perturb", "go_next")):
+        sel = (lv == 0) & (skill == k)
+        assert c["recall"][name] == (pytest.approx(correct[sel].mean()) if sel.any() else None)
+    fit = (llv == 0) & (split == "train")
+    held = (llv == 0) & (split != "train")
+    c = rep["low"]["competence"]
+    assert c["mae"] == pytest.approx(mae[held].mean())
+    median = np.median(act[fit], axis=0)
+    assert c["median_action_mae"] == pytest.approx(np.abs(act[held] - median).mean())
+    assert c["z_only_mae"] > 0 and c["references"] == held.sum()
+    m = rep["low"]["meaning"]
+    with h5py.File(path, "r") as f:
+        ed, ref = f["low/ed"][()], f["low/ref_id"][()]
+    base = {r: mae[(ref == r) & (llv == 0)][0] for r in np.unique(ref)}
+    rise = mae - np.array([base[r] for r in ref])
+    dist = llv > 0
+    assert m["spearman_ed_error_rise"] == pytest.approx(sps.spearmanr(ed[dist], rise[dist]).statistic)
+    assert m["spearman_psnr_error_rise"] == pytest.approx(
+        sps.spearmanr(-psnr["low"][dist], rise[dist]).statistic
+    )
+    assert set(rep["high"]["meaning"]) >= {"auc_ed", "auc_psnr", "right_to_wrong", "worst_cell"}
+
+
+def _run(*args, cwd):
+    return subprocess.run(["myrmb", *map(str, args)], cwd=cwd, capture_output=True, text=True, timeout=600)
+
+
+def test_judge_agreement_relabels_and_eval_iqa_scores_against_it(tiny_build, tmp_path):
+    path, _ = tiny_build
+    second = tmp_path / "judge2.pt"
+    res = _run(
+        "train-reference-policy",
+        "--task",
+        "low",
+        "--preset",
+        "tiny",
+        "--seed",
+        "1",
+        "--out",
+        second,
+        cwd=tmp_path,
+    )
+    assert res.returncode == 0, res.stderr
+    out = tmp_path / "judge2.csv"
+    res = _run(
+        "judge-agreement",
+        path,
+        "--policy-low",
+        second,
+        "--references",
+        4,
+        "--out",
+        out,
+        "--json",
+        cwd=tmp_path,
+    )
+    assert res.returncode == 0, res.stderr
+    rep = json.loads(res.stdout)["low"]
+    assert rep["references"] == 4 and rep["samples"] == 4 * 25
+    assert -1 <= rep["spearman_per_sample"] <= 1 and -1 <= rep["spearman_per_cell"] <= 1
+    labels = pd.read_csv(out)
+    assert list(labels.columns) == ["task", "sample_id", "ed", "q"] and len(labels) == 4 * 26
+    assert labels.q.between(0, 1).all() and (labels[labels.ed == 0].q == 1).all()
+    with h5py.File(path, "r") as f:  # the second judge's ED is not the build's
+        ids = f["low/sample_id"][()].astype(str)
+        ed = dict(zip(ids, f["low/ed"][()]))
+    assert not np.allclose(labels.ed, [ed[s] for s in labels.sample_id])
+    res = _run(
+        "eval-iqa",
+        "--dataset",
+        path,
+        "--method",
+        "psnr",
+        "--task",
+        "low",
+        "--split",
+        "all",
+        "--labels",
+        out,
+        "--bootstrap",
+        0,
+        "--json",
+        cwd=tmp_path,
+    )
+    assert res.returncode == 0, res.stderr
+    result = json.loads(res.stdout)
+    assert result["n"] == 4 * 25 and result["labels"] == str(out)
+    # the build's own judge is refused; so is a run without a judge, and a malformed labels file
+    from myrmb_data.reference_policy import cache_dir
+
+    own = next(cache_dir().glob("low-*.pt"))
+    for args in (("judge-agreement", path, "--policy-low", own), ("judge-agreement", path)):
+        res = _run(*args, cwd=tmp_path)
+        assert res.returncode == 2 and res.stderr.count("\n") == 1 and "error" in res.stderr, res.stderr
+    bad = tmp_path / "bad.csv"
+    bad.write_text("task,sample_id,q\nlow,low-00000-agn-1,1.7\n")
+    res = _run(
+        "eval-iqa", "--dataset", path, "--method", "psnr", "--task", "low", "--labels", bad, cwd=tmp_path
+    )
+    assert res.returncode == 2 and "within [0, 1]" in res.stderr
