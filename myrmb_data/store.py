@@ -220,19 +220,10 @@ def open_file(path: Path, kind: str) -> h5py.File:
     return f
 
 
-def open_complete(path: Path) -> h5py.File:
-    """Open a dataset file that a build finished (an incomplete one is refused with one line)."""
-    f = open_file(path, KIND_DATASET)
-    if not f.attrs.get("complete"):
-        f.close()
-        raise MyRMBError(f"{path}: incomplete dataset file")
-    return f
-
-
 def dataset_digest(path: Path) -> str:
     """The recorded content digest of a complete dataset file (an incomplete one is refused)."""
-    with open_complete(path) as f:
-        return str(f.attrs["content_digest"])
+    with DatasetFile(path, complete=True) as f:
+        return f.digest
 
 
 # --- reading a dataset file: the one door -------------------------------------------------------------

@@ -249,7 +249,7 @@ def evaluate(
     task = task_spec(task).name
     start = time.perf_counter()
     with DatasetFile(dataset, complete=True) as f:
-        rows = select_rows(f, task, split, include_references)
+        rows = everything = select_rows(f, task, split, include_references)
         if labels is not None:
             rows = relabel(rows, labels, task)
         if len(rows.index) < 3:
@@ -264,7 +264,8 @@ def evaluate(
             if spec.scope == "sample" and opts.checkpoint is not None:
                 name = f"{method}:{Path(opts.checkpoint).name}"
         else:
-            raw = read_predictions(predictions, rows)
+            # a predictions file covers the whole split; only the relabelled samples are scored
+            raw = read_predictions(predictions, everything)[np.isin(everything.index, rows.index)]
             hib, name = higher_is_better, Path(predictions).name
     check_scores(raw, name)
     with stage(f"bootstrap {task}", n_boot) as step:
