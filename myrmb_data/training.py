@@ -16,6 +16,7 @@ the batch's mean loss up to floating-point reduction order. Only rank 0 writes (
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import os
 import time
 from collections.abc import Callable, Iterator
@@ -141,10 +142,22 @@ class Trainer:
         total_steps: int,
         device: str = "cpu",
         params: list[nn.Parameter] | None = None,
+        loader_workers: int | None = None,
     ) -> None:
         self.device = torch.device(device)
-        self.model = model.to(self.device)
-        self.cfg = opt
+        cuda = self.device.type == "cuda"
+        # on a GPU: bf16 autocast and channels-last always (tensor cores), and batches collated by
+        # DataLoader workers into pinned memory; on the CPU the preset decides and the main process
+        # collates, which keeps CPU checkpoints bit-identical run to run
+        self.model = (
+            model.to(self.device, memory_format=torch.channels_last) if cuda else model.to(self.device)
+        )
+        self.cfg = opt if not cuda else dataclasses.replace(opt, bf16=True)
+        self.loader_workers = (
+            loader_workers
+            if loader_workers is not None
+            else (min(8, (os.cpu_count() or 2) - 1) if cuda else 0)
+        )
         params = params if params is not None else [p for p in model.parameters() if p.requires_grad]
         self.opt = torch.optim.AdamW(params, lr=opt.lr, weight_decay=opt.weight_decay)
         self.sched = torch.optim.lr_scheduler.OneCycleLR(
@@ -186,11 +199,8 @@ class Trainer:
         self.history.step_losses = []
         steps = -(-len(order) // batch)
         with out_of_memory_hint(batch):
-            for step, a in enumerate(range(0, len(order), batch)):
-                if len(order[a : a + batch]) < self.size:
-                    continue  # a last fragment too small to give every process a row
-                rows = self.my_rows(order[a : a + batch])
-                b = to_device(collate(rows), self.device)
+            for step, (rows, b) in enumerate(self.batches(order, batch, collate)):
+                b = to_device(b, self.device)
                 res = loss(self.forward(b), b)
                 value, extra = res if isinstance(res, tuple) else (res, {})
                 self.opt.zero_grad(set_to_none=True)
@@ -201,7 +211,9 @@ class Trainer:
                     after_step()
                 v = float(value.detach())
                 if self.size > 1:  # the step's loss over the whole batch, not this process's slice
-                    v = all_sum([v * len(rows)], self.device)[0] / len(order[a : a + batch])
+                    v = all_sum([v * len(rows)], self.device)[0] / len(
+                        order[step * batch : (step + 1) * batch]
+                    )
                 self.history.step_losses.append(v)
                 sums["loss"] += float(value.detach()) * len(rows)
                 for k, x in extra.items():
@@ -214,6 +226,25 @@ class Trainer:
         keys = sorted(sums)
         totals = all_sum([sums[k] for k in keys] + [float(seen)], self.device)
         return {k: t / max(totals[-1], 1.0) for k, t in zip(keys, totals)}
+
+    def batches(self, order: np.ndarray, batch: int, collate) -> Iterator[tuple[np.ndarray, Batch]]:
+        """(this process's rows, their collated batch) for each batch of ``order``, in order; with
+        ``loader_workers`` the batches are collated by a DataLoader's worker processes."""
+        parts = []
+        for a in range(0, len(order), batch):
+            if len(order[a : a + batch]) >= self.size:  # else a last fragment too small to share
+                parts.append(self.my_rows(order[a : a + batch]))
+        if not self.loader_workers:
+            yield from ((rows, collate(rows)) for rows in parts)
+            return
+        loader = torch.utils.data.DataLoader(
+            _Collated(parts, collate),
+            batch_size=None,
+            num_workers=self.loader_workers,
+            pin_memory=self.device.type == "cuda",
+            multiprocessing_context="fork",  # the collate functions are closures over datasets
+        )
+        yield from zip(parts, loader)
 
     def end_epoch(self, record: dict, value: float | None, started: float) -> bool:
         """Append an epoch's record (with its validation ``value``); True if it is the best so far."""
@@ -262,6 +293,19 @@ class Trainer:
         self.history.epochs = list(info["history"])
         self.history.best = float(info["best_val_loss"])
         return len(self.history.epochs)
+
+
+class _Collated(torch.utils.data.Dataset):
+    """Batch i of an epoch, collated in whichever process asks (a DataLoader worker)."""
+
+    def __init__(self, parts: list[np.ndarray], collate) -> None:
+        self.parts, self.collate = parts, collate
+
+    def __len__(self) -> int:
+        return len(self.parts)
+
+    def __getitem__(self, i: int) -> Batch:
+        return self.collate(self.parts[i])
 
 
 @torch.no_grad()

@@ -184,23 +184,37 @@ def test_signal_ends_worker_processes(exe, tmp_path, sig, to_group, code):
     assert list(tmp_path.iterdir()) == []
 
 
+# Every command with --device, each given one missing input that it checks after the device.
+HEAVY_COMMANDS = [
+    ["build-dataset", "--preset", "tiny", "--policy-high", "missing.pt"],
+    ["train-reference-policy", "--task", "low", "--out", "p.pt", "--source", "rlds:missing"],
+    ["train-iqa", "--out", "m.pt"],
+    ["predict-iqa", "m.pt", "--out", "p.csv"],
+    ["gradient-maps", "m.pt"],
+    ["train-policy", "--out", "d.pt"],
+    ["experiment", "decision", "--iqa", "m.pt"],
+    ["judge-agreement", "x.h5", "--policy-low", "p.pt"],
+    ["eval-iqa", "--method", "psnr"],
+]
+
+
 @pytest.mark.skipif(torch.cuda.is_available(), reason="checks the refusal on a machine without CUDA")
-@pytest.mark.parametrize(
-    "args",
-    [
-        ["build-dataset", "--preset", "tiny"],
-        ["train-reference-policy", "--task", "low", "--out", "p.pt"],
-        ["train-iqa", "--out", "m.pt"],
-        ["predict-iqa", "m.pt", "--out", "p.csv"],
-        ["gradient-maps", "m.pt"],
-        ["train-policy", "--out", "d.pt"],
-        ["experiment", "decision", "--iqa", "m.pt"],
-        ["judge-agreement", "x.h5", "--policy-low", "p.pt"],
-        ["eval-iqa", "--method", "psnr"],
-    ],
-)
+@pytest.mark.parametrize("args", HEAVY_COMMANDS)
 def test_every_heavy_command_refuses_cuda_without_a_gpu(exe, tmp_path, args):
     res = run(exe, *args, "--device", "cuda", cwd=tmp_path)
     lines = [line for line in res.stderr.splitlines() if line.strip()]
     assert res.returncode == 2 and len(lines) == 1, res.stderr
     assert "no CUDA GPU" in lines[0] and list(tmp_path.iterdir()) == []
+
+
+def test_every_heavy_command_accepts_cpu_and_auto(exe, tmp_path):
+    """`--device cpu` and `auto` pass the device check: each command goes on to its next one (a missing
+    input), which is a different one-line refusal. (cpu and auto alternate over the commands; both go
+    through the same `devices.resolve_device`.)"""
+    for i, args in enumerate(HEAVY_COMMANDS):
+        res = run(exe, *args, "--device", ("cpu", "auto")[i % 2], cwd=tmp_path)
+        lines = [line for line in res.stderr.splitlines() if line.strip()]
+        assert res.returncode == 2 and len(lines) == 1, (args, res.stderr)
+        assert "--device" not in lines[0] and "CUDA" not in lines[0], (args, lines[0])
+        assert "missing" in lines[0] or "no such" in lines[0] or "x.h5" in lines[0], (args, lines[0])
+        assert list(tmp_path.iterdir()) == []

@@ -32,6 +32,7 @@ def test_train_iqa_under_torchrun_matches_one_process(tiny_build, tmp_path):
     # only rank 0 writes and prints
     assert two.stdout.count("wrote two.pt") == 1
     assert sorted(p.name for p in tmp_path.iterdir()) == ["one.log.csv", "one.pt", "two.log.csv", "two.pt"]
+    assert not list(tmp_path.glob("*.partial")) and not list(tmp_path.glob(".*.partial"))
     # the same batches, split over two processes: the same run up to floating-point reduction order
     log1, log2 = (pd.read_csv(tmp_path / f"{n}.log.csv") for n in ("one", "two"))
     assert np.allclose(log1.val_loss, log2.val_loss, rtol=1e-3)
@@ -41,6 +42,25 @@ def test_train_iqa_under_torchrun_matches_one_process(tiny_build, tmp_path):
     assert i1["best_epoch"] == i2["best_epoch"] and s1.keys() == s2.keys()
     worst = max((s1[k].float() - s2[k].float()).abs().max().item() for k in s1)
     assert worst < 5e-3  # AdamW normalises each update: ~1e-7 gradient rounding moves small weights ~1e-4
+    # resume under torchrun: one process trains an epoch and is stopped, two processes finish the run
+    from myrmb_data.iqa.learned import IQAConfig
+    from myrmb_data.iqa.train import train_iqa
+    from myrmb_data.presets import get_iqa_preset
+
+    class Stopped(Exception):
+        pass
+
+    def stop(epoch):
+        raise Stopped
+
+    with pytest.raises(Stopped):
+        tr = get_iqa_preset("tiny", "low")
+        train_iqa(path, IQAConfig("low"), tr, tmp_path / "res.pt", preset="tiny", on_epoch=stop)
+    res = _myrmb([*common, "--out", "res.pt", "--resume"], tmp_path, torchrun)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.count("resuming") == 1 and res.stdout.count("wrote res.pt") == 1
+    log3 = pd.read_csv(tmp_path / "res.log.csv")
+    assert np.allclose(log1.val_loss, log3.val_loss, rtol=1e-3) and list(log3.epoch) == [1, 2, 3]
 
 
 @pytest.mark.skipif(not torch.distributed.is_available(), reason="this torch has no torch.distributed")
@@ -86,7 +106,7 @@ class _Tiny(torch.nn.Module):
         return out, out
 
 
-def _fit_tiny(rank: int = 0, size: int = 1, init: str = "") -> dict:
+def _fit_tiny(rank: int = 0, size: int = 1, init: str = "", loader_workers: int = 0) -> dict:
     from myrmb_data.training import Optimisation, Trainer
 
     if size > 1:
@@ -94,7 +114,7 @@ def _fit_tiny(rank: int = 0, size: int = 1, init: str = "") -> dict:
     g = np.random.default_rng(0)
     x, y = g.normal(size=(40, 6)).astype(np.float32), g.normal(size=40).astype(np.float32)
     torch.manual_seed(0)
-    trainer = Trainer(_Tiny(), Optimisation(1e-2, 1e-4), total_steps=40)
+    trainer = Trainer(_Tiny(), Optimisation(1e-2, 1e-4), total_steps=40, loader_workers=loader_workers)
     for epoch in range(2):
         order = np.random.default_rng(epoch).permutation(40)
         means = trainer.run_epoch(
@@ -128,3 +148,26 @@ def test_the_loop_with_two_processes_equals_one_in_fp32(tmp_path):
         assert torch.allclose(v, two["state"][k], rtol=1e-5, atol=1e-6), k
     assert two["loss"] == pytest.approx(one["loss"], rel=1e-6)
     assert np.allclose(two["steps"], one["steps"], rtol=1e-6)
+
+
+def test_dataloader_workers_give_the_same_training(tmp_path):
+    """``loader_workers`` (what a GPU run uses, with pinned memory) collates in worker processes; the
+    batches, and so the trained weights, are the same as collating in the main process."""
+    main = _fit_tiny()
+    workers = _fit_tiny(loader_workers=2)
+    for k, v in main["state"].items():
+        assert torch.equal(v, workers["state"][k]), k
+    assert workers["steps"] == main["steps"]
+
+
+def test_out_of_memory_is_one_line_naming_the_batch():
+    from myrmb_data.errors import MyRMBError
+    from myrmb_data.training import Optimisation, Trainer
+
+    def loss(out, b):
+        raise torch.OutOfMemoryError("CUDA out of memory. Tried to allocate 2.00 GiB")
+
+    trainer = Trainer(_Tiny(), Optimisation(1e-2, 1e-4), total_steps=40)
+    x = torch.zeros(16, 6)
+    with pytest.raises(MyRMBError, match="out of device memory at batch size 8; lower the batch"):
+        trainer.run_epoch(np.arange(16), 8, lambda rows: {"x": x[rows]}, loss)
