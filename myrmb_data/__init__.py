@@ -11,6 +11,8 @@ The entry points a user needs, importable from the package (each loaded on first
     mr.evaluate("tiny.h5", "high", method="psnr")         # score an IQA method against the labels
     mr.methods()                                          # every IQA method and whether it can run
     mr.export("tiny.h5", "hf", "tiny_hf")                 # Hugging Face / image-folder exports
+    with mr.DatasetFile("tiny.h5") as f: f.index("low")   # read a build: rows, columns, images
+    mr.judge_report("tiny.h5")                            # how competent the judge is, per sample
 """
 
 from __future__ import annotations
@@ -30,6 +32,8 @@ _EXPORTS = {
     "register_distortion": "myrmb_data.distortions",
     "register_method": "myrmb_data.iqa.registry",
     "MyRMBError": "myrmb_data.errors",
+    "DatasetFile": "myrmb_data.store",
+    "judge_report": "myrmb_data.judge",
 }
 _RENAMED = {"methods": ("myrmb_data.iqa.registry", "describe_methods")}
 
