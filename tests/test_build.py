@@ -396,6 +396,7 @@ def test_the_dataset_reader_agrees_with_h5py(tiny_build, tmp_path):
     with h5py.File(path, "r") as raw, DatasetFile(path, complete=True) as f:
         g = raw["low"]
         assert f.digest == raw.attrs["content_digest"] and f.tasks == ("high", "low")
+        assert f.attrs["label_device"].startswith("cpu (")  # the device that computed the labels
         split = g["split"][()].astype(str)
         level = g["level"][()]
         expected = np.flatnonzero((split == "val") & (level > 0))
