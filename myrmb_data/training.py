@@ -3,8 +3,9 @@
 The caller gives the model, the sample order of each epoch (a seeded array of row numbers), a
 ``collate`` that turns rows into a batch of tensors, and a ``loss`` of the model's output and the batch.
 The loop owns the rest: AdamW with a one-cycle schedule (``Optimisation``), batching, the device (the
-batch is moved there, the forward runs under bf16 autocast when asked), validation after each epoch,
-the best-so-far callback, resume state, progress and the epoch log.
+batch is moved there, the forward runs under bf16 autocast when asked; on a GPU, DataLoader workers
+collate into pinned memory), the epoch records and the best validation value (``end_epoch``; the
+caller validates with ``predict``), resume state, progress, step logging and the out-of-memory hint.
 
 Under ``torchrun`` (``WORLD_SIZE`` > 1) ``process_group`` joins the process group (NCCL on CUDA, gloo
 on the CPU) and the loop wraps the model in ``DistributedDataParallel``: every process walks the same
