@@ -423,8 +423,8 @@ def run_build(
     timer: StageTimer | None = None,
     log=print,
 ) -> dict:
-    """``myrmb build-dataset``: the build (or one shard of it) here, or its shards on Dask, then merged."""
-    check_writable(out, force)
+    """``myrmb build-dataset``: the build (or one shard of it) here, or its shards on Dask, then merged.
+    Both paths refuse an existing ``out`` before any work."""
     if run.executor == "dask":
         from myrmb_data.distributed import build_with_dask
 

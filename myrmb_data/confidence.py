@@ -205,7 +205,7 @@ class DecisionData:
     model's q^ (and embedding) where the variant needs them."""
 
     def __init__(self, dataset: Path, cfg: DecisionConfig, tr: DecisionTraining, seed: int, iqa) -> None:
-        keys = Policy.keys_of(PolicyConfig.for_task(cfg.task)) + (task_spec(cfg.task).label, "q")
+        keys = PolicyConfig.for_task(cfg.task).input_keys + (task_spec(cfg.task).label, "q")
         self.train, self.val, self.test = (
             SplitData(dataset, cfg.task, s, keys) for s in ("train", "val", "test")
         )
@@ -339,7 +339,7 @@ def train_policy(
     log=None,
 ) -> dict:
     """``myrmb train-policy``: train one decision model and write its checkpoint (rank 0 only)."""
-    check_writable(out, force, [dataset] + ([iqa_checkpoint] if iqa_checkpoint else []))
+    check_writable(out, force, [dataset, iqa_checkpoint])
     digest = dataset_digest(dataset)
     features = IQAFeatures(iqa_checkpoint, dataset, cfg.task) if iqa_checkpoint is not None else None
     res = train_decision(dataset, cfg, tr, seed=seed, iqa=features, device=device, progress=progress, log=log)

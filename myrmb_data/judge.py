@@ -26,7 +26,7 @@ from scipy import stats as sps
 
 from myrmb_data.errors import MyRMBError
 from myrmb_data.seeding import shuffled
-from myrmb_data.store import DatasetFile
+from myrmb_data.store import DatasetFile, q_from_ed
 from myrmb_data.tasks import SKILLS, task_spec
 
 Z_BINS = 10
@@ -126,7 +126,7 @@ def meaning(f: DatasetFile, task: str, psnr: np.ndarray) -> dict:
     return out
 
 
-def judge_report(path: Path, psnr: dict[str, np.ndarray] | None = None, stage=None) -> dict:
+def judge_report(path: Path, psnr: dict[str, np.ndarray] | None = None) -> dict:
     """``competence`` and ``meaning`` of both tasks of a build. PSNR per row is computed here (the
     registry's ``psnr``) unless given."""
     from myrmb_data.iqa.evaluate import per_sample_scores
@@ -135,10 +135,10 @@ def judge_report(path: Path, psnr: dict[str, np.ndarray] | None = None, stage=No
     with DatasetFile(path, complete=True) as f:
         for task in f.tasks:
             if psnr is None or task not in psnr:
+                # per_sample_scores scores the distorted rows of every split, in file order
                 scores = per_sample_scores(path, task, "psnr", split=None)
-                row = dict(zip(f.index(task)["sample_id"], range(f.count(task))))
                 values = np.full(f.count(task), np.nan)
-                values[[row[s] for s in scores["sample_id"]]] = scores["score"].to_numpy()
+                values[f.rows(task, include_references=False)] = scores["score"].to_numpy()
             else:
                 values = psnr[task]
             report[task] = {"competence": competence(f, task), "meaning": meaning(f, task, values)}
@@ -213,11 +213,12 @@ def agreement(
             ref_ids = np.unique(idx["ref_id"].to_numpy())
             chosen = np.sort(ref_ids[shuffled(len(ref_ids), references, seed, "judge-agreement", task)])
             rows = np.flatnonzero(np.isin(idx["ref_id"].to_numpy(), chosen))
+            ref_of_row = idx["ref_id"].to_numpy()[rows]
             ed2 = np.empty(len(rows))
             ref_row = f.reference_rows(task)
             with stage(f"relabel {task}", len(chosen)) as step:
                 for r in chosen:
-                    mine = np.flatnonzero(idx["ref_id"].to_numpy()[rows] == r)
+                    mine = np.flatnonzero(ref_of_row == r)
                     arrays = next(f.blocks(task, policy.input_keys, rows[mine], size=len(mine)))
                     _, emb = run_policy(policy, arrays, "fp32", threads, device=device)
                     base = int(np.flatnonzero(rows[mine] == ref_row[int(r)])[0])
@@ -227,8 +228,7 @@ def agreement(
                 ed=f.column(task, "ed", rows).astype(np.float64), ed2=ed2
             )
             report[task] = _agreement(table, sha, len(chosen))
-            lo, hi = ed2.min(), ed2.max()
-            q2 = (hi - ed2) / (hi - lo) if hi > lo else np.ones_like(ed2)
+            q2, _, _ = q_from_ed(ed2)  # normalised over the subset as the build normalises its rows
             tables.append(pd.DataFrame({"task": task, "sample_id": table["sample_id"], "ed": ed2, "q": q2}))
     if out is not None:
         with atomic_target(out, force, [path, *policies.values()]) as tmp:

@@ -47,6 +47,11 @@ class PolicyConfig:
         return cls(task, spec.views, spec.fusion, "history" in spec.input_names)
 
     @property
+    def input_keys(self) -> tuple[str, ...]:
+        """The batch fields a policy of this config reads: its views, z and (high level) the history."""
+        return tuple(f"images/{v}" for v in self.views) + ("z",) + (("history",) if self.history else ())
+
+    @property
     def categorical(self) -> bool:
         """A skill classifier (logits) rather than an action distribution (Gaussian parameters)."""
         return task_spec(self.task).head == "categorical"
@@ -110,14 +115,9 @@ class Policy(nn.Module):
         self.mlp = mlp(width)
         self.head = nn.Linear(HIDDEN[-1], len(SKILLS) if cfg.categorical else 2 * ACTION_DIM)
 
-    @staticmethod
-    def keys_of(cfg: PolicyConfig) -> tuple[str, ...]:
-        """The batch fields a policy of ``cfg`` reads: its views, z and (high level) the history."""
-        return tuple(f"images/{v}" for v in cfg.views) + ("z",) + (("history",) if cfg.history else ())
-
     @property
     def input_keys(self) -> tuple[str, ...]:
-        return self.keys_of(self.cfg)
+        return self.cfg.input_keys
 
     def features(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """The MLP's input: fused view features, z embedding and (high level) history embedding."""

@@ -399,7 +399,7 @@ class DatasetFile:
     def sample(self, task: str, keys, row: int) -> dict[str, np.ndarray]:
         """One row of ``keys``: images by a raw chunk read where the layout allows (one row per chunk)."""
         g = self._group(task)
-        return {k: self.image(task, k, row) if g[k].ndim >= 3 else g[k][row] for k in keys}
+        return {k: self.image(task, k, row) if self.is_image(task, k) else g[k][row] for k in keys}
 
     def image(self, task: str, key: str, row: int) -> np.ndarray:
         if (task, key) not in self._images:
@@ -458,9 +458,17 @@ class DatasetWriter:
     ) -> None:
         if compression not in COMPRESSIONS:
             raise MyRMBError(f"unknown compression {compression!r}; valid: {', '.join(COMPRESSIONS)}")
-        self.f = f = h5py.File(path, "w", track_order=True)
+        self.f = h5py.File(path, "w", track_order=True)
         table = attrs.get("distortion_params")  # type -> parameter names, from build_attrs
         self.params = params_of(table) if table else DEFAULT_PARAMS
+        try:
+            self._create(counts, attrs, compression, kind)
+        except BaseException:
+            self.f.close()  # the caller's atomic_target removes the file; no handle outlives it
+            raise
+
+    def _create(self, counts: dict[str, int], attrs: dict, compression: str, kind: str) -> None:
+        f = self.f
         _set_attrs(
             f,
             {
@@ -524,13 +532,19 @@ class DatasetWriter:
         return digest
 
 
+def q_from_ed(ed: np.ndarray) -> tuple[np.ndarray, float, float]:
+    """(q, min, max): q = (max - ed) / (max - min) over ``ed`` (float64), as in the paper; all 1 if ED
+    is constant."""
+    ed = np.asarray(ed, np.float64)
+    lo, hi = float(ed.min()), float(ed.max())
+    return ((hi - ed) / (hi - lo) if hi > lo else np.ones_like(ed)), lo, hi
+
+
 def normalise_q(f: h5py.File) -> dict[str, tuple[float, float]]:
-    """q = (max - ed) / (max - min) over each task's rows, as in the paper; returns (min, max) per task."""
+    """q from ed over each task's rows (``q_from_ed``), stored as float32; returns (min, max) per task."""
     out = {}
     for task in f:
-        ed = f[task]["ed"][()].astype(np.float64)
-        lo, hi = float(ed.min()), float(ed.max())
-        q = (hi - ed) / (hi - lo) if hi > lo else np.ones_like(ed)
+        q, lo, hi = q_from_ed(f[task]["ed"][()])
         f[task]["q"][()] = q.astype(np.float32)
         f[task].attrs["ed_min"], f[task].attrs["ed_max"] = lo, hi
         out[task] = (lo, hi)

@@ -210,13 +210,13 @@ class Trainer:
                 self.sched.step()
                 if after_step is not None:
                     after_step()
-                v = float(value.detach())
+                local = float(value.detach())
+                v = local
                 if self.size > 1:  # the step's loss over the whole batch, not this process's slice
-                    v = all_sum([v * len(rows)], self.device)[0] / len(
-                        order[step * batch : (step + 1) * batch]
-                    )
+                    total, n = all_sum([local * len(rows), float(len(rows))], self.device)
+                    v = total / n
                 self.history.step_losses.append(v)
-                sums["loss"] += float(value.detach()) * len(rows)
+                sums["loss"] += local * len(rows)
                 for k, x in extra.items():
                     sums[k] = sums.get(k, 0.0) + float(x)
                 seen += len(rows)

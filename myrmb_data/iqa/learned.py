@@ -237,11 +237,12 @@ class LearnedScorer:
     def __init__(self, checkpoint: Path | None, weights_dir: Path | None = None, device: str = "cpu") -> None:
         if checkpoint is None:
             raise MyRMBError("--method learned needs --checkpoint CKPT (from `myrmb train-iqa`)")
-        self.checkpoint, self.weights_dir = Path(checkpoint), weights_dir
+        self.checkpoint, self.weights_dir, self.device = Path(checkpoint), weights_dir, device
 
     def score_samples(self, dataset: Path, task: str, rows: np.ndarray, progress=None) -> np.ndarray:
         model, info, _ = load_iqa(self.checkpoint, task, weights_dir=self.weights_dir)
-        return predict_rows(model, IQAConfig(**info["config"]), dataset, rows, progress=progress)
+        cfg = IQAConfig(**info["config"])
+        return predict_rows(model.to(self.device), cfg, dataset, rows, progress=progress)
 
 
 def write_predictions(
