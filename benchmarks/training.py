@@ -1,7 +1,7 @@
 """Throughput of the one training loop (each of its three callers' models) and of label embedding, on
 one device, against plain fp32 eager PyTorch (NCHW, no autocast) on the same device, in one run.
 
-    python benchmarks/training.py [--device auto] [--batch 32] [--steps 6]
+    python benchmarks/training.py [--device auto] [--batch 32] [--steps 6] [--compile]
 
 "ours" is what the toolkit runs: ``training.Trainer`` with bf16 autocast and channels-last (reference
 policies, decision models) or as the ``cpu`` IQA preset trains (bf16); labels as ``build.run_policy``
@@ -22,7 +22,7 @@ from embed import _plain_fp32 as plain_fp32  # the same peer as benchmarks/embed
 from myrmb_data.build import run_policy
 from myrmb_data.devices import device_name, resolve_device
 from myrmb_data.iqa.learned import IQAConfig, build_model
-from myrmb_data.policy import Policy, PolicyConfig, neg_log_likelihood
+from myrmb_data.policy import Policy, PolicyConfig, decision_loss
 from myrmb_data.tasks import HISTORY_LEN, IMAGE_SIZE, SKILLS, task_spec
 from myrmb_data.training import Optimisation, Trainer
 
@@ -79,21 +79,31 @@ def line(what: str, ours: float, peer: float) -> str:
     return f"{what:<24} ours {ours:7.1f} samples/s  peer {peer:7.1f} samples/s  ratio {ours / peer:5.2f}"
 
 
-def bench_task(task: str, batch: int, steps: int, label_rows: int, device: str) -> None:
+def bench_task(
+    task: str, batch: int, steps: int, label_rows: int, device: str, compile_too: bool = False
+) -> None:
     cfg = PolicyConfig.for_task(task)
     rows = fake_rows(task, 2 * batch)
 
-    def nll(out, b):
-        return neg_log_likelihood(cfg, out, b).mean()
+    def loss(out, b):
+        return decision_loss(cfg, out, b).mean()
 
     def mse(out, b):
         return ((out.float() - b["q"]) ** 2).mean()
 
     torch.manual_seed(0)
     policy = Policy(cfg).to(memory_format=torch.channels_last)
-    peer = steps_per_second(contiguous(policy), nll, rows, batch, steps, device, False)
-    ours = steps_per_second(policy, nll, rows, batch, steps, device, True)
+    peer = steps_per_second(contiguous(policy), loss, rows, batch, steps, device, False)
+    ours = steps_per_second(policy, loss, rows, batch, steps, device, True)
     print(line(f"train policy {task}", ours * batch, peer * batch))
+    if compile_too:  # not used by the toolkit: measured here to show what it would give
+        compiled = copy.deepcopy(policy)
+        compiled.compile()
+        started = time.perf_counter()
+        steps_per_second(compiled, loss, rows, batch, 1, device, True)  # compiles
+        print(f"{'  torch.compile':<24} compiling took {time.perf_counter() - started:.0f} s")
+        fast = steps_per_second(compiled, loss, rows, batch, steps, device, True)
+        print(line(f"  compiled vs ours {task}", fast * batch, ours * batch))
     torch.manual_seed(0)
     iqa = build_model(IQAConfig(task))
     peer = steps_per_second(copy.deepcopy(iqa), mse, rows, batch, steps, device, False)
@@ -112,11 +122,12 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--steps", type=int, default=6)
     ap.add_argument("--label-rows", type=int, default=256)
+    ap.add_argument("--compile", action="store_true", help="also time torch.compile of the policy")
     args = ap.parse_args()
     device = resolve_device(args.device)
     print(f"device {device_name(device)}, torch {torch.__version__}, {torch.get_num_threads()} threads")
     for task in ("high", "low"):
-        bench_task(task, args.batch, args.steps, args.label_rows, device)
+        bench_task(task, args.batch, args.steps, args.label_rows, device, args.compile)
 
 
 if __name__ == "__main__":

@@ -40,6 +40,7 @@ from myrmb_data.policy import (
     Policy,
     PolicyConfig,
     decide,
+    decision_loss,
     decision_score,
     mlp,
     neg_log_likelihood,
@@ -101,14 +102,14 @@ def reinforce_loss(log_prob: torch.Tensor, reward: torch.Tensor) -> torch.Tensor
     return -(log_prob * normalise_rewards(reward.detach())).mean()
 
 
-def confidence_reward(c: torch.Tensor, nll: torch.Tensor) -> torch.Tensor:
-    """r = -c * log p = c * NLL."""
-    return c.detach() * nll.detach()
+def confidence_reward(c: torch.Tensor, loss: torch.Tensor) -> torch.Tensor:
+    """r = c * l, l the per-sample decision loss (``policy.decision_loss``; the paper's -log p)."""
+    return c.detach() * loss.detach()
 
 
-def weighted_loss(nll: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
-    """The decision loss mean(c * -log pi(a* | obs)), c detached."""
-    return (c.detach() * nll).mean()
+def weighted_loss(loss: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
+    """The weighted decision loss mean(c * l), c detached."""
+    return (c.detach() * loss).mean()
 
 
 @dataclass(frozen=True)
@@ -178,21 +179,21 @@ class ConfidenceStep:
         self.last: dict = {}
 
     def loss(self, out: torch.Tensor, b: dict) -> tuple[torch.Tensor, dict]:
-        nll = neg_log_likelihood(self.pcfg, out, b)
+        loss = decision_loss(self.pcfg, out, b)
         if self.cfg.variant == "baseline":
-            c = torch.ones_like(nll)
+            c = torch.ones_like(loss)
         elif self.cfg.variant == "quality":
             c = b["qhat"].clamp(Q_FLOOR, 1.0)
         else:
             c, self.last["u"] = self.gen.sample(b["qhat"], self.noise)
-        self.last.update(c=c, nll=nll, qhat=b.get("qhat"))
-        return weighted_loss(nll, c), {"mean_confidence": float(c.sum())}
+        self.last.update(c=c, loss=loss, qhat=b.get("qhat"))
+        return weighted_loss(loss, c), {"mean_confidence": float(c.sum())}
 
     def after_step(self) -> None:
         if self.cfg.variant != "confidence":
             return
         s = self.last
-        gloss = reinforce_loss(self.gen.log_prob(s["qhat"], s["u"]), confidence_reward(s["c"], s["nll"]))
+        gloss = reinforce_loss(self.gen.log_prob(s["qhat"], s["u"]), confidence_reward(s["c"], s["loss"]))
         self.opt.zero_grad(set_to_none=True)
         gloss.backward()
         average_gradients(self.gen)  # under torchrun; the decision model's are DDP's
@@ -270,8 +271,8 @@ def train_decision(
         means = trainer.run_epoch(
             order, tr.batch, train_batches, step.loss, after_step=step.after_step, progress=progress
         )
-        v = evaluate(trainer, pcfg, data.collate(data.val), data.vidx, tr)["nll"]
-        record = {"train_loss": means["loss"], "val_nll": v, "mean_confidence": means["mean_confidence"]}
+        v = evaluate(trainer, pcfg, data.collate(data.val), data.vidx, tr)["loss"]
+        record = {"train_loss": means["loss"], "val_loss": v, "mean_confidence": means["mean_confidence"]}
         if trainer.end_epoch(record, v, started):
             best_state = {
                 "model": {k: t.detach().cpu().clone() for k, t in model.state_dict().items()},
@@ -279,18 +280,18 @@ def train_decision(
             }
         if log:
             log(
-                f"{name} epoch {epoch + 1}/{tr.epochs}: train {record['train_loss']:.4f} val NLL {v:.4f} "
+                f"{name} epoch {epoch + 1}/{tr.epochs}: train {record['train_loss']:.4f} val loss {v:.4f} "
                 f"mean c {record['mean_confidence']:.3f}"
             )
     model.load_state_dict(best_state["model"])
     step.gen.load_state_dict(best_state["generator"])
     res = evaluate(trainer, pcfg, data.collate(data.test), data.tidx, tr, per_sample=True)
-    kept = ("epoch", "train_loss", "val_nll", "mean_confidence")
+    kept = ("epoch", "train_loss", "val_loss", "mean_confidence")
     return {
         "config": asdict(cfg),
         "training": tr.to_dict(),
         "seed": seed,
-        "best_val_nll": trainer.history.best,
+        "best_val_loss": trainer.history.best,
         "history": [{k: r[k] for k in kept} for r in trainer.history.epochs],
         "test": {k: v for k, v in res.items() if k not in ("per_sample", "q")},
         "per_sample": res["per_sample"],
@@ -305,15 +306,21 @@ def train_decision(
 def evaluate(
     trainer: Trainer, pcfg, collate, idx: np.ndarray, tr: DecisionTraining, per_sample=False
 ) -> dict:
-    """Unweighted NLL and the task's decision metric (accuracy or action MAE) on rows ``idx``."""
+    """Unweighted decision loss, NLL and the task's decision metric (accuracy or action MAE) on ``idx``."""
     spec = task_spec(pcfg.task)
-    nlls, scores, qs = [], [], []
+    losses, nlls, scores, qs = [], [], [], []
     for out, b in predict(trainer.model, idx, collate, trainer.device, bf16=tr.bf16):
+        losses.append(decision_loss(pcfg, out, b).numpy())
         nlls.append(neg_log_likelihood(pcfg, out, b).numpy())
         scores.append(decision_score(pcfg, decide(pcfg, out), b[spec.label]).numpy())
         qs.append(b["q"].numpy())
     s = np.concatenate(scores)
-    out = {"nll": float(np.concatenate(nlls).mean()), spec.metric: float(s.mean()), "n": int(len(s))}
+    out = {
+        "loss": float(np.concatenate(losses).mean()),
+        "nll": float(np.concatenate(nlls).mean()),
+        spec.metric: float(s.mean()),
+        "n": int(len(s)),
+    }
     if per_sample:
         out["per_sample"], out["q"] = s, np.concatenate(qs)
     return out

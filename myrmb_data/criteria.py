@@ -14,6 +14,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 from scipy import optimize, stats
 
+from myrmb_data import seeding
 from myrmb_data.errors import MyRMBError
 
 CRITERIA = ("plcc", "srcc", "krcc", "rmse")
@@ -74,13 +75,12 @@ def bootstrap(
     progress: Callable[[int], None] | None = None,
 ) -> dict[str, tuple[float, float]]:
     """Percentile intervals of each criterion, resampling whole references (``groups``) with replacement."""
-    # not seeding.rng: the stored baselines' and leaderboard's intervals were drawn from this stream
-    rng = np.random.default_rng(seed)
+    gen = seeding.rng(seed, "bootstrap")
     uniq, inverse = np.unique(groups, return_inverse=True)
     members: Sequence[np.ndarray] = [np.flatnonzero(inverse == g) for g in range(len(uniq))]
     draws = {c: [] for c in CRITERIA}
     for _ in range(n):
-        pick = rng.integers(0, len(uniq), len(uniq))
+        pick = gen.integers(0, len(uniq), len(uniq))
         idx = np.concatenate([members[g] for g in pick])
         res = criteria(pred[idx], q[idx], fit)
         for c in CRITERIA:

@@ -99,7 +99,7 @@ def run_experiment(
                     "seed": seed,
                     m: res["test"][m],
                     "test_nll": res["test"]["nll"],
-                    "best_val_nll": res["best_val_nll"],
+                    "best_val_loss": res["best_val_loss"],
                     "n_test": res["test"]["n"],
                     "seconds": res["seconds"],
                 }

@@ -19,10 +19,11 @@ import torch
 from myrmb_data import __version__, checkpoints
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import check_writable, file_sha256
-from myrmb_data.policy import Policy, PolicyConfig, decide, decision_score, neg_log_likelihood
+from myrmb_data.policy import Policy, PolicyConfig, decide, decision_loss, decision_score
 from myrmb_data.presets import PolicyTraining
+from myrmb_data.seeding import rng
 from myrmb_data.sources.base import ReferenceSource
-from myrmb_data.tasks import TASKS, task_spec
+from myrmb_data.tasks import task_spec
 from myrmb_data.training import Optimisation, Trainer, is_main
 
 CHECKPOINT_FORMAT = "myrmb-reference-policy/1"
@@ -63,11 +64,7 @@ def train_reference_policy(
     data = source.references(task, range(train.n_train), seed, stream="policy", workers=workers).arrays
     val = source.references(task, range(train.n_val), seed, stream="policy-val", workers=workers).arrays
     torch.manual_seed(seed)
-    stream = 1 + list(TASKS).index(task)
-    # not seeding.rng: the default build's judges were trained on this stream, and changing it retrains
-    # them (a new default build); it moves with the next judges (issue 18)
-    gen = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(7, stream)))
-    order = np.concatenate([gen.integers(0, train.n_train, train.batch) for _ in range(train.steps)])
+    order = rng(seed, "policy-batches", task).integers(0, train.n_train, train.steps * train.batch)
     cfg = PolicyConfig.for_task(task)
     policy = Policy(cfg).to(memory_format=torch.channels_last)
     opt = Optimisation(train.lr, train.weight_decay, pct_start=0.15, bf16=train.bf16)
@@ -76,7 +73,7 @@ def train_reference_policy(
         order,
         train.batch,
         lambda rows: to_torch(data, rows),
-        lambda out, batch: neg_log_likelihood(cfg, out, batch).mean(),
+        lambda out, batch: decision_loss(cfg, out, batch).mean(),
         progress=progress,
         log_every=max(1, train.steps // 10),
         log=(lambda s: log(f"{task} {s}")) if log else None,

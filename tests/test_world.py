@@ -206,3 +206,21 @@ def test_decision_cues_range_from_obvious_to_faint():
 
     faint, obvious = change(sc.OPEN_MIN), change(sc.OPEN_MAX)
     assert 0 < faint < 0.5 * obvious, (faint, obvious)
+
+
+def test_a_tangles_loop_is_wound_around_the_fingers_in_both_wrist_views():
+    # world version 4: wherever the last routed clip is, the loop is in the middle of the wrist views
+    # (version 3 drew it halfway there, often outside both)
+    for seed in range(12):
+        layout = sc.sample_layout(np.random.default_rng(seed))
+        state = TaskState(True, True, seed % N_CLIPS, seed % N_CLIPS)
+        grip = sc.decision_gripper(layout, state, np.random.default_rng(seed))
+        loop = sc.cable_points(layout, state, grip, np.random.default_rng(seed))
+        plain = sc.cable_points(layout, TaskState(True, False, state.routed, state.at_clip), grip, None)
+        # the points of the tangled cable that the untangled one lacks, near the fingertips: the loop
+        extra = loop[np.min(np.linalg.norm(loop[:, None] - plain[None], axis=2), axis=1) > 0.004]
+        extra = extra[np.linalg.norm((extra - grip.tip)[:, :2], axis=1) <= sc.LOOP_RADIUS[1] + 0.01]
+        assert len(extra) >= 10, len(extra)  # at least 2 * pi * 12 mm of cable, 6 mm apart
+        cams = sc.cameras(layout, grip)
+        for view in ("wrist45", "wrist225"):
+            assert cams[view].project(extra)[2].mean() > 0.5, (seed, view)

@@ -66,7 +66,7 @@ def train_policy_cmd(
             kw = dict(seed=seed, iqa_checkpoint=iqa, device=dev, force=force, progress=step)
             res = train_policy(dataset, cfg, tr, out, log=typer.echo if main else None, **kw)
         if main:
-            typer.echo(f"wrote {out}: test {res['test']} (best val NLL {res['best_val_nll']:.4f})")
+            typer.echo(f"wrote {out}: test {res['test']} (best val loss {res['best_val_loss']:.4f})")
             typer.echo(timer.summary())
 
 

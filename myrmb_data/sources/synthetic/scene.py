@@ -3,7 +3,8 @@
 The visual cues of a decision (how far an empty gripper is open, how big a tangle's loop is, how far the
 gripper is from the clip) are drawn from ranges that go from obvious to faint, so that stronger
 distortions hide the cue of more decisions. With only coarse cues (world version 2) the reference policy
-decided the same way under every distortion and the ED labels did not track the harm done.
+decided the same way under every distortion and the ED labels did not track the harm done; with the
+tangle drawn far from the gripper (version 3) no reference policy learnt to choose Perturb.
 """
 
 from __future__ import annotations
@@ -23,7 +24,10 @@ SIDE_FOV, WRIST_FOV = 55.0, 75.0
 # An empty gripper is open anywhere in this range (metres between the fingers): a wide-open gripper is
 # obvious, one barely wider than the cable it would hold is not, so the cue fades gradually.
 OPEN_MIN, OPEN_MAX = 0.012, 0.035
-LOOP_RADIUS = (0.008, 0.028)  # a tangle's loop, from barely visible to obvious
+# A tangle is the cable wound around the fingers, in the middle of both wrist views (world version 3
+# drew the loop halfway to the last clip, often outside both): a loop of 32 mm radius is obvious, one of
+# 12 mm hugs the fingers and is barely visible.
+LOOP_RADIUS = (0.012, 0.032)
 DECISION_U = (0.015, 0.06)  # |distance| along the slot before the next clip / past the routed one
 
 _CABLE_COLOURS = [
@@ -169,14 +173,16 @@ def cable_points(layout: Layout, state: TaskState, grip: Gripper, rng: np.random
     if state.held:
         mid = last + 0.55 * (tip - last)
         mid[2] = max(floor, min(last[2], tip[2]) - 0.02)
-        if state.tangled:  # a loop the gripper has to shake out
-            centre = last + 0.5 * (tip - last) + np.append(rng.uniform(-0.015, 0.015, 2), 0.0)
-            centre[2] = max(floor + 0.02, centre[2] - 0.01)
+        if state.tangled:  # the cable wound once around the fingers: a loop the gripper has to shake out
             r = rng.uniform(*LOOP_RADIUS)
+            centre = tip + np.append(rng.uniform(-0.004, 0.004, 2), 0.0)
+            centre[2] = max(floor + 0.005, tip[2] - 0.004)
+            # the cable reaches the loop through the usual midpoint unless the loop covers it
+            far = np.linalg.norm((mid - centre)[:2]) > r + 0.02
+            ctrl.append(mid if far else last + 0.3 * (tip - last))
             phase = rng.uniform(0, 2 * np.pi)
             a = phase + np.linspace(0, 2.3 * np.pi, 9)
-            loop = centre + r * np.stack([np.cos(a), np.sin(a), 0.4 * np.sin(a / 2)], axis=1)
-            ctrl += list(loop)
+            ctrl += list(centre + r * np.stack([np.cos(a), np.sin(a), 0.4 * np.sin(a / 2)], axis=1))
         else:
             ctrl.append(mid)
         ctrl.append(tip)
