@@ -24,7 +24,7 @@ from myrmb_data.reference_policy import load_checkpoint, to_torch
 from myrmb_data.sources.synthetic.world import SyntheticSource
 from myrmb_data.tasks import SKILLS
 
-ROUTE, PERTURB = SKILLS.index("Route"), SKILLS.index("Perturb")
+ROUTE, PERTURB = SKILLS.index("route"), SKILLS.index("perturb")
 
 
 @torch.no_grad()

@@ -2,22 +2,24 @@
 
 - **Decision models**: Luo et al.'s architectures, the same ``policy.Policy`` as the frozen reference
   policies (optionally with the IQA model's 256-d quality embedding concatenated before the MLP:
-  ``--quality-embedding``), trained on the distorted train split with loss ``mean(c * -log pi(a* | obs))``.
+  ``--quality-embedding``), trained on the distorted train split with loss ``mean(c * l)``, l the
+  per-sample decision loss ``policy.decision_loss`` (the paper's -log pi(a* | obs): cross-entropy for
+  skills; for actions the mean's squared error plus the std's NLL, as the reference policies train).
 - **Confidence generator** g: fully-connected (256, 256, 1) from the predicted quality q^ to the mean mu
   of a Gaussian over u = logit(c), with a learned, state-independent log-std; c = sigmoid(u), with u
   clipped to [-15, 15], lies strictly inside (0, 1) for every draw. One c is sampled per sample.
-- **Reward** r = -c * log p = c * NLL, with p the decision model's probability (density, for the
-  low-level action) of the ground truth: hard samples reward large confidence. Rewards are normalised
+- **Reward** r = c * l (the paper's -c * log p): hard samples reward large confidence. Rewards are normalised
   over the batch, r_norm = (r - mean) / (std + 1e-8), which is 0 for a batch of equal rewards.
   The generator's loss is REINFORCE: ``-mean(log g(u | q^) * r_norm)``.
 - **Stepping**: per batch, the IQA model's outputs are fixed inputs (precomputed, no gradient); c is
   sampled and *detached*: the decision loss does not reach the generator, and the reward uses the
-  decision model's NLL (detached) from the same forward pass, before either update. The decision model's
+  decision model's loss (detached) from the same forward pass, before either update. The decision model's
   AdamW step and the generator's AdamW step then happen together, once per batch.
 
 Variants: ``baseline`` (c = 1, Luo et al.), ``quality`` (c = q^ clipped to [0.01, 1], the paper's "no
 confidence degree generator"), ``confidence`` (the full framework). The checkpoint with the best
-validation loss (unweighted NLL, the same yardstick for every variant) is kept.
+validation loss (the unweighted decision loss, the same yardstick for every variant) is kept; the
+test NLL is reported beside the decision metric.
 """
 
 from __future__ import annotations
@@ -167,7 +169,7 @@ class SplitData:
 class ConfidenceStep:
     """The framework's part of a training step: the per-sample confidence c of the variant (1, q^, or
     a draw of the generator), and for ``confidence`` the generator's REINFORCE update, which runs after
-    the decision model's (``after_step``) on that step's detached c, u and NLL."""
+    the decision model's (``after_step``) on that step's detached c, u and loss."""
 
     def __init__(self, cfg: DecisionConfig, pcfg: PolicyConfig, tr: DecisionTraining, seed: int) -> None:
         self.cfg, self.pcfg = cfg, pcfg

@@ -4,7 +4,7 @@ For each task with an IQA checkpoint, each variant (baseline, quality, confidenc
 quality-embedding run (confidence + ``--quality-embedding``) is trained with the same seeds; every run is
 scored on the same fixed test subset. Written to ``--out``:
 
-- ``runs.csv``: one row per run (task, variant, embedding, seed, test metric, best val NLL, seconds);
+- ``runs.csv``: one row per run (task, variant, embedding, seed, test metric, best val loss, seconds);
 - ``decision_table.md/.csv``: accuracy (high) and MAE (low) per variant, mean +- std over seeds
   (the paper's decision table);
 - ``quality_embedding.md/.csv``: the framework with and without the quality embedding;

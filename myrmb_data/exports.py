@@ -199,6 +199,9 @@ def _hf_card(f: DatasetFile, configs: list[dict]) -> str:
         'Load it with `datasets.load_dataset(PATH, "high")` or `"low"`; the views are `Image` features,',
         "`q` is the quality label (1 = harmless to the reference policy), `ed` the raw embedding distance.",
         "See the toolkit's DATASET_CARD.md for every field.",
+        "`datasets` caches a local folder under its name: after exporting another build into a folder of",
+        'the same name, load with `download_mode="force_redownload"` (or another `cache_dir`), or you get',
+        "the old build's rows.",
         "",
     ]
     return "\n".join(lines)

@@ -141,7 +141,9 @@ def test_hf_export_loads_with_the_datasets_library(tiny_build, tmp_path, monkeyp
     assert len(list((out / "high").glob("train-*.parquet"))) == -(-n_train // 50) > 1
     assert json.loads((out / "export.json").read_text())["source_content_digest"] == summary["content_digest"]
     for task in ("high", "low"):
-        ds = datasets.load_dataset(str(out), task)
+        # datasets caches a local folder under its name: another run's export to a folder called "hf"
+        # would be read back (seen: the previous build's q), so this test keeps its own cache
+        ds = datasets.load_dataset(str(out), task, cache_dir=str(tmp_path / "hf-cache"))
         with h5py.File(path) as f:
             g = f[task]
             split = decode(g["split"][()])
@@ -157,7 +159,7 @@ def test_hf_export_loads_with_the_datasets_library(tiny_build, tmp_path, monkeyp
             )
             label = "skill" if task == "high" else "action"
             assert np.allclose(row[label], g[label][i])
-    default = datasets.load_dataset(str(out))  # the high-level configuration is the default
+    default = datasets.load_dataset(str(out), cache_dir=str(tmp_path / "hf-cache"))  # high is the default
     assert default["train"].num_rows == counts["high"]["train"]
 
 

@@ -50,7 +50,7 @@ def train_policy_cmd(
     dataset: Path = o.DatasetOpt,
     preset: o.TrainPreset = typer.Option("cpu", "--preset", help="training settings"),
     seed: int = o.SeedOpt,
-    out: Path = typer.Option(..., "--out", help="checkpoint to write (best validation NLL)"),
+    out: Path = typer.Option(..., "--out", help="checkpoint to write (best validation loss)"),
     device: str = o.DeviceOpt,
     force: bool = o.ForceOpt,
 ) -> None:
