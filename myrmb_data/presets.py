@@ -30,8 +30,9 @@ class Preset:
     split: tuple[float, float, float] = (0.6, 0.2, 0.2)  # train / val / test, by reference
     # AdamW, batch 32, one-cycle schedule with peak lr 1e-3, on clean samples rendered once. Measured on
     # the 2-core CPU (world version 4): 400 steps teach the high level everything but Perturb (recall
-    # 0.01, though a linear probe of its wrist features already tells a tangle from Route at 0.87), so it
-    # gets 600; the low level's 300 steps reach MAE 0.120 against 0.225 for the median action, so 500.
+    # 0.01, though a linear probe of its wrist features already tells a tangle from Route at 0.87), and
+    # 600 still do not (recall 0.00; issue 18); the low level's 300 steps reach MAE 0.120 against 0.225
+    # for the median action, 500 reach 0.105.
     policy_high: PolicyTraining = field(default_factory=lambda: PolicyTraining(6000, 400, 600, 32, 1e-3))
     policy_low: PolicyTraining = field(default_factory=lambda: PolicyTraining(5000, 400, 500, 32, 1e-3))
     chunk: int = 16  # references processed together (memory is bounded by this, not by the dataset size)
