@@ -100,10 +100,9 @@ def bench_task(
         compiled = copy.deepcopy(policy)
         compiled.compile()
         started = time.perf_counter()
-        steps_per_second(compiled, loss, rows, batch, 1, device, True)  # compiles
-        print(f"{'  torch.compile':<24} compiling took {time.perf_counter() - started:.0f} s")
-        fast = steps_per_second(compiled, loss, rows, batch, steps, device, True)
+        fast = steps_per_second(compiled, loss, rows, batch, steps, device, True)  # warm-up compiles
         print(line(f"  compiled vs ours {task}", fast * batch, ours * batch))
+        print(f"{'':<24} (compiling and timing took {time.perf_counter() - started:.0f} s)")
     torch.manual_seed(0)
     iqa = build_model(IQAConfig(task))
     peer = steps_per_second(copy.deepcopy(iqa), mse, rows, batch, steps, device, False)

@@ -185,10 +185,9 @@ def decision_loss(cfg: PolicyConfig, out: torch.Tensor, batch: dict[str, torch.T
     """
     if cfg.categorical:
         return neg_log_likelihood(cfg, out, batch)
-    action = batch[task_spec(cfg.task).label].float()
     mean, log_std = out.float().chunk(2, dim=1)
-    squared = (torch.tanh(mean) - action).pow(2).sum(1)
-    return squared - tanh_gaussian_log_prob(torch.cat([mean.detach(), log_std], dim=1), action)
+    squared = (torch.tanh(mean) - batch[task_spec(cfg.task).label].float()).pow(2).sum(1)
+    return squared + neg_log_likelihood(cfg, torch.cat([mean.detach(), log_std], dim=1), batch)
 
 
 def decide(cfg: PolicyConfig, out: torch.Tensor) -> torch.Tensor:
