@@ -39,7 +39,7 @@ def _plain_fp32(policy: Policy, arrays: dict, batch: int = 64, device: str = "cp
             parts = [fused, net.z_fc(b["z"].float().unsqueeze(1))]
             if net.cfg.history:
                 parts.append(net.hist_emb(b["history"].long()).flatten(1))
-            net.mlp(torch.cat(parts, 1))
+            net.trunk(torch.cat(parts, 1))
 
 
 def _best(fn, repeats=3) -> float:

@@ -22,7 +22,7 @@ from embed import _plain_fp32 as plain_fp32  # the same peer as benchmarks/embed
 from myrmb_data.build import run_policy
 from myrmb_data.devices import device_name, resolve_device
 from myrmb_data.iqa.learned import IQAConfig, build_model
-from myrmb_data.policy import Policy, PolicyConfig, decision_loss
+from myrmb_data.policy import Policy, PolicyConfig, ViewReadouts, readout_loss
 from myrmb_data.tasks import HISTORY_LEN, IMAGE_SIZE, SKILLS, task_spec
 from myrmb_data.training import Optimisation, Trainer
 
@@ -86,13 +86,13 @@ def bench_task(
     rows = fake_rows(task, 2 * batch)
 
     def loss(out, b):
-        return decision_loss(cfg, out, b).mean()
+        return readout_loss(cfg, out, b)
 
     def mse(out, b):
         return ((out.float() - b["q"]) ** 2).mean()
 
     torch.manual_seed(0)
-    policy = Policy(cfg).to(memory_format=torch.channels_last)
+    policy = ViewReadouts(Policy(cfg)).to(memory_format=torch.channels_last)  # as a judge is trained
     peer = steps_per_second(contiguous(policy), loss, rows, batch, steps, device, False)
     ours = steps_per_second(policy, loss, rows, batch, steps, device, True)
     print(line(f"train policy {task}", ours * batch, peer * batch))
@@ -109,7 +109,7 @@ def bench_task(
     ours = steps_per_second(iqa, mse, rows, batch, steps, device, True)
     print(line(f"train iqa {task}", ours * batch, peer * batch))
     labels = fake_rows(task, label_rows)
-    policy.eval()
+    policy = policy.policy.eval()
     peer = label_rows / best_of(lambda: plain_fp32(policy, labels, device=device), device)
     ours = label_rows / best_of(lambda: run_policy(policy, labels, "fp32", device=device), device)
     print(line(f"label embed {task}", ours, peer))

@@ -2,21 +2,26 @@
 state, decision models.
 
 A checkpoint is a ``torch.save`` dict of tensors and plain types whose ``info_json`` is a JSON record
-with a ``format`` tag (``myrmb-reference-policy/1``, ``myrmb-iqa/1``, ...). It is written atomically
+with a ``format`` tag (``myrmb-reference-policy/2``, ``myrmb-iqa/1``, ...). It is written atomically
 (``fileio.atomic_target``), read with ``torch.load(weights_only=True)`` so that nothing is unpickled, and
-identified by its SHA-256. A missing, damaged, foreign or other-format file is one line naming it; the
-refusals that depend on what a checkpoint holds (another task, model or schema) stay with its owner.
+identified by its SHA-256. A missing, damaged, foreign or other-format file, or one whose weights do not
+fit the model, is one line naming it; the refusals that depend on what a checkpoint holds (another task,
+model or schema) stay with its owner.
 """
 
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
 import torch
 
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import atomic_target, file_sha256
+
+T = TypeVar("T")
 
 
 def save(path: Path, info: dict, tensors: dict, *, force: bool = True) -> str:
@@ -48,3 +53,13 @@ def read(path: Path, fmt: str, what: str, keys: tuple[str, ...] = ()) -> tuple[d
         got = info.get("format") if isinstance(info, dict) else None
         raise MyRMBError(f"{path}: checkpoint format {got!r}, expected {fmt!r}")
     return info, payload
+
+
+def load_weights(path: Path, what: str, load: Callable[[], T]) -> T:
+    """``load()`` (a ``load_state_dict`` of weights read from ``path``), turning the mismatch of a file
+    that passed ``read`` but was written for another architecture into the one-line refusal."""
+    try:
+        return load()
+    except (RuntimeError, KeyError, ValueError) as exc:
+        msg = " ".join(str(exc).split())[:200]
+        raise MyRMBError(f"{path}: its weights do not fit this toolkit's {what} model ({msg})") from None

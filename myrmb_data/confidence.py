@@ -54,7 +54,7 @@ from myrmb_data.tasks import task_spec
 from myrmb_data.training import Optimisation, Trainer, average_gradients, is_main, predict
 
 VARIANTS = ("baseline", "quality", "confidence")
-DECISION_FORMAT = "myrmb-decision/1"
+DECISION_FORMAT = "myrmb-decision/2"  # /2: the policy normalises its MLP input
 EPS = 1e-8
 Q_FLOOR = 0.01
 U_MAX = 15.0  # |logit c| <= 15 keeps c strictly inside (0, 1) in float32 (sigmoid(17) rounds to 1)

@@ -10,6 +10,18 @@ one ResNet-18 with GroupNorm (32 groups) per camera view, not shared, global ave
 
 The label embedding of MyRMB is the output of the MLP's second hidden layer (256-d, after its ReLU): the
 last representation before the skill or action head, so its change is the change that reaches the decision.
+
+Two additions make the judges learn their visual cues within the CPU budget (issue 18; 2-core CPU, batch
+32, AdamW one-cycle to 1e-3, bf16). Trained from scratch, a ResNet-GN's pooled features barely vary from
+image to image at first (per-feature std 0.07 around a mean of 0.8), and through the bare MLP the tangle
+that calls for Perturb was never learnt: Perturb recall 0.00 after 400, 600 and 300-of-1,000 steps.
+- A LayerNorm over the MLP's input (``Policy.norm``). Route vs Perturb from one wrist view: the bare MLP
+  stayed at the majority rate for 150 steps, with the LayerNorm 0.94 at step 100 (a linear head: 0.89 at
+  step 50).
+- Deep supervision while training (Lee et al., "Deeply-Supervised Nets", AISTATS 2015): each view's
+  feature also predicts the decision through a linear readout (``ViewReadouts``), whose loss is added to
+  the policy's; the readouts are dropped after training. Both together: Perturb recall 0.91 and accuracy
+  0.89 at step 200 of 1,000, where the policy without them had 0.00 and 0.73.
 """
 
 from __future__ import annotations
@@ -94,9 +106,15 @@ class MultiViewEncoder(nn.Module):
         self.nets = nn.ModuleDict({v: resnet18_gn() for v in views})
         self.out_dim = FEATURE_DIM * (len(views) if fusion == "concat" else 1)
 
-    def forward(self, images: dict[str, torch.Tensor]) -> torch.Tensor:
-        feats = [self.nets[v](images_to_input(images[v])) for v in self.views]
+    def per_view(self, images: dict[str, torch.Tensor]) -> list[torch.Tensor]:
+        """Each view's pooled feature (N, 512), in ``views`` order."""
+        return [self.nets[v](images_to_input(images[v])) for v in self.views]
+
+    def fuse(self, feats: list[torch.Tensor]) -> torch.Tensor:
         return torch.stack(feats).mean(0) if self.fusion == "mean" else torch.cat(feats, dim=1)
+
+    def forward(self, images: dict[str, torch.Tensor]) -> torch.Tensor:
+        return self.fuse(self.per_view(images))
 
 
 class Policy(nn.Module):
@@ -112,6 +130,7 @@ class Policy(nn.Module):
         if cfg.history:
             self.hist_emb = nn.Embedding(len(SKILLS) + 1, HIST_EMB)
             width += HIST_EMB * HISTORY_LEN
+        self.norm = nn.LayerNorm(width)  # see the module docstring
         self.mlp = mlp(width)
         self.head = nn.Linear(HIDDEN[-1], len(SKILLS) if cfg.categorical else 2 * ACTION_DIM)
 
@@ -119,31 +138,63 @@ class Policy(nn.Module):
     def input_keys(self) -> tuple[str, ...]:
         return self.cfg.input_keys
 
-    def features(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
-        """The MLP's input: fused view features, z embedding and (high level) history embedding."""
-        parts = [
-            self.encoder({v: batch[f"images/{v}"] for v in self.cfg.views}),
-            self.z_fc(batch["z"].float().unsqueeze(1)),
-        ]
+    def views_and_features(self, batch: dict[str, torch.Tensor]) -> tuple[list[torch.Tensor], torch.Tensor]:
+        """Each view's image feature, and the MLP's input: fused view features, z embedding and (high
+        level) history embedding."""
+        views = self.encoder.per_view({v: batch[f"images/{v}"] for v in self.cfg.views})
+        parts = [self.encoder.fuse(views), self.z_fc(batch["z"].float().unsqueeze(1))]
         if self.cfg.history:
             parts.append(self.hist_emb(batch["history"].long()).flatten(1))
         if self.extra_dim:
             parts.append(batch["extra"].float())
-        return torch.cat(parts, dim=1)
+        return views, torch.cat(parts, dim=1)
+
+    def features(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        return self.views_and_features(batch)[1]
+
+    def trunk(self, features: torch.Tensor) -> torch.Tensor:
+        """The 256-d decision embedding of the MLP's input."""
+        return self.mlp(self.norm(features))
 
     def embed(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
-        return self.mlp(self.features(batch))
+        return self.trunk(self.features(batch))
 
     def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         emb = self.embed(batch)
+        return self.head_output(emb), emb
+
+    def head_output(self, emb: torch.Tensor) -> torch.Tensor:
+        """Skill logits, or the action Gaussian's (mean, log-std) rows."""
         if self.cfg.categorical:
-            return self.head(emb), emb
+            return self.head(emb)
         # The log-std rows read a detached embedding: the features learn from the mean's error alone
         # (``decision_loss``), and the std is a readout fitted to the residuals.
         w, b = self.head.weight, self.head.bias
         mean = F.linear(emb, w[:ACTION_DIM], b[:ACTION_DIM])
         log_std = F.linear(emb.detach(), w[ACTION_DIM:], b[ACTION_DIM:])
-        return torch.cat([mean, log_std], dim=1), emb
+        return torch.cat([mean, log_std], dim=1)
+
+
+class ViewReadouts(nn.Module):
+    """Training-time deep supervision of a policy: one linear readout of the decision (skill logits, or
+    the action's pre-tanh mean) from each view's feature. ``forward`` returns ((head output, readouts),
+    embedding); ``readout_loss`` is its loss. Only ``policy`` is kept after training."""
+
+    def __init__(self, policy: Policy) -> None:
+        super().__init__()
+        self.policy = policy
+        out = len(SKILLS) if policy.cfg.categorical else ACTION_DIM
+        self.readouts = nn.ModuleDict({v: nn.Linear(FEATURE_DIM, out) for v in policy.cfg.views})
+
+    @property
+    def input_keys(self) -> tuple[str, ...]:
+        return self.policy.input_keys
+
+    def forward(self, batch: dict[str, torch.Tensor]):
+        views, features = self.policy.views_and_features(batch)
+        emb = self.policy.trunk(features)
+        readouts = [self.readouts[v](f) for v, f in zip(self.policy.cfg.views, views)]
+        return (self.policy.head_output(emb), readouts), emb
 
 
 def gaussian_params(out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -186,8 +237,24 @@ def decision_loss(cfg: PolicyConfig, out: torch.Tensor, batch: dict[str, torch.T
     if cfg.categorical:
         return neg_log_likelihood(cfg, out, batch)
     mean, log_std = out.float().chunk(2, dim=1)
-    squared = (torch.tanh(mean) - batch[task_spec(cfg.task).label].float()).pow(2).sum(1)
-    return squared + neg_log_likelihood(cfg, torch.cat([mean.detach(), log_std], dim=1), batch)
+    nll_of_std = neg_log_likelihood(cfg, torch.cat([mean.detach(), log_std], dim=1), batch)
+    return mean_loss(cfg, mean, batch) + nll_of_std
+
+
+def mean_loss(cfg: PolicyConfig, out: torch.Tensor, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+    """Per sample, the loss of a decision without its spread: cross-entropy of skill logits, or the
+    squared error of a squashed action mean tanh(out)."""
+    if cfg.categorical:
+        return neg_log_likelihood(cfg, out, batch)
+    return (torch.tanh(out.float()) - batch[task_spec(cfg.task).label].float()).pow(2).sum(1)
+
+
+def readout_loss(cfg: PolicyConfig, out, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+    """Mean training loss of ``ViewReadouts``' output: the policy's ``decision_loss`` plus the mean over
+    views of each readout's ``mean_loss``."""
+    head, readouts = out
+    views = torch.stack([mean_loss(cfg, r, batch) for r in readouts]).mean(0)
+    return (decision_loss(cfg, head, batch) + views).mean()
 
 
 def decide(cfg: PolicyConfig, out: torch.Tensor) -> torch.Tensor:

@@ -28,12 +28,12 @@ class Preset:
     types: tuple[str, ...] = ("agn", "gb", "mb", "jpeg", "md")
     levels: tuple[int, ...] = (1, 2, 3, 4, 5)
     split: tuple[float, float, float] = (0.6, 0.2, 0.2)  # train / val / test, by reference
-    # AdamW, batch 32, one-cycle schedule with peak lr 1e-3, on clean samples rendered once. Measured on
-    # the 2-core CPU (world version 4): 400 steps teach the high level everything but Perturb (recall
-    # 0.01, though a linear probe of its wrist features already tells a tangle from Route at 0.87), and
-    # 600 still do not (recall 0.00; issue 18); the low level's 300 steps reach MAE 0.120 against 0.225
-    # for the median action, 500 reach 0.105.
-    policy_high: PolicyTraining = field(default_factory=lambda: PolicyTraining(6000, 400, 600, 32, 1e-3))
+    # AdamW, batch 32, one-cycle schedule with peak lr 1e-3, on clean samples rendered once, deeply
+    # supervised (``policy.ViewReadouts``). Measured on the 2-core CPU (world version 4): without the
+    # readouts and the MLP-input LayerNorm, 600 steps taught the high level everything but Perturb
+    # (recall 0.00); with them, step 200 of a 1,000-step run already had accuracy 0.89 and Perturb
+    # recall 0.91 (issue 18).
+    policy_high: PolicyTraining = field(default_factory=lambda: PolicyTraining(6000, 400, 500, 32, 1e-3))
     policy_low: PolicyTraining = field(default_factory=lambda: PolicyTraining(5000, 400, 500, 32, 1e-3))
     chunk: int = 16  # references processed together (memory is bounded by this, not by the dataset size)
 

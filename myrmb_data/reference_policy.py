@@ -19,14 +19,15 @@ import torch
 from myrmb_data import __version__, checkpoints
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import check_writable, file_sha256
-from myrmb_data.policy import Policy, PolicyConfig, decide, decision_loss, decision_score
+from myrmb_data.policy import Policy, PolicyConfig, ViewReadouts, decide, decision_score, readout_loss
 from myrmb_data.presets import PolicyTraining
 from myrmb_data.seeding import rng
 from myrmb_data.sources.base import ReferenceSource
 from myrmb_data.tasks import task_spec
 from myrmb_data.training import Optimisation, Trainer, is_main
 
-CHECKPOINT_FORMAT = "myrmb-reference-policy/1"
+# /2: the policy normalises its MLP input (``Policy.norm``), so /1 weights do not load
+CHECKPOINT_FORMAT = "myrmb-reference-policy/2"
 
 
 def to_torch(arrays: dict[str, np.ndarray], rows=slice(None)) -> dict[str, torch.Tensor]:
@@ -60,25 +61,26 @@ def train_reference_policy(
 ) -> tuple[Policy, dict]:
     """Train a policy of ``task`` on ``train.n_train`` clean samples of the source's policy stream:
     ``train.steps`` AdamW steps of ``train.batch`` rows drawn with replacement (one "epoch" of the
-    training loop), then its held-out metric on ``train.n_val`` samples."""
+    training loop), deeply supervised through ``ViewReadouts``, then its held-out metric on
+    ``train.n_val`` samples."""
     data = source.references(task, range(train.n_train), seed, stream="policy", workers=workers).arrays
     val = source.references(task, range(train.n_val), seed, stream="policy-val", workers=workers).arrays
     torch.manual_seed(seed)
     order = rng(seed, "policy-batches", task).integers(0, train.n_train, train.steps * train.batch)
     cfg = PolicyConfig.for_task(task)
-    policy = Policy(cfg).to(memory_format=torch.channels_last)
+    supervised = ViewReadouts(Policy(cfg)).to(memory_format=torch.channels_last)
     opt = Optimisation(train.lr, train.weight_decay, pct_start=0.15, bf16=train.bf16)
-    trainer = Trainer(policy, opt, total_steps=train.steps, device=device)
+    trainer = Trainer(supervised, opt, total_steps=train.steps, device=device)
     trainer.run_epoch(
         order,
         train.batch,
         lambda rows: to_torch(data, rows),
-        lambda out, batch: decision_loss(cfg, out, batch).mean(),
+        lambda out, batch: readout_loss(cfg, out, batch),
         progress=progress,
         log_every=max(1, train.steps // 10),
         log=(lambda s: log(f"{task} {s}")) if log else None,
     )
-    policy = policy.cpu().eval()
+    policy = supervised.policy.cpu().eval()
     losses = trainer.history.step_losses
     metrics = {"final_loss": float(np.mean(losses[-20:])), **evaluate(policy, val)}
     info = {
@@ -132,7 +134,7 @@ def load_checkpoint(path: Path, task: str | None = None) -> tuple[Policy, dict, 
     if task is not None and cfg.task != task:
         raise MyRMBError(f"{path}: a {cfg.task}-level policy, but a {task}-level one is needed")
     policy = Policy(cfg)
-    policy.load_state_dict(payload["state_dict"])
+    checkpoints.load_weights(path, "reference-policy", lambda: policy.load_state_dict(payload["state_dict"]))
     policy.eval().to(memory_format=torch.channels_last)  # faster convolutions on CPU (benchmarks/embed.py)
     return policy, info, file_sha256(path)
 
@@ -152,6 +154,7 @@ def cache_key(task: str, source: ReferenceSource, seed: int, train: PolicyTraini
         "seed": seed,
         "training": asdict(train),
         "config": PolicyConfig.for_task(task).to_dict(),
+        "format": CHECKPOINT_FORMAT,
         "toolkit": __version__,
     }
     return hashlib.sha256(json.dumps(desc, sort_keys=True).encode()).hexdigest()[:16]

@@ -288,9 +288,13 @@ class Trainer:
                 raise MyRMBError(
                     f"{path}: the interrupted run had a different {key}; pass --force to start over"
                 )
-        (load_model or (lambda m, s: m.load_state_dict(s)))(self.model, saved["model"])
-        self.opt.load_state_dict(saved["optimizer"])
-        self.sched.load_state_dict(saved["scheduler"])
+
+        def load() -> None:
+            (load_model or (lambda m, s: m.load_state_dict(s)))(self.model, saved["model"])
+            self.opt.load_state_dict(saved["optimizer"])
+            self.sched.load_state_dict(saved["scheduler"])
+
+        checkpoints.load_weights(path, what, load)
         self.history.epochs = list(info["history"])
         self.history.best = float(info["best_val_loss"])
         return len(self.history.epochs)

@@ -243,6 +243,16 @@ def test_given_checkpoints_are_used_and_wrong_ones_refused(tiny_build, tmp_path,
         "build-dataset", "--preset", "tiny", "--out", tmp_path / "j.h5", "--policy-low", junk
     )
     assert code == 2 and "not a MyRMB reference-policy checkpoint" in err
+    # a well-formed high-level checkpoint holding low-level weights (another architecture's file)
+    payload = torch.load(low, weights_only=True)
+    payload["info_json"] = torch.load(high, weights_only=True)["info_json"]
+    misfit = tmp_path / "misfit.pt"
+    torch.save(payload, misfit)
+    code, _, err = run_cli(
+        "build-dataset", "--preset", "tiny", "--out", tmp_path / "m.h5", "--policy-high", misfit
+    )
+    assert code == 2 and "misfit.pt: its weights do not fit this toolkit's reference-policy model" in err
+    assert len(err.strip().splitlines()) == 1 and not (tmp_path / "m.h5").exists()
 
 
 def test_checkpoint_loads_without_pickle_and_records_what_it_saw(policy_cache):

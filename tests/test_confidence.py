@@ -31,7 +31,7 @@ def test_reinforce_loss_matches_a_hand_computed_example():
     rn = 1 / np.sqrt(2 / 3)
     want = -((-1.0) * (-rn) + 0.0 + (-0.5) * rn) / 3
     loss = reinforce_loss(log_prob, reward)
-    assert float(loss) == pytest.approx(want, abs=1e-6)
+    assert float(loss.detach()) == pytest.approx(want, abs=1e-6)
     loss.backward()
     np.testing.assert_allclose(log_prob.grad.numpy(), [rn / 3, 0.0, -rn / 3], atol=1e-6)
     # the reward r = -c log p = c * NLL

@@ -99,6 +99,11 @@ def test_wrong_checkpoints_are_refused(high_ckpt, tmp_path, tiny_build, run_cli)
     torch.save(payload, old)
     with pytest.raises(MyRMBError, match="schema version 0, this toolkit reads schema version 1"):
         load_iqa(old)
+    info["schema_version"], info["config"]["task"] = 1, "low"  # high-level weights under a low config
+    payload["info_json"] = json.dumps(info)
+    torch.save(payload, old)
+    with pytest.raises(MyRMBError, match="old.pt: its weights do not fit this toolkit's IQA model"):
+        load_iqa(old)
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"not a checkpoint")
     code, _, err = run_cli("predict-iqa", junk, "--dataset", tiny_build[0], "--out", tmp_path / "p.csv")

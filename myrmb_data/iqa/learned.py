@@ -168,8 +168,8 @@ def load_iqa(
             f"{path}: trained on dataset schema version {info.get('schema_version')}, "
             f"this toolkit reads schema version {SCHEMA_VERSION}; retrain with `myrmb train-iqa`"
         )
-    net = build_model(cfg, weights_dir, state).eval()
-    return net, info, file_sha256(path)
+    net = checkpoints.load_weights(path, "IQA", lambda: build_model(cfg, weights_dir, state))
+    return net.eval(), info, file_sha256(path)
 
 
 def new_info(cfg: IQAConfig, training: dict, data: dict) -> dict:
