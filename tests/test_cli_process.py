@@ -142,6 +142,9 @@ def _start(exe: str, *args: str) -> subprocess.Popen:
         stdin=subprocess.DEVNULL,
         text=True,
         start_new_session=True,  # its own process group, as a shell gives a foreground job
+        # and Ctrl-C's default action, as a foreground job has: a runner started in the background of a
+        # script (`.ci/run &`) passes SIGINT on ignored, and Python then never raises KeyboardInterrupt
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
 
 
