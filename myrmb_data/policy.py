@@ -186,10 +186,6 @@ class ViewReadouts(nn.Module):
         out = len(SKILLS) if policy.cfg.categorical else ACTION_DIM
         self.readouts = nn.ModuleDict({v: nn.Linear(FEATURE_DIM, out) for v in policy.cfg.views})
 
-    @property
-    def input_keys(self) -> tuple[str, ...]:
-        return self.policy.input_keys
-
     def forward(self, batch: dict[str, torch.Tensor]):
         views, features = self.policy.views_and_features(batch)
         emb = self.policy.trunk(features)
