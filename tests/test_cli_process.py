@@ -4,6 +4,7 @@ import os
 import shutil
 import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -167,6 +168,47 @@ def test_signal_during_labelling_leaves_nothing(exe, tiny_build, tmp_path, sig, 
     assert proc.returncode == code, stderr
     assert "Traceback" not in stdout + stderr
     assert stderr.strip().splitlines()[-1] == f"myrmb: {word}"
+    assert list(tmp_path.iterdir()) == []
+
+
+# The build's entry point with each chunk's labelling preceded by a weakref callback that receives the
+# signal: its handler's exception is raised inside the callback, where Python only prints it.
+SIGNAL_IN_A_CALLBACK = """
+import os, signal, sys, weakref
+import myrmb_data.build as build
+from myrmb_data.cli import main
+
+signal.signal(signal.SIGINT, signal.default_int_handler)
+label_chunk = build.label_chunk
+
+
+def signalled_label_chunk(*args, **kwargs):
+    class Dying:
+        pass
+
+    dying = Dying()
+    ref = weakref.ref(dying, lambda _: os.kill(os.getpid(), int(sys.argv[1])))
+    del dying
+    return label_chunk(*args, **kwargs)
+
+
+build.label_chunk = signalled_label_chunk
+main(sys.argv[2:])
+"""
+
+
+@pytest.mark.parametrize(
+    "sig, code, word", [(signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "terminated")]
+)
+def test_signal_swallowed_by_a_callback_still_stops_the_build(tiny_build, tmp_path, sig, code, word):
+    out = tmp_path / "tiny.h5"
+    args = [str(int(sig)), "build-dataset", "--preset", "tiny", "--out", str(out)]
+    res = subprocess.run(
+        [sys.executable, "-c", SIGNAL_IN_A_CALLBACK, *args], capture_output=True, text=True, timeout=300
+    )
+    assert res.returncode == code, res.stderr
+    assert "Exception ignored" not in res.stderr and "Traceback" not in res.stderr, res.stderr
+    assert res.stderr.strip().splitlines()[-1] == f"myrmb: {word}"
     assert list(tmp_path.iterdir()) == []
 
 

@@ -15,8 +15,10 @@ Ctrl-C: 130; SIGTERM: 143).
 from __future__ import annotations
 
 import importlib
+import os
 import signal
 import sys
+import threading
 
 from myrmb_data.cli import data, iqa, leaderboard, learning, weights  # noqa: F401  (they register commands)
 from myrmb_data.cli.app import app
@@ -46,6 +48,31 @@ def _on_sigterm(signum: int, frame: object) -> None:
     global _terminating
     _terminating = True
     raise Terminated()
+
+
+# The exception each signal raises, and the signal to send again when Python swallowed it.
+_SIGNAL_OF = {Terminated: signal.SIGTERM, KeyboardInterrupt: signal.SIGINT}
+
+
+def _resend_swallowed_signals(previous_hook):
+    """A ``sys.unraisablehook`` for signals that land where Python can only print an exception: a
+    signal arriving while a weakref callback, a ``__del__`` or the garbage collector runs raises its
+    ``Terminated`` / ``KeyboardInterrupt`` there, Python prints "Exception ignored in ..." and the run
+    goes on as if nothing had come (a build would publish its file and exit 0). The hook sends the
+    signal again a moment later, from a timer thread, so that it arrives once the callback is over;
+    should that one land in a callback too, the hook sends it again. Anything else goes to
+    ``previous_hook``."""
+
+    def hook(unraisable) -> None:
+        for exc_type, signum in _SIGNAL_OF.items():
+            if issubclass(unraisable.exc_type, exc_type):
+                resend = threading.Timer(0.05, os.kill, (os.getpid(), signum))
+                resend.daemon = True
+                resend.start()
+                return
+        previous_hook(unraisable)
+
+    return hook
 
 
 def run(argv: list[str] | None = None) -> int:
@@ -90,9 +117,11 @@ def _fail(message: str) -> int:
 
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the ``myrmb`` executable."""
-    previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    previous, previous_hook = signal.signal(signal.SIGTERM, _on_sigterm), sys.unraisablehook
+    sys.unraisablehook = _resend_swallowed_signals(previous_hook)
     try:
         code = run(argv)
     finally:
         signal.signal(signal.SIGTERM, previous)
+        sys.unraisablehook = previous_hook
     sys.exit(code)
