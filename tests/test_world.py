@@ -5,6 +5,8 @@ from myrmb_data.sources import get_source
 from myrmb_data.sources.report import majority_baseline_accuracy, skill_distribution, z_action_r2
 from myrmb_data.sources.synthetic import scene as sc
 from myrmb_data.sources.synthetic.expert import (
+    DT,
+    MAX_YAW_RATE,
     N_CLIPS,
     Skill,
     TaskState,
@@ -119,6 +121,16 @@ def test_route_controller_threads_the_slot_and_stays_in_range():
         assert np.all(np.abs(acts) <= 1.0)
     a, _ = route_action(np.array([-0.05, 0.03, 0.06, 0.0]))  # off to the +w side: move towards -w
     assert a[1] < 0
+
+
+def test_route_labels_are_the_experts_intent_and_the_noisy_command_moves_the_gripper():
+    steps = route_rollout(np.array([-0.08, 0.02, 0.08, 0.4]), np.random.default_rng(3))
+    for step, following in zip(steps, steps[1:]):
+        intended, phase = route_action(step.pose)
+        assert np.allclose(step.action, intended, atol=1e-6) and phase == step.phase  # no noise in the label
+        assert np.abs(step.executed - step.action).max() > 1e-3  # demonstrator noise in what ran
+        yaw_step = following.pose[3] - step.pose[3]
+        assert np.isclose(yaw_step, DT * step.executed[3] * MAX_YAW_RATE, atol=1e-6)
 
 
 def _render_views(layout, state, grip, seed=0):

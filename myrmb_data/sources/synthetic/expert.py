@@ -145,8 +145,13 @@ SPEED_CAP = 0.9  # of the action range
 
 @dataclass(frozen=True)
 class RouteStep:
+    """One control step. ``action`` is the expert's intended command, the label; ``executed`` is that
+    command with demonstrator noise, which is what moved the gripper to the next pose (noise injected
+    into the demonstrations, labelled with the supervisor's intent: DART, Laskey et al., CoRL 2017)."""
+
     pose: np.ndarray  # (4,) x, y, z, yaw of the fingertip centre
     action: np.ndarray  # (4,) vx, vy, vz, wz in the tool frame, in [-1, 1]
+    executed: np.ndarray  # (4,) the same, plus demonstrator noise
     phase: int
 
 
@@ -165,12 +170,12 @@ def route_target(rel: np.ndarray) -> tuple[np.ndarray, int]:
     return np.array([-0.05, 0.0, max(0.05, min(dz, 0.09)), 0.0]), 0
 
 
-def route_action(rel: np.ndarray, rng: np.random.Generator | None = None) -> tuple[np.ndarray, int]:
-    """The expert's action [vx, vy, vz, wz] in the tool frame for clip-frame pose ``rel``.
+def route_action(rel: np.ndarray) -> tuple[np.ndarray, int]:
+    """The expert's action [vx, vy, vz, wz] in the tool frame for clip-frame pose ``rel``, and the phase.
 
     A proportional controller whose translational velocity is capped at ``SPEED_CAP`` of the action range
     along its own direction (so the command keeps pointing at the target instead of saturating per
-    axis), plus demonstrator noise.
+    axis).
     """
     target, phase = route_target(rel)
     err = target - rel
@@ -180,10 +185,7 @@ def route_action(rel: np.ndarray, rng: np.random.Generator | None = None) -> tup
     if norm > SPEED_CAP:
         v *= SPEED_CAP / norm
     wz = float(np.clip(YAW_GAIN * err[3] / MAX_YAW_RATE, -SPEED_CAP, SPEED_CAP))
-    action = np.append(v, wz)
-    if rng is not None:
-        action = action + rng.normal(0.0, ACTION_NOISE, size=4)
-    return np.clip(action, -1.0, 1.0), phase
+    return np.clip(np.append(v, wz), -1.0, 1.0), phase
 
 
 def route_rollout(start_rel: np.ndarray, rng: np.random.Generator, steps: int = 40) -> list[RouteStep]:
@@ -191,14 +193,17 @@ def route_rollout(start_rel: np.ndarray, rng: np.random.Generator, steps: int = 
     rel = np.array(start_rel, float)
     out: list[RouteStep] = []
     for _ in range(steps):
-        action, phase = route_action(rel, rng)
-        out.append(RouteStep(rel.copy(), action.astype(np.float32), phase))
+        intended, phase = route_action(rel)
+        # world version 4 labelled the step with the noisy command: noise no policy can predict, which
+        # set a floor under every judge's error and hid a distortion's harm per sample
+        executed = np.clip(intended + rng.normal(0.0, ACTION_NOISE, size=4), -1.0, 1.0)
+        out.append(RouteStep(rel.copy(), intended.astype(np.float32), executed.astype(np.float32), phase))
         c, s = np.cos(rel[3]), np.sin(rel[3])
-        v_tool = action[:2] * MAX_SPEED
+        v_tool = executed[:2] * MAX_SPEED
         rel[0] += DT * (c * v_tool[0] - s * v_tool[1])
         rel[1] += DT * (s * v_tool[0] + c * v_tool[1])
-        rel[2] = max(0.008, rel[2] + DT * action[2] * MAX_SPEED)
-        rel[3] += DT * action[3] * MAX_YAW_RATE
+        rel[2] = max(0.008, rel[2] + DT * executed[2] * MAX_SPEED)
+        rel[3] += DT * executed[3] * MAX_YAW_RATE
         if phase == 2 and rel[0] > 0.055:
             break
     return out

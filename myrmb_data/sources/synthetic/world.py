@@ -14,7 +14,7 @@ from myrmb_data.sources.synthetic.render import render
 from myrmb_data.tasks import IMAGE_SIZE, task_spec
 from myrmb_data.workers import worker_pool
 
-WORLD_VERSION = "4"
+WORLD_VERSION = "5"
 CHUNK = 32  # samples per worker task
 
 
