@@ -24,7 +24,7 @@ from myrmb_data.devices import device_name, label_kernels
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import atomic_target, check_writable
 from myrmb_data.policy import Policy, decide
-from myrmb_data.presets import Preset
+from myrmb_data.presets import LABEL_PRECISION, Preset
 from myrmb_data.progress import StageTimer
 from myrmb_data.reference_policy import (
     cache_dir,
@@ -63,7 +63,7 @@ class BuildConfig:
     source: str
     preset: Preset
     seed: int = 0
-    precision: str = "fp32"  # of the label embeddings; bf16 only after measuring agreement
+    precision: str = LABEL_PRECISION  # of the label embeddings
     compression: str = DEFAULT_COMPRESSION  # of the images in the file
     label_threads: int = 2  # torch threads of the label embeddings (their last bits depend on it)
     trust_pickle: bool = False  # allow sources whose files are pickles (luo-raw)

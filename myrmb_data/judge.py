@@ -204,7 +204,9 @@ def agreement(
     stage = stage or no_stage
     report, tables = {}, []
     with DatasetFile(path, complete=True) as f:
+        # the second judge labels the way the build's judge did: same precision and thread count
         threads = int(f.attrs.get("label_threads", 2))
+        precision = str(f.attrs.get("precision", "fp32"))
         for task, ckpt in policies.items():
             policy, _, sha = load_checkpoint(ckpt, task)
             if sha == (f.attrs.get("policies") or {}).get(task, {}).get("sha256"):
@@ -220,7 +222,7 @@ def agreement(
                 for r in chosen:
                     mine = np.flatnonzero(ref_of_row == r)
                     arrays = next(f.blocks(task, policy.input_keys, rows[mine], size=len(mine)))
-                    _, emb = run_policy(policy, arrays, "fp32", threads, device=device)
+                    _, emb = run_policy(policy, arrays, precision, threads, device=device)
                     base = int(np.flatnonzero(rows[mine] == ref_row[int(r)])[0])
                     ed2[mine] = np.linalg.norm(emb - emb[base], axis=1)
                     step(1)

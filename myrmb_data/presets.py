@@ -17,7 +17,14 @@ class PolicyTraining:
     batch: int
     lr: float
     weight_decay: float = 1e-4
-    bf16: bool = True  # bf16 autocast for training speed; labels are always computed in fp32
+    bf16: bool = True  # bf16 autocast for training speed (the labels' precision: ``LABEL_PRECISION``)
+
+
+# The label embeddings' precision by default. bf16 autocast halves the labelling time on this CPU (AMX;
+# default build 418 + 229 s against 820 + 453 s in fp32) and changes no benchmark conclusion: against
+# labels of the same judges in bf16 rather than fp32, every baseline's and the learned IQA model's test
+# SRCC and PLCC moved by at most 0.0006 (issue 18's bound: 0.005; ``benchmarks/label_precision.py``).
+LABEL_PRECISION = "bf16"
 
 
 @dataclass(frozen=True)
@@ -32,7 +39,9 @@ class Preset:
     # supervised (``policy.ViewReadouts``). Measured on the 2-core CPU (world version 4): without the
     # readouts and the MLP-input LayerNorm, 600 steps taught the high level everything but Perturb
     # (recall 0.00); with them, step 200 of a 1,000-step run already had accuracy 0.89 and Perturb
-    # recall 0.91 (issue 18).
+    # recall 0.91 (issue 18). Fewer steps do not keep the judges competent: 300 (world version 5, a
+    # default build otherwise unchanged) gave accuracy 0.822 with Perturb recall 0.26 against 0.979 and
+    # 0.99 at 500, and a low-level MAE of 0.097 against 0.083.
     policy_high: PolicyTraining = field(default_factory=lambda: PolicyTraining(6000, 400, 500, 32, 1e-3))
     policy_low: PolicyTraining = field(default_factory=lambda: PolicyTraining(5000, 400, 500, 32, 1e-3))
     chunk: int = 16  # references processed together (memory is bounded by this, not by the dataset size)

@@ -10,6 +10,7 @@ import typer
 from myrmb_data.cli import options as o
 from myrmb_data.cli.app import app
 from myrmb_data.errors import MyRMBError
+from myrmb_data.presets import LABEL_PRECISION
 
 
 @app.command()
@@ -101,7 +102,7 @@ def build_dataset_cmd(
     seed: int = o.SeedOpt,
     policy_high: Path = typer.Option(None, "--policy-high", help="high-level reference policy checkpoint"),
     policy_low: Path = typer.Option(None, "--policy-low", help="low-level reference policy checkpoint"),
-    precision: o.Precision = typer.Option("fp32", "--precision", help="label embedding precision"),
+    precision: o.Precision = typer.Option(LABEL_PRECISION, "--precision", help="label embedding precision"),
     compression: o.Compression = typer.Option("none", "--compression", help="image compression"),
     label_threads: int = typer.Option(2, "--label-threads", help="torch threads of the label embeddings"),
     device: str = o.DeviceOpt,
