@@ -1,6 +1,7 @@
-"""Label-embedding throughput: the build's path (fp32, channels-last) and bf16 autocast, against plain fp32
-eager PyTorch (NCHW) on the same policy and images; and, with --dataset, the agreement (SRCC) of ED
-computed in bf16 with the stored fp32 ED over a build's rows.
+"""Label-embedding throughput: the build's path (channels-last; bf16 autocast by default, or fp32)
+against plain fp32 eager PyTorch (NCHW) on the same policy and images; and, with --dataset, the agreement
+(SRCC) of ED computed in bf16 with ED computed in fp32 by the build's judge over a build's rows (the
+benchmark-level check is ``label_precision.py``).
 
     python benchmarks/embed.py [--task high] [--images 384] [--dataset myrmb.h5 --rows 2600]
 """
@@ -78,19 +79,17 @@ def main() -> None:
             g = f[args.task]
             n = min(args.rows, len(g["ed"]))
             rows = {k: g[k][:n] for k in policy.input_keys}
-            ed32 = g["ed"][:n]
         trained = next(p for p in cache_dir().glob(f"{args.task}-*.pt") if load_checkpoint(p)[2] == sha)
         pol, _, _ = load_checkpoint(trained, args.task)
-        _, emb = run_policy(pol, rows, "bf16")
         per = 26
         ref = np.repeat(np.arange(n // per) * per, per)
-        ed16 = np.linalg.norm(emb[: len(ref)] - emb[ref], axis=1)
         keep = np.arange(len(ref)) % per != 0
-        rho = stats.spearmanr(ed32[: len(ref)][keep], ed16[keep]).statistic
-        print(
-            f"ED agreement bf16 vs stored fp32 over {keep.sum()} distorted rows: "
-            f"SRCC {rho:.5f} (goal >= 0.999)"
-        )
+        ed = {}
+        for precision in ("fp32", "bf16"):
+            _, emb = run_policy(pol, rows, precision, threads=2)
+            ed[precision] = np.linalg.norm(emb[: len(ref)] - emb[ref], axis=1)[keep]
+        rho = stats.spearmanr(ed["fp32"], ed["bf16"]).statistic
+        print(f"ED agreement bf16 vs fp32 over {keep.sum()} distorted rows: SRCC {rho:.5f} (goal >= 0.999)")
 
 
 if __name__ == "__main__":
