@@ -20,7 +20,7 @@ from myrmb_data.iqa.evaluate import per_sample_scores, select_rows
 from myrmb_data.iqa.learned import IQAConfig, load_iqa, predict_rows
 from myrmb_data.iqa.registry import get_method
 from myrmb_data.leaderboard import submit
-from myrmb_data.store import KIND_DATASET, dataset_digest, open_file
+from myrmb_data.store import DatasetFile, dataset_digest
 
 HERE = Path(__file__).parent
 PAPERS = {
@@ -116,7 +116,7 @@ def main() -> None:
     for ckpt in a.learned:
         model, info, sha = load_iqa(ckpt)
         cfg = IQAConfig(**info["config"])
-        with open_file(a.dataset, KIND_DATASET) as f:
+        with DatasetFile(a.dataset) as f:
             rows = select_rows(f, cfg.task, "test", False)
         scores = predict_rows(model, cfg, a.dataset, rows.index)
         label = (

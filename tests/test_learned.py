@@ -202,3 +202,28 @@ def test_clipiqa_plus_fine_tunes_only_its_prompts(weight_home, tiny_build, tmp_p
     got = predict_rows(model, IQAConfig("low", model="clipiqa+"), tiny_build[0], np.array([3]))
     assert got[0] == pytest.approx(want, abs=1e-5)
     assert info["config"]["model"] == "clipiqa+"
+
+
+def test_baselines_submit_enters_a_learned_model(high_ckpt, tiny_build, tmp_path):
+    """`baselines/submit.py --learned` (how the leaderboard's learned entries are made) enters the
+    checkpoint's test predictions through `submit`, and the board rescores them identically."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from myrmb_data import leaderboard as lb
+
+    path, _ = tiny_build
+    board = tmp_path / "board"
+    script = Path(__file__).parents[1] / "baselines" / "submit.py"
+    res = subprocess.run(
+        [sys.executable, script, path, "--methods", "--learned", high_ckpt, "--board", board],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert res.returncode == 0, res.stderr
+    (rec,) = lb.load_submissions(board)
+    assert rec["meta"]["method"].startswith("MyRMB multi-view IQA (multi-modal), ")
+    assert rec["meta"]["task"] == "high" and rec["result"]["n"] == 2 * 25
+    assert lb.check(board, path) == []
