@@ -88,9 +88,12 @@ def test_ed_is_the_distance_between_frozen_policy_embeddings(tiny_build):
             rows = [26, 27, 40, 51]  # reference 1 and three of its distorted versions
             arrays = {k: g[k][rows] for k in policy.input_keys}
             stored = g["ed"][rows]
-        _, emb = run_policy(policy, arrays, "fp32")
+            precision = f.attrs["precision"]
+        assert precision == "bf16"  # the default
+        _, emb = run_policy(policy, arrays, precision)
         ed = np.linalg.norm(emb - emb[0], axis=1)
-        np.testing.assert_allclose(ed[1:], stored[1:], rtol=1e-4, atol=1e-5)
+        # bf16 rounds per batch and the build batched other rows beside these (fp32 here: up to 15% off)
+        np.testing.assert_allclose(ed[1:], stored[1:], rtol=0.01, atol=1e-4)
 
 
 def test_policy_outputs_are_stored_consistently(tiny_build):
