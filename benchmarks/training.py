@@ -5,8 +5,9 @@ one device, against plain fp32 eager PyTorch (NCHW, no autocast) on the same dev
 
 "ours" is what the toolkit runs: ``training.Trainer`` with bf16 autocast and channels-last (reference
 policies, decision models) or as the ``cpu`` IQA preset trains (bf16); labels as ``build.run_policy``
-computes them (fp32, channels-last; deterministic kernels on a GPU). The inputs are random uint8 views
-of the real size, so the figures are compute only (the data pipeline is measured by benchmarks/read.py).
+computes them (``presets.LABEL_PRECISION``, channels-last; deterministic kernels on a GPU). The inputs
+are random uint8 views of the real size, so the figures are compute only (the data pipeline is measured
+by benchmarks/read.py).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from myrmb_data.build import run_policy
 from myrmb_data.devices import device_name, resolve_device
 from myrmb_data.iqa.learned import IQAConfig, build_model
 from myrmb_data.policy import Policy, PolicyConfig, ViewReadouts, readout_loss
+from myrmb_data.presets import LABEL_PRECISION
 from myrmb_data.tasks import HISTORY_LEN, IMAGE_SIZE, SKILLS, task_spec
 from myrmb_data.training import Optimisation, Trainer
 
@@ -111,8 +113,8 @@ def bench_task(
     labels = fake_rows(task, label_rows)
     policy = policy.policy.eval()
     peer = label_rows / best_of(lambda: plain_fp32(policy, labels, device=device), device)
-    ours = label_rows / best_of(lambda: run_policy(policy, labels, "fp32", device=device), device)
-    print(line(f"label embed {task}", ours, peer))
+    ours = label_rows / best_of(lambda: run_policy(policy, labels, LABEL_PRECISION, device=device), device)
+    print(line(f"label embed {task} ({LABEL_PRECISION})", ours, peer))
 
 
 def main() -> None:
