@@ -19,11 +19,12 @@ import time
 import numpy as np
 import torch
 from embed import _plain_fp32 as plain_fp32  # the same peer as benchmarks/embed.py
+from torch import nn
 
 from myrmb_data.build import run_policy
 from myrmb_data.devices import device_name, resolve_device
 from myrmb_data.iqa.learned import IQAConfig, build_model
-from myrmb_data.policy import Policy, PolicyConfig, ViewReadouts, readout_loss
+from myrmb_data.policy import GroupNorm, Policy, PolicyConfig, ViewReadouts, readout_loss
 from myrmb_data.presets import LABEL_PRECISION
 from myrmb_data.tasks import HISTORY_LEN, IMAGE_SIZE, SKILLS, task_spec
 from myrmb_data.training import Optimisation, Trainer
@@ -77,6 +78,17 @@ def contiguous(model):
     return copy.deepcopy(model).to(memory_format=torch.contiguous_format)
 
 
+def native_groupnorm(model):
+    """A copy with torch's own ``nn.GroupNorm`` in place of ``policy.GroupNorm`` (same weights)."""
+    model = copy.deepcopy(model)
+    for name, mod in list(model.named_modules()):
+        if isinstance(mod, GroupNorm):
+            plain = nn.GroupNorm(mod.num_groups, mod.num_channels, mod.eps)
+            plain.load_state_dict(mod.state_dict())
+            model.set_submodule(name, plain.to(memory_format=torch.channels_last))
+    return model
+
+
 def line(what: str, ours: float, peer: float) -> str:
     return f"{what:<24} ours {ours:7.1f} samples/s  peer {peer:7.1f} samples/s  ratio {ours / peer:5.2f}"
 
@@ -98,6 +110,8 @@ def bench_task(
     peer = steps_per_second(contiguous(policy), loss, rows, batch, steps, device, False)
     ours = steps_per_second(policy, loss, rows, batch, steps, device, True)
     print(line(f"train policy {task}", ours * batch, peer * batch))
+    native = steps_per_second(native_groupnorm(policy), loss, rows, batch, steps, device, True)
+    print(line("  vs torch's GroupNorm", ours * batch, native * batch))
     if compile_too:  # not used by the toolkit: measured here to show what it would give
         compiled = copy.deepcopy(policy)
         compiled.compile()

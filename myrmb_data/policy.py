@@ -72,9 +72,32 @@ class PolicyConfig:
         return asdict(self)
 
 
+class GroupNorm(nn.GroupNorm):
+    """``nn.GroupNorm`` that normalises a channels-last CPU tensor in the contiguous layout when a backward
+    pass may follow, and returns it channels-last again; same parameters and state dict.
+
+    PyTorch's CPU GroupNorm backward is slow on channels-last tensors: in a high-level training step
+    (batch 32, bf16 autocast, 2-core CPU) it took 33% of the time, and one (32, 64, 32, 32) layer's
+    forward + backward took 9.5 ms channels-last against 6.5 ms contiguous. With the layout change a
+    whole step is 1.4x faster (high level; 1.5x low; ``benchmarks/training.py``). Inference keeps the
+    channels-last kernel, which is not slower there.
+    """
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if (
+            torch.is_grad_enabled()
+            and x.device.type == "cpu"
+            and x.dim() == 4
+            and not x.is_contiguous()
+            and x.is_contiguous(memory_format=torch.channels_last)
+        ):
+            return super().forward(x.contiguous()).contiguous(memory_format=torch.channels_last)
+        return super().forward(x)
+
+
 def resnet18_gn() -> nn.Module:
     """ResNet-18 with GroupNorm(32) in place of BatchNorm, global average pooling, no classifier."""
-    net = torchvision.models.resnet18(weights=None, norm_layer=lambda c: nn.GroupNorm(32, c))
+    net = torchvision.models.resnet18(weights=None, norm_layer=lambda c: GroupNorm(32, c))
     net.fc = nn.Identity()
     return net
 

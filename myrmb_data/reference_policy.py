@@ -28,6 +28,9 @@ from myrmb_data.training import Optimisation, Trainer, is_main
 
 # /2: the policy normalises its MLP input (``Policy.norm``), so /1 weights do not load
 CHECKPOINT_FORMAT = "myrmb-reference-policy/2"
+# Bumped when the training code changes a judge's numbers but not its format, so that a cached judge of
+# older code is retrained, not reused (2: ``policy.GroupNorm``'s backward in the contiguous layout).
+TRAINING_REVISION = 2
 
 
 def to_torch(arrays: dict[str, np.ndarray], rows=slice(None)) -> dict[str, torch.Tensor]:
@@ -86,6 +89,7 @@ def train_reference_policy(
     info = {
         "format": CHECKPOINT_FORMAT,
         "toolkit_version": __version__,
+        "training_revision": TRAINING_REVISION,
         "config": cfg.to_dict(),
         "training": asdict(train),
         "data": {
@@ -155,6 +159,7 @@ def cache_key(task: str, source: ReferenceSource, seed: int, train: PolicyTraini
         "training": asdict(train),
         "config": PolicyConfig.for_task(task).to_dict(),
         "format": CHECKPOINT_FORMAT,
+        "training_revision": TRAINING_REVISION,
         "toolkit": __version__,
     }
     return hashlib.sha256(json.dumps(desc, sort_keys=True).encode()).hexdigest()[:16]

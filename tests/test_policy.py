@@ -4,6 +4,7 @@ import torch
 
 from myrmb_data.policy import (
     ACTION_DIM,
+    GroupNorm,
     Policy,
     PolicyConfig,
     ViewReadouts,
@@ -96,3 +97,45 @@ def test_the_mlp_sees_its_input_normalised_per_sample():
     with torch.no_grad():
         assert torch.allclose(policy.trunk(x), policy.trunk(3 * x + 5), atol=1e-5)
         assert not torch.allclose(policy.mlp(x), policy.mlp(3 * x + 5), atol=1e-3)
+
+
+def test_groupnorm_matches_torchs_on_channels_last_input_in_values_gradients_and_layout():
+    # policy.GroupNorm takes a contiguous detour for speed when gradients flow; it must compute what
+    # nn.GroupNorm computes and hand the next convolution a channels-last tensor, as before.
+    torch.manual_seed(0)
+    ours, plain = GroupNorm(8, 32), torch.nn.GroupNorm(8, 32)
+    with torch.no_grad():
+        ours.weight.uniform_(0.5, 1.5), ours.bias.uniform_(-0.5, 0.5)
+    plain.load_state_dict(ours.state_dict())
+    x = (torch.randn(4, 32, 9, 7) * 3 + 1).contiguous(memory_format=torch.channels_last)
+    xa, xb = x.clone().requires_grad_(True), x.clone().requires_grad_(True)
+    ya, yb = ours(xa), plain(xb)
+    assert ya.is_contiguous(memory_format=torch.channels_last) and not ya.is_contiguous()
+    torch.testing.assert_close(ya, yb)
+    g = torch.randn_like(ya)
+    ya.backward(g), yb.backward(g)
+    torch.testing.assert_close(xa.grad, xb.grad)
+    torch.testing.assert_close(ours.weight.grad, plain.weight.grad)
+    torch.testing.assert_close(ours.bias.grad, plain.bias.grad)
+    with torch.no_grad():  # inference keeps torch's own kernel (and its layout)
+        torch.testing.assert_close(ours(x), plain(x))
+        assert ours(x).is_contiguous(memory_format=torch.channels_last)
+
+
+def test_the_judges_resnets_use_the_fast_groupnorm():
+    net = Policy(PolicyConfig.for_task("low")).encoder.nets["wrist45"]
+    norms = [m for m in net.modules() if isinstance(m, torch.nn.GroupNorm)]
+    assert norms and all(type(m) is GroupNorm for m in norms)
+
+
+def test_a_cached_judge_of_older_training_code_is_retrained_not_reused(monkeypatch):
+    from myrmb_data import reference_policy
+    from myrmb_data.presets import get_preset
+    from myrmb_data.sources import get_source
+
+    train = get_preset("tiny").policy("low")
+    source = get_source("synthetic")
+    key = reference_policy.cache_key("low", source, 0, train)
+    assert reference_policy.cache_key("low", source, 0, train) == key
+    monkeypatch.setattr(reference_policy, "TRAINING_REVISION", reference_policy.TRAINING_REVISION - 1)
+    assert reference_policy.cache_key("low", source, 0, train) != key
