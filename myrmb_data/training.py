@@ -161,8 +161,12 @@ class Trainer:
         )
         params = params if params is not None else [p for p in model.parameters() if p.requires_grad]
         self.opt = torch.optim.AdamW(params, lr=opt.lr, weight_decay=opt.weight_decay)
+        total = max(1, total_steps)
+        # OneCycleLR divides by its warm-up length in steps minus one: a warm-up of exactly one step
+        # (10 steps at pct_start 0.1) raises ZeroDivisionError, so such a warm-up is skipped
+        pct = 0.0 if opt.pct_start * total == 1 else opt.pct_start
         self.sched = torch.optim.lr_scheduler.OneCycleLR(
-            self.opt, max_lr=opt.lr, total_steps=max(1, total_steps), pct_start=opt.pct_start
+            self.opt, max_lr=opt.lr, total_steps=total, pct_start=pct
         )
         self.rank, self.size = world()
         self.forward_model: nn.Module = model

@@ -173,3 +173,24 @@ def test_out_of_memory_is_one_line_naming_the_batch():
     x = torch.zeros(16, 6)
     with pytest.raises(MyRMBError, match="out of device memory at batch size 8; lower the batch"):
         trainer.run_epoch(np.arange(16), 8, lambda rows: {"x": x[rows]}, loss)
+
+
+@pytest.mark.parametrize("total", [1, 2, 9, 10, 11, 20])
+def test_any_number_of_steps_trains_with_a_one_cycle_schedule(total):
+    # 10 steps at pct_start 0.1 is a one-step warm-up, on which torch's OneCycleLR divides by zero
+    from myrmb_data.training import Optimisation, Trainer
+
+    trainer = Trainer(_Tiny(), Optimisation(1e-2, 1e-4, pct_start=0.1), total_steps=total)
+    x, y = torch.randn(8 * total, 6), torch.randn(8 * total)
+    lrs = []
+    trainer.run_epoch(
+        np.arange(8 * total),
+        8,
+        lambda rows: {"x": x[rows], "y": y[rows]},
+        lambda out, b: ((out - b["y"]) ** 2).mean(),
+        progress=lambda _: lrs.append(trainer.opt.param_groups[0]["lr"]),
+    )
+    assert len(trainer.history.step_losses) == total
+    assert np.isfinite(trainer.history.step_losses).all() and max(lrs) <= 1e-2 * (1 + 1e-9)
+    if total >= 9:  # warmed up and annealed
+        assert max(lrs) > 1e-2 / 2 and lrs[-1] < 1e-2 / 10
