@@ -5,9 +5,11 @@ one device, against plain fp32 eager PyTorch (NCHW, no autocast) on the same dev
 
 "ours" is what the toolkit runs: ``training.Trainer`` with bf16 autocast and channels-last (reference
 policies, decision models) or as the ``cpu`` IQA preset trains (bf16); labels as ``build.run_policy``
-computes them (``presets.LABEL_PRECISION``, channels-last; deterministic kernels on a GPU). The inputs
-are random uint8 views of the real size, so the figures are compute only (the data pipeline is measured
-by benchmarks/read.py).
+computes them (``presets.LABEL_PRECISION``, channels-last; deterministic kernels on a GPU). bf16 is used
+only where the device computes it in hardware (``devices.bf16_native``: AMX or AVX-512 BF16 CPUs, GPUs);
+on an AVX2-only CPU "ours" is fp32 channels-last, and ``--force-bf16`` times the emulated bf16 there.
+The inputs are random uint8 views of the real size, so the figures are compute only (the data pipeline
+is measured by benchmarks/read.py).
 """
 
 from __future__ import annotations
@@ -21,8 +23,9 @@ import torch
 from embed import _plain_fp32 as plain_fp32  # the same peer as benchmarks/embed.py
 from torch import nn
 
+from myrmb_data import devices, training
 from myrmb_data.build import run_policy
-from myrmb_data.devices import device_name, resolve_device
+from myrmb_data.devices import device_name, resolve_device, resolve_precision
 from myrmb_data.iqa.learned import IQAConfig, build_model
 from myrmb_data.policy import GroupNorm, Policy, PolicyConfig, ViewReadouts, readout_loss
 from myrmb_data.presets import LABEL_PRECISION
@@ -127,8 +130,9 @@ def bench_task(
     labels = fake_rows(task, label_rows)
     policy = policy.policy.eval()
     peer = label_rows / best_of(lambda: plain_fp32(policy, labels, device=device), device)
-    ours = label_rows / best_of(lambda: run_policy(policy, labels, LABEL_PRECISION, device=device), device)
-    print(line(f"label embed {task} ({LABEL_PRECISION})", ours, peer))
+    precision = resolve_precision(LABEL_PRECISION, device)
+    ours = label_rows / best_of(lambda: run_policy(policy, labels, precision, device=device), device)
+    print(line(f"label embed {task} ({precision})", ours, peer))
 
 
 def main() -> None:
@@ -138,9 +142,13 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=6)
     ap.add_argument("--label-rows", type=int, default=256)
     ap.add_argument("--compile", action="store_true", help="also time torch.compile of the policy")
+    ap.add_argument("--force-bf16", action="store_true", help="bf16 even where the hardware emulates it")
     args = ap.parse_args()
     device = resolve_device(args.device)
+    if args.force_bf16:  # the toolkit's one hardware probe, overridden for this process only
+        devices.bf16_native = training.bf16_native = lambda device: True
     print(f"device {device_name(device)}, torch {torch.__version__}, {torch.get_num_threads()} threads")
+    print(f"bf16 in hardware: {devices.bf16_native(device)}{' (forced on)' if args.force_bf16 else ''}")
     for task in ("high", "low"):
         bench_task(task, args.batch, args.steps, args.label_rows, device, args.compile)
 

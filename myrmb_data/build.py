@@ -20,7 +20,7 @@ import torch
 
 from myrmb_data import __version__
 from myrmb_data import distortions as D
-from myrmb_data.devices import device_name, label_kernels
+from myrmb_data.devices import device_name, label_kernels, resolve_precision
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import atomic_target, check_writable
 from myrmb_data.policy import Policy, decide
@@ -33,6 +33,7 @@ from myrmb_data.reference_policy import (
     save_checkpoint,
     to_torch,
     train_reference_policy,
+    training_on,
 )
 from myrmb_data.seeding import rng as make_rng
 from myrmb_data.sources import get_source
@@ -55,23 +56,21 @@ from myrmb_data.store import (
 from myrmb_data.tasks import TASKS, task_spec
 from myrmb_data.training import autocast, to_device
 
-PRECISIONS = ("fp32", "bf16")
-
 
 @dataclass(frozen=True)
 class BuildConfig:
     source: str
     preset: Preset
     seed: int = 0
-    precision: str = LABEL_PRECISION  # of the label embeddings
+    precision: str = LABEL_PRECISION  # of the label embeddings; ``auto`` is resolved for ``device``
     compression: str = DEFAULT_COMPRESSION  # of the images in the file
     label_threads: int = 2  # torch threads of the label embeddings (their last bits depend on it)
     trust_pickle: bool = False  # allow sources whose files are pickles (luo-raw)
     device: str = "cpu"  # policy training and label embeddings (recorded as ``label_device``)
 
     def __post_init__(self) -> None:
-        if self.precision not in PRECISIONS:
-            raise MyRMBError(f"unknown precision {self.precision!r}; valid: {', '.join(PRECISIONS)}")
+        # resolved once, here, so that every shard and the file record the precision actually used
+        object.__setattr__(self, "precision", resolve_precision(self.precision, self.device))
         if self.compression not in COMPRESSIONS:
             raise MyRMBError(f"unknown compression {self.compression!r}; valid: {', '.join(COMPRESSIONS)}")
         if self.label_threads < 1:
@@ -116,11 +115,12 @@ def resolve_policy(
         policy, info, sha = load_checkpoint(given, task)
         return LoadedPolicy(policy, info, sha, str(given))
     train = cfg.preset.policy(task)
-    path = cache_dir() / f"{task}-{cache_key(task, source, cfg.seed, train)}.pt"
+    path = cache_dir() / f"{task}-{cache_key(task, source, cfg.seed, train, device=cfg.device)}.pt"
     if not path.exists():
         path.parent.mkdir(parents=True, exist_ok=True)
         log(
-            f"training the {task}-level reference policy ({train.steps} steps, batch {train.batch}); "
+            f"training the {task}-level reference policy ({train.steps} steps, batch {train.batch}, "
+            f"{'bf16' if training_on(train, cfg.device).bf16 else 'fp32'}); "
             f"cached at {path}"
         )
         with timer.stage(f"train policy {task}", train.steps) as step:
@@ -173,7 +173,7 @@ def run_policy(
     ):
         for a in range(0, n, batch):
             b = to_device(to_torch(inputs, slice(a, a + batch)), dev)
-            with autocast(dev, precision == "bf16"):
+            with autocast(dev, resolve_precision(precision, dev) == "bf16"):
                 out, emb = policy(b)
             outs.append(out.float().cpu().numpy())
             embs.append(emb.float().cpu().numpy())

@@ -8,6 +8,7 @@ import re
 from myrmb_data.errors import MyRMBError
 
 DEVICE_HELP = "auto (cuda when present), cpu, cuda or cuda:N"
+PRECISIONS = ("auto", "fp32", "bf16")
 
 
 def resolve_device(spec: str) -> str:
@@ -40,6 +41,30 @@ def device_name(device: str) -> str:
     if dev.type == "cuda":
         return f"cuda ({torch.cuda.get_device_name(dev)}, CUDA {torch.version.cuda})"
     return f"{dev.type} ({platform.machine()})"
+
+
+def bf16_native(device) -> bool:
+    """Whether ``device`` computes bf16 in hardware: a CUDA GPU that supports it, or a CPU with AMX or
+    AVX-512 BF16. Elsewhere (an AVX2-only CPU, e.g. many laptops) oneDNN emulates bf16 and autocast is
+    several times slower than fp32 (``benchmarks/training.py`` prints the ratio on the machine at hand)."""
+    import torch
+
+    dev = torch.device(device)
+    if dev.type == "cuda":
+        return bool(torch.cuda.is_bf16_supported())
+    if dev.type != "cpu":
+        return False
+    probes = ("_is_amx_tile_supported", "_is_avx512_bf16_supported")  # torch >= 2.1
+    return any(getattr(torch.cpu, name, lambda: False)() for name in probes)
+
+
+def resolve_precision(precision: str, device) -> str:
+    """``fp32`` or ``bf16``: ``auto`` is bf16 where ``device`` computes it in hardware, fp32 elsewhere."""
+    if precision not in PRECISIONS:
+        raise MyRMBError(f"unknown precision {precision!r}; valid: {', '.join(PRECISIONS)}")
+    if precision == "auto":
+        return "bf16" if bf16_native(device) else "fp32"
+    return precision
 
 
 @contextlib.contextmanager

@@ -17,14 +17,18 @@ class PolicyTraining:
     batch: int
     lr: float
     weight_decay: float = 1e-4
-    bf16: bool = True  # bf16 autocast for training speed (the labels' precision: ``LABEL_PRECISION``)
+    # bf16 autocast for training speed where the device computes bf16 in hardware (``devices.bf16_native``;
+    # fp32 elsewhere, where emulated bf16 is slower); the labels' precision is ``LABEL_PRECISION``
+    bf16: bool = True
 
 
-# The label embeddings' precision by default. bf16 autocast halves the labelling time on this CPU (AMX;
-# default build 418 + 229 s against 820 + 453 s in fp32) and changes no benchmark conclusion: against
+# The label embeddings' precision by default: ``auto`` is bf16 where the device computes bf16 in hardware
+# (``devices.resolve_precision``), fp32 elsewhere. bf16 autocast halves the labelling time on a CPU with
+# AMX (default build 418 + 229 s against 820 + 453 s in fp32) and changes no benchmark conclusion: against
 # labels of the same judges in bf16 rather than fp32, every baseline's and the learned IQA model's test
-# SRCC and PLCC moved by at most 0.0006 (issue 18's bound: 0.005; ``benchmarks/label_precision.py``).
-LABEL_PRECISION = "bf16"
+# SRCC and PLCC moved by at most 0.0006 (issue 18's bound: 0.005; ``benchmarks/label_precision.py``). On an
+# AVX2-only CPU emulated bf16 is slower than fp32, so there the default is fp32.
+LABEL_PRECISION = "auto"
 
 
 @dataclass(frozen=True)

@@ -10,13 +10,14 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from myrmb_data import __version__, checkpoints
+from myrmb_data.devices import bf16_native
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import check_writable, file_sha256
 from myrmb_data.policy import Policy, PolicyConfig, ViewReadouts, decide, decision_score, readout_loss
@@ -51,6 +52,12 @@ def evaluate(policy: Policy, arrays: dict[str, np.ndarray], batch: int = 64) -> 
     return {spec.metric: total / n}
 
 
+def training_on(train: PolicyTraining, device: str) -> PolicyTraining:
+    """``train`` as it runs on ``device``: bf16 autocast only where the device computes bf16 in hardware
+    (the Trainer's rule), so the cache key and the checkpoint say which precision trained the judge."""
+    return replace(train, bf16=train.bf16 and bf16_native(device))
+
+
 def train_reference_policy(
     task: str,
     source: ReferenceSource,
@@ -66,6 +73,7 @@ def train_reference_policy(
     ``train.steps`` AdamW steps of ``train.batch`` rows drawn with replacement (one "epoch" of the
     training loop), deeply supervised through ``ViewReadouts``, then its held-out metric on
     ``train.n_val`` samples."""
+    train = training_on(train, device)
     data = source.references(task, range(train.n_train), seed, stream="policy", workers=workers).arrays
     val = source.references(task, range(train.n_val), seed, stream="policy-val", workers=workers).arrays
     torch.manual_seed(seed)
@@ -151,12 +159,14 @@ def cache_dir() -> Path:
     return Path(root) / "policies"
 
 
-def cache_key(task: str, source: ReferenceSource, seed: int, train: PolicyTraining) -> str:
+def cache_key(
+    task: str, source: ReferenceSource, seed: int, train: PolicyTraining, *, device: str = "cpu"
+) -> str:
     desc = {
         "task": task,
         "source": source.describe(),
         "seed": seed,
-        "training": asdict(train),
+        "training": asdict(training_on(train, device)),
         "config": PolicyConfig.for_task(task).to_dict(),
         "format": CHECKPOINT_FORMAT,
         "training_revision": TRAINING_REVISION,

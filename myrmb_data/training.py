@@ -29,6 +29,7 @@ import torch
 from torch import nn
 
 from myrmb_data import checkpoints
+from myrmb_data.devices import bf16_native
 from myrmb_data.errors import MyRMBError
 
 Batch = dict[str, torch.Tensor]
@@ -148,12 +149,13 @@ class Trainer:
         self.device = torch.device(device)
         cuda = self.device.type == "cuda"
         # on a GPU: bf16 autocast and channels-last always (tensor cores), and batches collated by
-        # DataLoader workers into pinned memory; on the CPU the preset decides and the main process
-        # collates, which keeps CPU checkpoints bit-identical run to run
+        # DataLoader workers into pinned memory; on the CPU the preset decides (bf16 only where the CPU
+        # computes it in hardware: emulated bf16 is slower than fp32) and the main process collates,
+        # which keeps CPU checkpoints bit-identical run to run
         self.model = (
             model.to(self.device, memory_format=torch.channels_last) if cuda else model.to(self.device)
         )
-        self.cfg = opt if not cuda else dataclasses.replace(opt, bf16=True)
+        self.cfg = dataclasses.replace(opt, bf16=cuda or (opt.bf16 and bf16_native(self.device)))
         self.loader_workers = (
             loader_workers
             if loader_workers is not None

@@ -11,6 +11,7 @@ from torch.utils.data import DataLoader
 from myrmb_data import build as B
 from myrmb_data.build import BuildConfig, assign_splits, build_dataset, run_policy
 from myrmb_data.dataset import MyRMBDataset
+from myrmb_data.devices import resolve_precision
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import file_sha256
 from myrmb_data.presets import get_preset
@@ -89,7 +90,7 @@ def test_ed_is_the_distance_between_frozen_policy_embeddings(tiny_build):
             arrays = {k: g[k][rows] for k in policy.input_keys}
             stored = g["ed"][rows]
             precision = f.attrs["precision"]
-        assert precision == "bf16"  # the default
+        assert precision == resolve_precision("auto", "cpu")  # the default: bf16 where the CPU has it
         _, emb = run_policy(policy, arrays, precision)
         ed = np.linalg.norm(emb - emb[0], axis=1)
         # bf16 rounds per batch and the build batched other rows beside these (fp32 here: up to 15% off)
@@ -209,7 +210,7 @@ def test_existing_output_needs_force(tiny_build, run_cli):
 def test_bad_build_arguments(tmp_path, run_cli):
     for args, msg in (
         (("--preset", "huge"), "'huge' is not one of 'paper', 'tiny'"),
-        (("--precision", "fp8"), "'fp8' is not one of 'fp32', 'bf16'"),
+        (("--precision", "fp8"), "'fp8' is not one of 'auto', 'fp32', 'bf16'"),
         (("--source", "nowhere"), "valid sources: synthetic"),
         (("--policy-high", tmp_path / "missing.pt"), "no such checkpoint"),
     ):

@@ -148,14 +148,15 @@ def test_judge_agreement_relabels_and_eval_iqa_scores_against_it(tiny_build, tmp
 
 def test_a_second_judge_labels_as_the_build_did(tiny_build, tmp_path):
     """The build's own weights, saved as another checkpoint, re-label its rows to its own ED: the second
-    judge runs at the build's precision (bf16 by default) and thread count, so agreement measures the
-    judges, not the arithmetic."""
+    judge runs at the build's precision (bf16 by default where the CPU has it) and thread count, so
+    agreement measures the judges, not the arithmetic."""
+    from myrmb_data.devices import resolve_precision
     from myrmb_data.judge import agreement
     from myrmb_data.reference_policy import cache_dir, load_checkpoint, save_checkpoint
 
     path, _ = tiny_build
     with h5py.File(path, "r") as f:
-        assert f.attrs["precision"] == "bf16"
+        assert f.attrs["precision"] == resolve_precision("auto", "cpu")
         ids = f["low/sample_id"][()].astype(str)
         ed = dict(zip(ids, f["low/ed"][()].astype(np.float64)))
     policy, info, _ = load_checkpoint(next(cache_dir().glob("low-*.pt")), "low")

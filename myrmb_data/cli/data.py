@@ -102,7 +102,9 @@ def build_dataset_cmd(
     seed: int = o.SeedOpt,
     policy_high: Path = typer.Option(None, "--policy-high", help="high-level reference policy checkpoint"),
     policy_low: Path = typer.Option(None, "--policy-low", help="low-level reference policy checkpoint"),
-    precision: o.Precision = typer.Option(LABEL_PRECISION, "--precision", help="label embedding precision"),
+    precision: o.Precision = typer.Option(
+        LABEL_PRECISION, "--precision", help="label embedding precision; auto: bf16 where the hardware has it"
+    ),
     compression: o.Compression = typer.Option("none", "--compression", help="image compression"),
     label_threads: int = typer.Option(2, "--label-threads", help="torch threads of the label embeddings"),
     device: str = o.DeviceOpt,

@@ -1,0 +1,58 @@
+"""bf16 autocast only where the device computes bf16 in hardware (AMX / AVX-512 BF16 CPUs, GPUs): on an
+AVX2-only CPU oneDNN emulates it and a judge's training step is many times slower than in fp32. The
+hardware probe is replaced here to stand for either kind of CPU; everything after it runs for real."""
+
+import pytest
+import torch
+
+from myrmb_data import devices, reference_policy, training
+from myrmb_data.build import BuildConfig
+from myrmb_data.errors import MyRMBError
+from myrmb_data.presets import LABEL_PRECISION, get_preset
+from myrmb_data.sources import get_source
+
+
+@pytest.fixture(params=[True, False], ids=["bf16-cpu", "avx2-cpu"])
+def native(request, monkeypatch):
+    monkeypatch.setattr(devices, "bf16_native", lambda device: request.param)
+    monkeypatch.setattr(training, "bf16_native", lambda device: request.param)
+    monkeypatch.setattr(reference_policy, "bf16_native", lambda device: request.param)
+    return request.param
+
+
+def test_auto_labels_in_bf16_only_where_the_cpu_has_it(native):
+    assert LABEL_PRECISION == "auto"
+    cfg = BuildConfig("synthetic", get_preset("tiny"))
+    assert cfg.precision == ("bf16" if native else "fp32")  # resolved once, as the file records it
+    for asked in ("fp32", "bf16"):  # an explicit choice is kept
+        assert BuildConfig("synthetic", get_preset("tiny"), precision=asked).precision == asked
+    with pytest.raises(MyRMBError, match="unknown precision 'fp16'; valid: auto, fp32, bf16"):
+        BuildConfig("synthetic", get_preset("tiny"), precision="fp16")
+
+
+def test_the_training_loop_autocasts_only_where_the_cpu_has_bf16(native):
+    model = torch.nn.Linear(3, 2)
+
+    class Wrapped(torch.nn.Module):  # the loop's models return (head output, embedding)
+        def __init__(self):
+            super().__init__()
+            self.m = model
+
+        def forward(self, batch):
+            return self.m(batch["x"]), None
+
+    trainer = training.Trainer(Wrapped(), training.Optimisation(1e-3, 0.0, bf16=True), total_steps=4)
+    out = trainer.forward({"x": torch.randn(5, 3)})
+    assert trainer.cfg.bf16 is native
+    assert out.dtype == (torch.bfloat16 if native else torch.float32)
+    fp32 = training.Trainer(Wrapped(), training.Optimisation(1e-3, 0.0, bf16=False), total_steps=4)
+    assert fp32.forward({"x": torch.randn(5, 3)}).dtype == torch.float32  # never bf16 unasked
+
+
+def test_a_judge_trained_in_fp32_is_cached_apart_from_a_bf16_one(native, monkeypatch):
+    train = get_preset("tiny").policy("low")
+    source = get_source("synthetic")
+    assert train.bf16 and reference_policy.training_on(train, "cpu").bf16 is native
+    key = reference_policy.cache_key("low", source, 0, train)
+    monkeypatch.setattr(reference_policy, "bf16_native", lambda device: not native)
+    assert reference_policy.cache_key("low", source, 0, train) != key
