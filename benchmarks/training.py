@@ -23,7 +23,7 @@ import torch
 from embed import _plain_fp32 as plain_fp32  # the same peer as benchmarks/embed.py
 from torch import nn
 
-from myrmb_data import devices, training
+from myrmb_data import devices
 from myrmb_data.build import run_policy
 from myrmb_data.devices import device_name, resolve_device, resolve_precision
 from myrmb_data.iqa.learned import IQAConfig, build_model
@@ -146,7 +146,7 @@ def main() -> None:
     args = ap.parse_args()
     device = resolve_device(args.device)
     if args.force_bf16:  # the toolkit's one hardware probe, overridden for this process only
-        devices.bf16_native = training.bf16_native = lambda device: True
+        devices.bf16_native = lambda device: True
     print(f"device {device_name(device)}, torch {torch.__version__}, {torch.get_num_threads()} threads")
     print(f"bf16 in hardware: {devices.bf16_native(device)}{' (forced on)' if args.force_bf16 else ''}")
     for task in ("high", "low"):

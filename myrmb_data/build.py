@@ -167,13 +167,14 @@ def run_policy(
     inputs = {k: arrays[k] for k in policy.input_keys}
     dev = torch.device(device)
     policy = policy.to(dev)
+    bf16 = resolve_precision(precision, dev) == "bf16"
     with (
         torch_threads(threads) if threads is not None else contextlib.nullcontext(),
         label_kernels(dev),
     ):
         for a in range(0, n, batch):
             b = to_device(to_torch(inputs, slice(a, a + batch)), dev)
-            with autocast(dev, resolve_precision(precision, dev) == "bf16"):
+            with autocast(dev, bf16):
                 out, emb = policy(b)
             outs.append(out.float().cpu().numpy())
             embs.append(emb.float().cpu().numpy())

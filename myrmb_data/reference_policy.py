@@ -16,8 +16,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from myrmb_data import __version__, checkpoints
-from myrmb_data.devices import bf16_native
+from myrmb_data import __version__, checkpoints, devices
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import check_writable, file_sha256
 from myrmb_data.policy import Policy, PolicyConfig, ViewReadouts, decide, decision_score, readout_loss
@@ -55,7 +54,7 @@ def evaluate(policy: Policy, arrays: dict[str, np.ndarray], batch: int = 64) -> 
 def training_on(train: PolicyTraining, device: str) -> PolicyTraining:
     """``train`` as it runs on ``device``: bf16 autocast only where the device computes bf16 in hardware
     (the Trainer's rule), so the cache key and the checkpoint say which precision trained the judge."""
-    return replace(train, bf16=train.bf16 and bf16_native(device))
+    return replace(train, bf16=train.bf16 and devices.bf16_native(device))
 
 
 def train_reference_policy(

@@ -28,8 +28,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from myrmb_data import checkpoints
-from myrmb_data.devices import bf16_native
+from myrmb_data import checkpoints, devices
 from myrmb_data.errors import MyRMBError
 
 Batch = dict[str, torch.Tensor]
@@ -155,7 +154,7 @@ class Trainer:
         self.model = (
             model.to(self.device, memory_format=torch.channels_last) if cuda else model.to(self.device)
         )
-        self.cfg = dataclasses.replace(opt, bf16=cuda or (opt.bf16 and bf16_native(self.device)))
+        self.cfg = dataclasses.replace(opt, bf16=cuda or (opt.bf16 and devices.bf16_native(self.device)))
         self.loader_workers = (
             loader_workers
             if loader_workers is not None

@@ -15,8 +15,6 @@ from myrmb_data.sources import get_source
 @pytest.fixture(params=[True, False], ids=["bf16-cpu", "avx2-cpu"])
 def native(request, monkeypatch):
     monkeypatch.setattr(devices, "bf16_native", lambda device: request.param)
-    monkeypatch.setattr(training, "bf16_native", lambda device: request.param)
-    monkeypatch.setattr(reference_policy, "bf16_native", lambda device: request.param)
     return request.param
 
 
@@ -54,5 +52,5 @@ def test_a_judge_trained_in_fp32_is_cached_apart_from_a_bf16_one(native, monkeyp
     source = get_source("synthetic")
     assert train.bf16 and reference_policy.training_on(train, "cpu").bf16 is native
     key = reference_policy.cache_key("low", source, 0, train)
-    monkeypatch.setattr(reference_policy, "bf16_native", lambda device: not native)
+    monkeypatch.setattr(devices, "bf16_native", lambda device: not native)
     assert reference_policy.cache_key("low", source, 0, train) != key
