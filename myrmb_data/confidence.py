@@ -51,7 +51,7 @@ from myrmb_data.presets import DecisionTraining
 from myrmb_data.seeding import rng, shuffled
 from myrmb_data.store import dataset_digest
 from myrmb_data.tasks import task_spec
-from myrmb_data.training import Optimisation, Trainer, average_gradients, is_main, predict
+from myrmb_data.training import Optimisation, Trainer, average_gradients, is_main
 
 VARIANTS = ("baseline", "quality", "confidence")
 DECISION_FORMAT = "myrmb-decision/2"  # /2: the policy normalises its MLP input
@@ -311,7 +311,7 @@ def evaluate(
     """Unweighted decision loss, NLL and the task's decision metric (accuracy or action MAE) on ``idx``."""
     spec = task_spec(pcfg.task)
     losses, nlls, scores, qs = [], [], [], []
-    for out, b in predict(trainer.model, idx, collate, trainer.device, bf16=tr.bf16):
+    for out, b in trainer.predict(idx, collate):
         losses.append(decision_loss(pcfg, out, b).numpy())
         nlls.append(neg_log_likelihood(pcfg, out, b).numpy())
         scores.append(decision_score(pcfg, decide(pcfg, out), b[spec.label]).numpy())

@@ -182,6 +182,12 @@ class Trainer:
             out, _ = self.forward_model(batch)
         return out
 
+    def predict(
+        self, rows: np.ndarray, collate: Callable[[np.ndarray], Batch], batch: int = 64
+    ) -> Iterator[tuple[torch.Tensor, Batch]]:
+        """``predict`` with the model at the loop's resolved precision (validation and test passes)."""
+        return predict(self.model, rows, collate, self.device, bf16=self.cfg.bf16, batch=batch)
+
     def my_rows(self, rows: np.ndarray) -> np.ndarray:
         """This process's slice of a batch's rows (all of them in a single process)."""
         return rows[self.rank :: self.size]

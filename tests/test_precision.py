@@ -2,6 +2,7 @@
 AVX2-only CPU oneDNN emulates it and a judge's training step is many times slower than in fp32. The
 hardware probe is replaced here to stand for either kind of CPU; everything after it runs for real."""
 
+import numpy as np
 import pytest
 import torch
 
@@ -54,3 +55,35 @@ def test_a_judge_trained_in_fp32_is_cached_apart_from_a_bf16_one(native, monkeyp
     key = reference_policy.cache_key("low", source, 0, train)
     monkeypatch.setattr(devices, "bf16_native", lambda device: not native)
     assert reference_policy.cache_key("low", source, 0, train) != key
+
+
+def test_validation_passes_run_at_the_loops_precision(native):
+    """Validation and test passes (IQA training, decision runs) predict at the precision the loop
+    resolved, not the preset's wish: on an AVX2-only CPU an emulated-bf16 validation pass took longer
+    than the training epoch it checked."""
+    from myrmb_data.iqa.train import val_loss
+    from myrmb_data.presets import get_iqa_preset
+
+    seen = []
+
+    class Wrapped(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.m = torch.nn.Linear(3, 1)
+
+        def forward(self, batch):
+            out = self.m(batch["x"])[:, 0]
+            seen.append(out.dtype)
+            return out, None
+
+    trainer = training.Trainer(Wrapped(), training.Optimisation(1e-3, 0.0, bf16=True), total_steps=4)
+    x = torch.randn(10, 3)
+
+    def collate(rows):
+        return {"x": x[rows], "q": torch.rand(len(rows))}
+
+    tr = get_iqa_preset("cpu", "low")
+    assert tr.bf16  # the preset asks for bf16 ...
+    loss = val_loss(trainer, collate, np.arange(10), tr)
+    assert np.isfinite(loss) and len(seen) == 1
+    assert seen[0] == (torch.bfloat16 if native else torch.float32)  # ... the hardware decides

@@ -39,7 +39,7 @@ from myrmb_data.iqa.learned import (
 from myrmb_data.presets import IQATraining
 from myrmb_data.seeding import shuffled
 from myrmb_data.store import dataset_digest
-from myrmb_data.training import Optimisation, Trainer, is_main, predict
+from myrmb_data.training import Optimisation, Trainer, is_main
 
 RESUME_FORMAT = "myrmb-iqa-resume/1"
 
@@ -71,9 +71,7 @@ def mse_loss(out: torch.Tensor, batch: dict[str, torch.Tensor]) -> torch.Tensor:
 
 def val_loss(trainer: Trainer, collate, rows: np.ndarray, tr: IQATraining) -> float:
     total = 0.0
-    for out, b in predict(
-        trainer.model, rows, collate, trainer.device, bf16=tr.bf16, batch=max(tr.batch, 64)
-    ):
+    for out, b in trainer.predict(rows, collate, batch=max(tr.batch, 64)):
         total += float(mse_loss(out, b)) * len(b["q"])
     return total / len(rows)
 
