@@ -78,7 +78,7 @@ def train_iqa_cmd(
         "mviqa", "--model", help="mviqa (the paper's model) or clipiqa+ (fine-tune)"
     ),
     multimodal: bool = typer.Option(False, "--multimodal", help="also feed z (and the skill history)"),
-    preset: o.TrainPreset = typer.Option("cpu", "--preset", help="cpu: < 20 min on 2 cores"),
+    preset: o.TrainPreset = typer.Option("cpu", "--preset", help="cpu: 6 short epochs (the leaderboard)"),
     seed: int = o.SeedOpt,
     resume: bool = typer.Option(False, "--resume", help="continue an interrupted run from <stem>.last.pt"),
     force: bool = typer.Option(False, "--force", help="overwrite --out and start over"),
