@@ -107,8 +107,8 @@ class IQATraining:
 # ``cpu`` is sized to train in under 20 minutes on a 2-core CPU with AMX (27 high / 40 low samples/s at
 # batch 32, bf16): batch 32 and lr 3e-4 for both; 6 epochs, each a fresh seeded subset of the train split
 # (3,072 high / 4,096 low samples, about a sixth / a quarter of it); validation on a fixed subset.
-# On a 2-core AVX2-only CPU it trains in fp32: 42 / 38 min, a third of it validation in emulated bf16
-# before the loop's predict followed its precision (fp32 validation: 40 samples/s, emulated bf16: 5).
+# On a 2-core AVX2-only CPU it trains and validates in fp32 (measured 42 / 38 min while validation still
+# ran in emulated bf16, about a third of that time; fp32 validation is 7.9x faster there).
 IQA_PRESETS: dict[str, dict[str, IQATraining]] = {
     "paper": {"high": IQATraining(100, 128, 3e-4), "low": IQATraining(100, 256, 1e-3)},
     "cpu": {

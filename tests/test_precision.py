@@ -29,22 +29,26 @@ def test_auto_labels_in_bf16_only_where_the_cpu_has_it(native):
         BuildConfig("synthetic", get_preset("tiny"), precision="fp16")
 
 
+class LinearHead(torch.nn.Module):
+    """The smallest model of the loop's kind, (head output, embedding); records each output's dtype."""
+
+    def __init__(self):
+        super().__init__()
+        self.m = torch.nn.Linear(3, 1)
+        self.seen: list[torch.dtype] = []
+
+    def forward(self, batch):
+        out = self.m(batch["x"])[:, 0]
+        self.seen.append(out.dtype)
+        return out, None
+
+
 def test_the_training_loop_autocasts_only_where_the_cpu_has_bf16(native):
-    model = torch.nn.Linear(3, 2)
-
-    class Wrapped(torch.nn.Module):  # the loop's models return (head output, embedding)
-        def __init__(self):
-            super().__init__()
-            self.m = model
-
-        def forward(self, batch):
-            return self.m(batch["x"]), None
-
-    trainer = training.Trainer(Wrapped(), training.Optimisation(1e-3, 0.0, bf16=True), total_steps=4)
+    trainer = training.Trainer(LinearHead(), training.Optimisation(1e-3, 0.0, bf16=True), total_steps=4)
     out = trainer.forward({"x": torch.randn(5, 3)})
     assert trainer.cfg.bf16 is native
     assert out.dtype == (torch.bfloat16 if native else torch.float32)
-    fp32 = training.Trainer(Wrapped(), training.Optimisation(1e-3, 0.0, bf16=False), total_steps=4)
+    fp32 = training.Trainer(LinearHead(), training.Optimisation(1e-3, 0.0, bf16=False), total_steps=4)
     assert fp32.forward({"x": torch.randn(5, 3)}).dtype == torch.float32  # never bf16 unasked
 
 
@@ -59,24 +63,13 @@ def test_a_judge_trained_in_fp32_is_cached_apart_from_a_bf16_one(native, monkeyp
 
 def test_validation_passes_run_at_the_loops_precision(native):
     """Validation and test passes (IQA training, decision runs) predict at the precision the loop
-    resolved, not the preset's wish: on an AVX2-only CPU an emulated-bf16 validation pass took longer
-    than the training epoch it checked."""
+    resolved, not the preset's wish: on an AVX2-only CPU emulated-bf16 validation ran 7.9x slower than
+    fp32 and was about a third of `train-iqa --preset cpu`'s time."""
     from myrmb_data.iqa.train import val_loss
     from myrmb_data.presets import get_iqa_preset
 
-    seen = []
-
-    class Wrapped(torch.nn.Module):
-        def __init__(self):
-            super().__init__()
-            self.m = torch.nn.Linear(3, 1)
-
-        def forward(self, batch):
-            out = self.m(batch["x"])[:, 0]
-            seen.append(out.dtype)
-            return out, None
-
-    trainer = training.Trainer(Wrapped(), training.Optimisation(1e-3, 0.0, bf16=True), total_steps=4)
+    model = LinearHead()
+    trainer = training.Trainer(model, training.Optimisation(1e-3, 0.0, bf16=True), total_steps=4)
     x = torch.randn(10, 3)
 
     def collate(rows):
@@ -85,5 +78,5 @@ def test_validation_passes_run_at_the_loops_precision(native):
     tr = get_iqa_preset("cpu", "low")
     assert tr.bf16  # the preset asks for bf16 ...
     loss = val_loss(trainer, collate, np.arange(10), tr)
-    assert np.isfinite(loss) and len(seen) == 1
-    assert seen[0] == (torch.bfloat16 if native else torch.float32)  # ... the hardware decides
+    assert np.isfinite(loss) and len(model.seen) == 1
+    assert model.seen[0] == (torch.bfloat16 if native else torch.float32)  # ... the hardware decides
