@@ -17,6 +17,7 @@ from myrmb_data.sources.synthetic.expert import (
     run_episode,
 )
 from myrmb_data.sources.synthetic.render import render
+from myrmb_data.sources.synthetic.world import low_state
 from myrmb_data.tasks import TASKS
 
 SRC = get_source("synthetic")
@@ -60,6 +61,17 @@ def test_a_sample_regenerates_alone():
     alone = SRC.references("high", [5], seed=1)
     for key in whole.arrays:
         np.testing.assert_array_equal(whole.arrays[key][5], alone.arrays[key][0])
+
+
+def test_low_state_is_where_a_low_level_sample_stands():
+    """``low_state`` (read by benchmarks/low_judge_meaning.py) is the state the sampler renders."""
+    batch = SRC.references("low", range(6), seed=2, stream="policy", render_images=False)
+    for i in range(6):
+        _, layout, k, step, grip, action = low_state(2, "policy", i)
+        assert step == batch.provenance["step"][i] and np.float32(grip.z) == batch.arrays["z"][i]
+        np.testing.assert_array_equal(action.astype(np.float32), batch.arrays["action"][i])
+        assert 0 <= k < N_CLIPS and grip.opening == 2 * sc.CABLE_RADIUS  # closed on the cable
+    assert len({low_state(2, "policy", i)[3] for i in range(6)}) > 1  # different samples, different steps
 
 
 def test_streams_are_disjoint_pools():

@@ -39,7 +39,11 @@ def _high_sample(seed: int, stream: str, i: int, draw: bool) -> dict[str, np.nda
     return out
 
 
-def _low_sample(seed: int, stream: str, i: int, draw: bool) -> dict[str, np.ndarray]:
+def low_state(
+    seed: int, stream: str, i: int
+) -> tuple[np.random.Generator, sc.Layout, int, int, sc.Gripper, np.ndarray]:
+    """Where low-level sample ``i`` of (seed, stream) stands: its random stream (to draw the cable from),
+    board layout, target clip, Route step, gripper and the expert's action; the first draws of its stream."""
     r = make_rng(seed, "synthetic", stream, "low", i)
     layout = sc.sample_layout(r)
     k = int(r.integers(N_CLIPS))
@@ -48,11 +52,15 @@ def _low_sample(seed: int, stream: str, i: int, draw: bool) -> dict[str, np.ndar
     )
     steps = route_rollout(start, r)
     step = int(r.integers(len(steps)))
-    s = steps[step]
-    grip = sc.gripper_from_clip(layout, k, s.pose, held=True)
+    grip = sc.gripper_from_clip(layout, k, steps[step].pose, held=True)
+    return r, layout, k, step, grip, steps[step].action
+
+
+def _low_sample(seed: int, stream: str, i: int, draw: bool) -> dict[str, np.ndarray]:
+    r, layout, k, step, grip, action = low_state(seed, stream, i)
     out = {
         "z": np.float32(grip.z),
-        "action": s.action.astype(np.float32),
+        "action": action.astype(np.float32),
         "episode": np.int32(i),
         "step": np.int32(step),
     }

@@ -1,0 +1,125 @@
+"""What limits a low-level label's meaning per sample? Other judges, a panel, and what the views show.
+
+    python benchmarks/low_judge_meaning.py FILE [--judge CKPT ...] [--references 200] [--seed 0]
+
+On the low-level references ``myrmb judge-agreement`` re-labels (the same seeded subset), prints for the
+build's judge and for each ``--judge`` checkpoint: the clean MAE, the mean absolute change a distortion
+makes to the judge's action, and the Spearman of ED with the rise of the judge's action error (all
+distorted rows, and by Route step: 0-6, 7-13, 14 on), then the same for the panel of all of them (mean
+action; mean of the EDs, each standardised over the distorted rows). For a build of the synthetic world
+it also prints, over all its low-level references, the build's judge's clean MAE against how much of
+the target clip the wrist views show (the fraction of the clip's box corners inside each wrist view,
+averaged over the two).
+
+The per-sample measure needs a distortion to move the decision by more than the judge's clean error; a
+judge of lower error that is also moved less gains nothing (the card's "The judge, and what a label
+means" gives the numbers of the default build). A judge with more data or steps than the default is
+trained with ``train_and_save(..., dataclasses.replace(get_preset("paper").policy("low"), n_train=...,
+steps=...), ...)`` from ``myrmb_data.reference_policy``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+from pathlib import Path
+
+import numpy as np
+import torch
+from scipy import stats as sps
+
+from myrmb_data.build import run_policy
+from myrmb_data.policy import action_mean
+from myrmb_data.reference_policy import load_checkpoint
+from myrmb_data.seeding import shuffled
+from myrmb_data.store import DatasetFile
+
+STEP_GROUPS = ((0, 7), (7, 14), (14, None))
+
+
+def spearman(a: np.ndarray, b: np.ndarray) -> float:
+    return float(sps.spearmanr(a, b).statistic)
+
+
+def clip_in_view(seed: int, episodes: np.ndarray) -> np.ndarray:
+    """Per reference of the synthetic world: the fraction of the target clip's box corners inside each
+    wrist view, averaged over the two views."""
+    from myrmb_data.sources.synthetic import scene as sc
+    from myrmb_data.sources.synthetic.world import low_state
+
+    signs = np.array(list(itertools.product((-1, 1), repeat=3)))
+    out = np.empty(len(episodes))
+    for n, i in enumerate(episodes):
+        _, layout, k, _, grip, _ = low_state(seed, "reference", int(i))
+        boxes = sc.clip_boxes(layout)[3 * k : 3 * k + 3]  # the base and two jaws of clip k
+        corners = np.concatenate([b.centre + (signs * b.half) @ b.R.T for b in boxes])
+        cams = sc.cameras(layout, grip)
+        out[n] = np.mean([cams[v].project(corners)[2].mean() for v in ("wrist45", "wrist225")])
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("file", type=Path)
+    ap.add_argument("--judge", type=Path, action="append", default=[], help="another low-level judge")
+    ap.add_argument("--references", type=int, default=200)
+    ap.add_argument("--seed", type=int, default=0, help="which references (as judge-agreement's --seed)")
+    args = ap.parse_args()
+
+    with DatasetFile(args.file, complete=True) as f:
+        idx = f.index("low")
+        ref_ids = np.unique(idx["ref_id"].to_numpy())
+        chosen = ref_ids[shuffled(len(ref_ids), args.references, args.seed, "judge-agreement", "low")]
+        rows = np.flatnonzero(np.isin(idx["ref_id"].to_numpy(), chosen))
+        ref, level = idx["ref_id"].to_numpy()[rows], idx["level"].to_numpy()[rows]
+        step = f.column("low", "step", rows)
+        judges = {"build's judge": (f.column("low", "policy_action", rows), f.column("low", "ed", rows))}
+        keys = ("images/wrist45", "images/wrist225", "z", "action")
+        arrays = next(f.blocks("low", keys, rows, size=len(rows)))
+        precision, threads = str(f.attrs.get("precision", "fp32")), int(f.attrs.get("label_threads", 2))
+        synthetic = (f.attrs.get("source") or {}).get("source") == "synthetic"
+        seed = int(f.attrs.get("seed", 0))
+        all_refs = np.flatnonzero(idx["level"].to_numpy() == 0)
+        episodes, clean_mae = f.column("low", "episode", all_refs), f.column("low", "policy_mae", all_refs)
+    base = np.array([np.flatnonzero((ref == r) & (level == 0))[0] for r in ref])
+    for ckpt in args.judge:
+        policy, _, _ = load_checkpoint(ckpt, "low")
+        out, emb = run_policy(policy, arrays, precision, threads)
+        judges[ckpt.name] = (
+            action_mean(torch.from_numpy(out)).numpy(),
+            np.linalg.norm(emb - emb[base], axis=1),
+        )
+    target, dist = arrays["action"].astype(np.float64), level > 0
+    if len(judges) > 1:
+        actions = np.mean([a for a, _ in judges.values()], axis=0)
+        eds = np.mean([e / e[dist].std() for _, e in judges.values()], axis=0)
+        judges[f"panel of {len(judges)}"] = (actions, eds)
+
+    print(f"{args.file}: {len(chosen)} references, {int(dist.sum())} distorted samples")
+    groups = [(lo, hi, dist & (step >= lo) & (step < (hi or step.max() + 1))) for lo, hi in STEP_GROUPS]
+    head = " | ".join(f"steps {lo}-{hi - 1 if hi else 'end'}" for lo, hi, _ in groups)
+    print(f"| judge | clean MAE | mean action change | Spearman(ED, rise) | {head} |")
+    print("| --- " * (4 + len(groups)) + "|")
+    for name, (action, ed) in judges.items():
+        error = np.abs(action.astype(np.float64) - target).mean(1)
+        rise = error - error[base]
+        change = np.abs(action - action[base]).mean(1)
+        by_step = " | ".join(f"{spearman(ed[m], rise[m]):.3f}" for _, _, m in groups)
+        print(
+            f"| {name} | {error[~dist].mean():.4f} | {change[dist].mean():.4f} | "
+            f"{spearman(ed[dist], rise[dist]):.3f} | {by_step} |"
+        )
+    if synthetic:
+        seen, error = clip_in_view(seed, episodes), clean_mae
+        rho = spearman(seen, error)
+        print(f"all {len(seen)} references, the target clip in the wrist views against the build's judge's")
+        print(f"clean MAE (Spearman {rho:.3f}):")
+        for lo, hi in ((0.0, 0.75), (0.75, 1.01)):
+            m = (seen >= lo) & (seen < hi)
+            if m.any():
+                span = f"{lo:.2f} <= fraction < {min(hi, 1.0):.2f}"
+                print(f"  {span}: {int(m.sum())} references, MAE {error[m].mean():.3f}")
+
+
+if __name__ == "__main__":
+    main()
