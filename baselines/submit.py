@@ -82,13 +82,13 @@ def enter(preds: Path, meta: dict, dataset: Path, board: Path) -> None:
     print(f"{stored.name}: SRCC {rec['result']['criteria']['srcc']:.4f}")
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("dataset", type=Path)
     ap.add_argument("--methods", nargs="*", default=["psnr", "ssim", "gmsd", "haarpsi"])
     ap.add_argument("--learned", nargs="*", type=Path, default=[], help="IQA checkpoints (train-iqa)")
     ap.add_argument("--board", type=Path, default=HERE.parent / "leaderboard")
-    a = ap.parse_args()
+    a = ap.parse_args(argv)
     tmp = tempfile.TemporaryDirectory()
     out = Path(tmp.name)
     digest = dataset_digest(a.dataset)

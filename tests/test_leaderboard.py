@@ -367,3 +367,53 @@ def test_board_json_validates_and_round_trips_into_render(subs, tmp_path, run_cl
     js.write_text(json.dumps(obj))
     with pytest.raises(MyRMBError, match="not a valid leaderboard JSON"):
         lb.read_board_json(js)
+
+
+def _script(name: str):
+    """A script of baselines/ as a module (its functions run in-process)."""
+    import importlib.util
+
+    path = Path(__file__).parents[1] / "baselines" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"baselines_{name}", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_baselines_paired_compares_entries_on_the_same_rows(tiny_build, tmp_path, capsys):
+    """`baselines/paired.py` (the card's paired bootstraps): its point differences are the board's own
+    SRCCs subtracted (GMSD is lower-is-better, PSNR higher), labels restrict the rows (``--rows-of``:
+    the same rows, the build's q), bad input is one line and exit 2."""
+    import subprocess
+    import sys
+
+    path, _ = tiny_build
+    board = tmp_path / "board"
+    _script("submit").main([str(path), "--methods", "psnr", "gmsd", "--board", str(board)])
+    recs = [r for r in lb.load_submissions(board) if r["meta"]["task"] == "low"]
+    srcc = {r["meta"]["method"]: r["result"]["criteria"]["srcc"] for r in recs}
+    paired = _script("paired").paired
+    common = [str(path), "--task", "low", "--board", str(board), "--draws", "50", "--entry", "psnr"]
+
+    capsys.readouterr()
+    paired(common)
+    out = capsys.readouterr().out
+    line = next(x for x in out.splitlines() if x.strip().startswith("- gmsd-piq"))
+    assert f"{srcc['PSNR'] - srcc['GMSD (piq)']:+.3f} [" in line and "of 50 draws" in line
+
+    with DatasetFile(path) as f:
+        rows = select_rows(f, "low", "test", False)
+    first = rows.ref_id == rows.ref_id.min()
+    labels = tmp_path / "labels.csv"
+    table = pd.DataFrame({"task": "low", "sample_id": rows.sample_id[first], "q": rows.q[first]})
+    table.to_csv(labels, index=False)
+    paired([*common, "--labels", str(labels)])
+    relabelled = capsys.readouterr().out
+    assert f"{int(first.sum())} rows, 1 references" in relabelled
+    paired([*common, "--rows-of", str(labels)])  # the same rows with the build's q: here the same q
+    assert capsys.readouterr().out.splitlines()[1:] == relabelled.splitlines()[1:]
+
+    cmd = [sys.executable, Path(__file__).parents[1] / "baselines" / "paired.py", *common[:-1], "nosuch"]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    lines = [x for x in res.stderr.splitlines() if x.strip()]
+    assert res.returncode == 2 and len(lines) == 1 and "no low-level entry 'nosuch'" in lines[0], res.stderr
