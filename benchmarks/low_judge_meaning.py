@@ -85,7 +85,7 @@ def main() -> None:
     for ckpt in args.judge:
         policy, _, _ = load_checkpoint(ckpt, "low")
         out, emb = run_policy(policy, arrays, precision, threads)
-        judges[ckpt.name] = (
+        judges[str(ckpt)] = (
             action_mean(torch.from_numpy(out)).numpy(),
             np.linalg.norm(emb - emb[base], axis=1),
         )
