@@ -20,16 +20,12 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from scipy import stats as sps
 
 from myrmb_data.errors import MyRMBError
 from myrmb_data.iqa.evaluate import read_predictions, relabel, select_rows
+from myrmb_data.judge import spearman as srcc
 from myrmb_data.seeding import rng
 from myrmb_data.store import DatasetFile
-
-
-def srcc(pred: np.ndarray, q: np.ndarray) -> float:
-    return float(sps.spearmanr(pred, q).statistic)
 
 
 def paired(argv: list[str] | None = None) -> None:
@@ -75,14 +71,15 @@ def paired(argv: list[str] | None = None) -> None:
     print(
         f"{args.file} {args.task}, test rows against {labels}: {int(keep.sum())} rows, {len(refs)} references"
     )
-    mine = scores[args.entry]
-    print(f"{args.entry}: SRCC {srcc(mine, q):.3f}")
+    mine, mine_point = scores[args.entry], srcc(scores[args.entry], q)
+    mine_drawn = np.array([srcc(mine[d], q[d]) for d in draws])  # the same draws for every other entry
+    print(f"{args.entry}: SRCC {mine_point:.3f}")
     for name, other in scores.items():
         if name == args.entry:
             continue
-        diff = np.array([srcc(mine[d], q[d]) - srcc(other[d], q[d]) for d in draws])
+        diff = mine_drawn - np.array([srcc(other[d], q[d]) for d in draws])
         lo, hi = np.quantile(diff, [0.025, 0.975])
-        point = srcc(mine, q) - srcc(other, q)
+        point = mine_point - srcc(other, q)
         print(
             f"  - {name} (SRCC {srcc(other, q):.3f}): {point:+.3f} [{lo:+.3f}, {hi:+.3f}], "
             f"not ahead in {np.mean(diff <= 0):.1%} of {args.draws} draws"

@@ -26,19 +26,15 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from scipy import stats as sps
 
 from myrmb_data.build import run_policy
+from myrmb_data.judge import agreement_rows, spearman
 from myrmb_data.policy import action_mean
 from myrmb_data.reference_policy import load_checkpoint
-from myrmb_data.seeding import shuffled
 from myrmb_data.store import DatasetFile
+from myrmb_data.tasks import task_spec
 
 STEP_GROUPS = ((0, 7), (7, 14), (14, None))
-
-
-def spearman(a: np.ndarray, b: np.ndarray) -> float:
-    return float(sps.spearmanr(a, b).statistic)
 
 
 def clip_in_view(seed: int, episodes: np.ndarray) -> np.ndarray:
@@ -54,7 +50,7 @@ def clip_in_view(seed: int, episodes: np.ndarray) -> np.ndarray:
         boxes = sc.clip_boxes(layout)[3 * k : 3 * k + 3]  # the base and two jaws of clip k
         corners = np.concatenate([b.centre + (signs * b.half) @ b.R.T for b in boxes])
         cams = sc.cameras(layout, grip)
-        out[n] = np.mean([cams[v].project(corners)[2].mean() for v in ("wrist45", "wrist225")])
+        out[n] = np.mean([cams[v].project(corners)[2].mean() for v in task_spec("low").views])
     return out
 
 
@@ -68,20 +64,20 @@ def main() -> None:
 
     with DatasetFile(args.file, complete=True) as f:
         idx = f.index("low")
-        ref_ids = np.unique(idx["ref_id"].to_numpy())
-        chosen = ref_ids[shuffled(len(ref_ids), args.references, args.seed, "judge-agreement", "low")]
-        rows = np.flatnonzero(np.isin(idx["ref_id"].to_numpy(), chosen))
+        chosen, rows = agreement_rows(f, "low", args.references, args.seed)
         ref, level = idx["ref_id"].to_numpy()[rows], idx["level"].to_numpy()[rows]
+        position = {int(row): n for n, row in enumerate(rows)}
+        ref_row = f.reference_rows("low")
+        base = np.array([position[ref_row[int(r)]] for r in ref])  # each row's reference, in ``rows``
         step = f.column("low", "step", rows)
         judges = {"build's judge": (f.column("low", "policy_action", rows), f.column("low", "ed", rows))}
-        keys = ("images/wrist45", "images/wrist225", "z", "action")
+        keys = (*(f"images/{v}" for v in task_spec("low").views), "z", "action")
         arrays = next(f.blocks("low", keys, rows, size=len(rows)))
         precision, threads = str(f.attrs.get("precision", "fp32")), int(f.attrs.get("label_threads", 2))
         synthetic = (f.attrs.get("source") or {}).get("source") == "synthetic"
         seed = int(f.attrs.get("seed", 0))
         all_refs = np.flatnonzero(idx["level"].to_numpy() == 0)
         episodes, clean_mae = f.column("low", "episode", all_refs), f.column("low", "policy_mae", all_refs)
-    base = np.array([np.flatnonzero((ref == r) & (level == 0))[0] for r in ref])
     for ckpt in args.judge:
         policy, _, _ = load_checkpoint(ckpt, "low")
         out, emb = run_policy(policy, arrays, precision, threads)

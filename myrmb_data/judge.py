@@ -180,6 +180,14 @@ def format_judge(report: dict) -> list[str]:
 # --- a second judge ---------------------------------------------------------------------------------------
 
 
+def agreement_rows(f: DatasetFile, task: str, references: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """The seeded references ``judge-agreement`` re-labels (sorted ref ids) and their rows in the file."""
+    ref_id = f.index(task)["ref_id"].to_numpy()
+    ref_ids = np.unique(ref_id)
+    chosen = np.sort(ref_ids[shuffled(len(ref_ids), references, seed, "judge-agreement", task)])
+    return chosen, np.flatnonzero(np.isin(ref_id, chosen))
+
+
 def agreement(
     path: Path,
     policies: dict[str, Path],
@@ -212,9 +220,7 @@ def agreement(
             if sha == (f.attrs.get("policies") or {}).get(task, {}).get("sha256"):
                 raise MyRMBError(f"{ckpt}: the {task}-level judge that labelled {path}; give another")
             idx = f.index(task)
-            ref_ids = np.unique(idx["ref_id"].to_numpy())
-            chosen = np.sort(ref_ids[shuffled(len(ref_ids), references, seed, "judge-agreement", task)])
-            rows = np.flatnonzero(np.isin(idx["ref_id"].to_numpy(), chosen))
+            chosen, rows = agreement_rows(f, task, references, seed)
             ref_of_row = idx["ref_id"].to_numpy()[rows]
             ed2 = np.empty(len(rows))
             ref_row = f.reference_rows(task)
