@@ -30,7 +30,6 @@ import math
 from dataclasses import asdict, dataclass
 
 import torch
-import torchvision
 from torch import nn
 from torch.nn import functional as F
 
@@ -97,6 +96,8 @@ class GroupNorm(nn.GroupNorm):
 
 def resnet18_gn() -> nn.Module:
     """ResNet-18 with GroupNorm(32) in place of BatchNorm, global average pooling, no classifier."""
+    import torchvision  # here, not at the top: its import takes seconds that a refused command need not pay
+
     net = torchvision.models.resnet18(weights=None, norm_layer=lambda c: GroupNorm(32, c))
     net.fc = nn.Identity()
     return net

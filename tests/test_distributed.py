@@ -23,9 +23,13 @@ def _myrmb(args, cwd, launcher=()):
 @pytest.mark.skipif(not torch.distributed.is_available(), reason="this torch has no torch.distributed")
 def test_train_iqa_under_torchrun_matches_one_process(tiny_build, tmp_path):
     path, _ = tiny_build
+    from myrmb_data.iqa.learned import IQAConfig
+    from myrmb_data.iqa.train import train_iqa
+    from myrmb_data.presets import get_iqa_preset
+
     common = ["train-iqa", "--task", "low", "--preset", "tiny", "--dataset", str(path), "--device", "cpu"]
-    one = _myrmb([*common, "--out", "one.pt"], tmp_path)
-    assert one.returncode == 0, one.stderr
+    tr = get_iqa_preset("tiny", "low")
+    train_iqa(path, IQAConfig("low"), tr, tmp_path / "one.pt", preset="tiny")  # the same run in one process
     torchrun = (sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2")
     two = _myrmb([*common, "--out", "two.pt"], tmp_path, torchrun)
     assert two.returncode == 0, two.stderr
@@ -42,11 +46,8 @@ def test_train_iqa_under_torchrun_matches_one_process(tiny_build, tmp_path):
     assert i1["best_epoch"] == i2["best_epoch"] and s1.keys() == s2.keys()
     worst = max((s1[k].float() - s2[k].float()).abs().max().item() for k in s1)
     assert worst < 5e-3  # AdamW normalises each update: ~1e-7 gradient rounding moves small weights ~1e-4
-    # resume under torchrun: one process trains an epoch and is stopped, two processes finish the run
-    from myrmb_data.iqa.learned import IQAConfig
-    from myrmb_data.iqa.train import train_iqa
-    from myrmb_data.presets import get_iqa_preset
 
+    # resume under torchrun: one process trains an epoch and is stopped, two processes finish the run
     class Stopped(Exception):
         pass
 
@@ -54,7 +55,6 @@ def test_train_iqa_under_torchrun_matches_one_process(tiny_build, tmp_path):
         raise Stopped
 
     with pytest.raises(Stopped):
-        tr = get_iqa_preset("tiny", "low")
         train_iqa(path, IQAConfig("low"), tr, tmp_path / "res.pt", preset="tiny", on_epoch=stop)
     res = _myrmb([*common, "--out", "res.pt", "--resume"], tmp_path, torchrun)
     assert res.returncode == 0, res.stderr
@@ -67,12 +67,17 @@ def test_train_iqa_under_torchrun_matches_one_process(tiny_build, tmp_path):
 def test_train_reference_policy_and_train_policy_under_torchrun(tiny_build, tmp_path):
     path, _ = tiny_build
     torchrun = (sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2")
+    from myrmb_data.presets import get_preset
+    from myrmb_data.reference_policy import load_checkpoint, train_and_save
+    from myrmb_data.sources import get_source
+
     ref = ["train-reference-policy", "--task", "low", "--preset", "tiny", "--device", "cpu", "--seed", "3"]
-    one = _myrmb([*ref, "--out", "one.pt"], tmp_path)
+    train_and_save(
+        "low", get_source("synthetic"), get_preset("tiny").policy("low"), tmp_path / "one.pt", seed=3
+    )
     two = _myrmb([*ref, "--out", "two.pt"], tmp_path, torchrun)
-    assert one.returncode == 0 and two.returncode == 0, two.stderr
+    assert two.returncode == 0, two.stderr
     assert two.stdout.count("wrote two.pt") == 1
-    from myrmb_data.reference_policy import load_checkpoint
 
     i1, i2 = (load_checkpoint(tmp_path / f"{n}.pt")[1] for n in ("one", "two"))
     # the policy trains under bf16 autocast: the halved per-process batch changes bf16 rounding (measured

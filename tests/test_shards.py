@@ -125,27 +125,19 @@ def test_dask_build_equals_the_single_build(tiny_build, dask_client, tmp_path, p
     from myrmb_data.distributed import build_with_dask
 
     cfg = BuildConfig("synthetic", get_preset("tiny"))
-    got = build_with_dask(tmp_path / "d.h5", cfg, shards=3, client=dask_client, log=lambda *_: None)
+    # the default shard count (2 per worker: 4) gives shards with no rows of a task; they merge all the same
+    got = build_with_dask(tmp_path / "d.h5", cfg, workers=2, client=dask_client, log=lambda *_: None)
     assert got["content_digest"] == tiny_build[1]["content_digest"]
-    assert sorted(p.name for p in (tmp_path / "d.h5.shards").glob("shard-*")) == [
-        f"shard-{i}-of-3.h5" for i in (1, 2, 3)
-    ]
+    folder = tmp_path / "d.h5.shards"
+    assert sorted(p.name for p in folder.glob("shard-*")) == [f"shard-{i}-of-4.h5" for i in (1, 2, 3, 4)]
+    with h5py.File(folder / "shard-1-of-4.h5") as f:
+        assert [f[t].attrs["count"] for t in ("high", "low")] == [0, 0]
     # a rerun finds the complete shards and only merges
     lines = []
     again = build_with_dask(
-        tmp_path / "e.h5",
-        cfg,
-        shards=3,
-        client=dask_client,
-        shard_dir=tmp_path / "d.h5.shards",
-        log=lines.append,
+        tmp_path / "e.h5", cfg, shards=4, client=dask_client, shard_dir=folder, log=lines.append
     )
-    assert again["content_digest"] == got["content_digest"] and "3 of 3 shards already complete" in lines[0]
-    # the default shard count (2 per worker: 4) gives shards with no rows of a task; they merge all the same
-    default = build_with_dask(tmp_path / "f.h5", cfg, workers=2, client=dask_client, log=lambda *_: None)
-    assert default["content_digest"] == tiny_build[1]["content_digest"]
-    with h5py.File(tmp_path / "f.h5.shards" / "shard-1-of-4.h5") as f:
-        assert [f[t].attrs["count"] for t in ("high", "low")] == [0, 0]
+    assert again["content_digest"] == got["content_digest"] and "4 of 4 shards already complete" in lines[0]
 
 
 def test_a_killed_worker_is_retried_and_the_digest_is_unchanged(
