@@ -13,6 +13,9 @@ import pytest
 from scipy import stats as sps
 
 from myrmb_data.judge import auc, judge_report
+from myrmb_data.presets import get_preset
+from myrmb_data.reference_policy import train_and_save
+from myrmb_data.sources import get_source
 
 
 def _brute_auc(score, positive):
@@ -73,20 +76,8 @@ def _run(*args, cwd):
 
 def test_judge_agreement_relabels_and_eval_iqa_scores_against_it(tiny_build, tmp_path):
     path, _ = tiny_build
-    second = tmp_path / "judge2.pt"
-    res = _run(
-        "train-reference-policy",
-        "--task",
-        "low",
-        "--preset",
-        "tiny",
-        "--seed",
-        "1",
-        "--out",
-        second,
-        cwd=tmp_path,
-    )
-    assert res.returncode == 0, res.stderr
+    second = tmp_path / "judge2.pt"  # `myrmb train-reference-policy --task low --preset tiny --seed 1`
+    train_and_save("low", get_source("synthetic"), get_preset("tiny").policy("low"), second, seed=1)
     out = tmp_path / "judge2.csv"
     res = _run(
         "judge-agreement",
