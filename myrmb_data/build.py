@@ -120,8 +120,8 @@ def resolve_policy(
         path.parent.mkdir(parents=True, exist_ok=True)
         log(
             f"training the {task}-level reference policy ({train.steps} steps, batch {train.batch}, "
-            f"{'bf16' if training_on(train, cfg.device).bf16 else 'fp32'}); "
-            f"cached at {path}"
+            f"{'bf16' if training_on(train, cfg.device).bf16 else 'fp32'}) on {train.n_train + train.n_val} "
+            f"clean samples, rendered first (its progress starts after them); cached at {path}"
         )
         with timer.stage(f"train policy {task}", train.steps) as step:
             policy, info = train_reference_policy(

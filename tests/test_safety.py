@@ -164,11 +164,11 @@ def test_a_full_disk_keeps_the_old_file(tiny_build, tmp_path):
 # ---- killed runs ----------------------------------------------------------------------------------------
 
 
-def _kill_when(cmd: list[str], env: dict, ready) -> None:
-    """Start ``cmd`` and SIGKILL it once ``ready(stderr lines so far)`` holds."""
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
+def _kill_when(cmd: list[str], env: dict, ready) -> list[str]:
+    """Start ``cmd`` and SIGKILL it once ``ready(output lines so far)`` holds; its output lines."""
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     lines: list[str] = []
-    reader = threading.Thread(target=lambda: lines.extend(proc.stderr), daemon=True)
+    reader = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)
     reader.start()
     end = time.monotonic() + 600
     while not ready(lines) and proc.poll() is None:
@@ -178,6 +178,7 @@ def _kill_when(cmd: list[str], env: dict, ready) -> None:
     proc.kill()
     proc.wait()
     reader.join(10)
+    return lines
 
 
 def test_a_build_killed_anywhere_reruns_to_the_same_digest(tiny_build, tmp_path):
@@ -186,14 +187,16 @@ def test_a_build_killed_anywhere_reruns_to_the_same_digest(tiny_build, tmp_path)
     cache = tmp_path / "cache"
     env = {**os.environ, "MYRMB_CACHE": str(cache)}  # an empty cache: the policies are trained again
     cmd = [MYRMB, "build-dataset", "--preset", "tiny", "--out", str(out)]
-    points = {  # the progress lines on stderr say where the run is
+    points = {  # the progress lines say where the run is
         "policy training": lambda lines: any(line.startswith("train policy high") for line in lines),
         "labelling": lambda lines: bool(_temps(tmp_path)),
         "just before publishing": lambda lines: any(os.path.getsize(p) > 40 << 20 for p in _temps(tmp_path)),
     }
     for name, ready in points.items():
-        _kill_when(cmd, env, ready)
+        lines = _kill_when(cmd, env, ready)
         assert not out.exists(), name
+        if name == "policy training":  # the silent first part of training is announced
+            assert any("on 72 clean samples, rendered first" in line for line in lines), lines
     assert _temps(tmp_path), "a SIGKILLed writer leaves its temporary file"
     res = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
     assert res.returncode == 0, res.stderr[-2000:]
