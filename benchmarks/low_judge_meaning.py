@@ -11,8 +11,9 @@ it also prints, over all its low-level references, the build's judge's clean MAE
 the target clip the wrist views show (the fraction of the clip's box corners inside each wrist view,
 averaged over the two).
 
-The per-sample measure needs a distortion to move the decision by more than the judge's clean error; a
-judge of lower error that is also moved less gains nothing (the card's "The judge, and what a label
+The per-sample measure needs a distortion to move the decision by more than the judge's clean error (the
+script prints, per level, the share of samples where it does, and the Spearman on those and on the rest);
+a judge of lower error that is also moved less gains nothing (the card's "The judge, and what a label
 means" gives the numbers of the default build). A judge with more data or steps than the default is
 trained with ``train_and_save(..., dataclasses.replace(get_preset("paper").policy("low"), n_train=...,
 steps=...), ...)`` from ``myrmb_data.reference_policy``.
@@ -37,17 +38,17 @@ from myrmb_data.tasks import task_spec
 STEP_GROUPS = ((0, 7), (7, 14), (14, None))
 
 
-def clip_in_view(seed: int, episodes: np.ndarray) -> np.ndarray:
-    """Per reference of the synthetic world: the fraction of the target clip's box corners inside each
-    wrist view, averaged over the two views."""
+def clip_in_view(seed: int, episodes: np.ndarray, world: str) -> np.ndarray:
+    """Per reference of the synthetic world (version ``world``): the fraction of the target clip's box
+    corners inside each wrist view, averaged over the two views."""
     from myrmb_data.sources.synthetic import scene as sc
-    from myrmb_data.sources.synthetic.world import low_state
+    from myrmb_data.sources.synthetic.world import get_world, low_state
 
     signs = np.array(list(itertools.product((-1, 1), repeat=3)))
     out = np.empty(len(episodes))
     for n, i in enumerate(episodes):
-        _, layout, k, _, grip, _ = low_state(seed, "reference", int(i))
-        boxes = sc.clip_boxes(layout)[3 * k : 3 * k + 3]  # the base and two jaws of clip k
+        _, layout, k, _, grip, _ = low_state(seed, "reference", int(i), get_world(world))
+        boxes = sc.clip_parts(layout, k)
         corners = np.concatenate([b.centre + (signs * b.half) @ b.R.T for b in boxes])
         cams = sc.cameras(layout, grip)
         out[n] = np.mean([cams[v].project(corners)[2].mean() for v in task_spec("low").views])
@@ -74,7 +75,8 @@ def main() -> None:
         keys = (*(f"images/{v}" for v in task_spec("low").views), "z", "action")
         arrays = next(f.blocks("low", keys, rows, size=len(rows)))
         precision, threads = str(f.attrs.get("precision", "fp32")), int(f.attrs.get("label_threads", 2))
-        synthetic = (f.attrs.get("source") or {}).get("source") == "synthetic"
+        source = f.attrs.get("source") or {}
+        synthetic = source.get("source") == "synthetic"
         seed = int(f.attrs.get("seed", 0))
         all_refs = np.flatnonzero(idx["level"].to_numpy() == 0)
         episodes, clean_mae = f.column("low", "episode", all_refs), f.column("low", "policy_mae", all_refs)
@@ -105,8 +107,24 @@ def main() -> None:
             f"| {name} | {error[~dist].mean():.4f} | {change[dist].mean():.4f} | "
             f"{spearman(ed[dist], rise[dist]):.3f} | {by_step} |"
         )
+    # Why the per-sample figure is bounded: where a distortion moves the action by less than the judge's
+    # clean error, the error is about as likely to fall as to rise (rise ~ change x the sign of the error)
+    action, ed = judges["build's judge"]
+    error = np.abs(action.astype(np.float64) - target).mean(1)
+    rise, change = error - error[base], np.abs(action - action[base]).mean(1)
+    moved = dist & (change > error[base])
+    print("the build's judge, by level: share of distorted samples whose action change exceeds the")
+    print("reference's clean error / share whose error rises")
+    for lv in sorted(set(level[dist].tolist())):
+        m = level == lv
+        print(f"  level {lv}: {np.mean(moved[m]):.3f} / {np.mean(rise[m] > 0):.3f}")
+    print(
+        f"Spearman(ED, rise) on the {int(moved.sum())} samples moved by more than the clean error: "
+        f"{spearman(ed[moved], rise[moved]):.3f}; on the other {int((dist & ~moved).sum())}: "
+        f"{spearman(ed[dist & ~moved], rise[dist & ~moved]):.3f}"
+    )
     if synthetic:
-        seen, error = clip_in_view(seed, episodes), clean_mae
+        seen, error = clip_in_view(seed, episodes, source.get("world_version", "5")), clean_mae
         rho = spearman(seen, error)
         print(f"all {len(seen)} references, the target clip in the wrist views against the build's judge's")
         print(f"clean MAE (Spearman {rho:.3f}):")

@@ -6,8 +6,9 @@ how far a second judge agrees with them.
   action and against a z-only predictor (per-bin mean action over 10 quantile bins of z), both fitted on
   the train split's references and scored, like the judge, on the val and test references (low level).
 - ``meaning``: per distorted sample, whether ED tracks harm to the decision: the AUC of ED for "the
-  judge's decision goes from right to wrong" (high; among samples whose reference it decided right) and
-  the Spearman of ED with the rise of the judge's action error over its reference's (low), each beside
+  judge's decision goes from right to wrong" (high; among samples whose reference it decided right);
+  the Spearman of ED with the rise of the judge's action error over its reference's and the AUC of ED
+  for "the distortion at least doubles the judge's action error" (low), each beside
   the same figure for PSNR (negated: lower PSNR, more harm); per cell, the Spearman of mean ED with the
   harm over the distorted cells and the worst cell's harm.
 - ``agreement`` (``myrmb judge-agreement``): a second, independently trained judge re-labels a seeded
@@ -110,6 +111,13 @@ def meaning(f: DatasetFile, task: str, psnr: np.ndarray) -> dict:
     else:
         out["spearman_ed_error_rise"] = spearman(ed[dist], harm[dist])
         out["spearman_psnr_error_rise"] = spearman(-psnr[dist], harm[dist])
+        # as the high level's flips: the distortions that harm the decision, its error at least doubled.
+        # A distortion that moves the action by less than the clean error raises or lowers that error
+        # about equally often, so the Spearman above mixes those coin tosses into the ranking.
+        harmful = harm[dist] > score[base][dist]
+        out["harmful"] = int(harmful.sum())
+        out["auc_ed_harmful"] = auc(ed[dist], harmful)
+        out["auc_psnr_harmful"] = auc(-psnr[dist], harmful)
     cells = pd.DataFrame({"cell": idx["distortion"] + "/" + idx["level"].astype(str), "ed": ed, "m": score})
     cells = cells[dist].groupby("cell").mean()
     reference = float(score[level == 0].mean())
@@ -168,6 +176,10 @@ def format_judge(report: dict) -> list[str]:
             lines.append(
                 f"  per sample: Spearman with the rise of the action error: ED "
                 f"{m['spearman_ed_error_rise']:.3f}, PSNR {m['spearman_psnr_error_rise']:.3f}"
+            )
+            lines.append(
+                f"  per sample: AUC for harmful distortions (the action error at least doubles; "
+                f"{m['harmful']} samples): ED {m['auc_ed_harmful']:.3f}, PSNR {m['auc_psnr_harmful']:.3f}"
             )
         w = m["worst_cell"]
         lines.append(

@@ -50,6 +50,20 @@ def tiny_build(tmp_path_factory, policy_cache):
     return out, summary
 
 
+@pytest.fixture(scope="session")
+def train_tiny_judge():
+    """``train(task, out, seed)``: a reference policy of the tiny preset trained in-process, as
+    ``myrmb train-reference-policy --task TASK --preset tiny --seed SEED --out OUT`` trains it."""
+    from myrmb_data.presets import get_preset
+    from myrmb_data.reference_policy import train_and_save
+    from myrmb_data.sources import get_source
+
+    def train(task: str, out, seed: int) -> None:
+        train_and_save(task, get_source("synthetic"), get_preset("tiny").policy(task), out, seed=seed)
+
+    return train
+
+
 @pytest.fixture()
 def weight_home(tmp_path, monkeypatch):
     """A temporary TORCH_HOME and CLIP cache, with our registry trusting the files the test writes."""

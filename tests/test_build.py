@@ -212,6 +212,7 @@ def test_bad_build_arguments(tmp_path, run_cli):
         (("--preset", "huge"), "'huge' is not one of 'paper', 'tiny'"),
         (("--precision", "fp8"), "'fp8' is not one of 'auto', 'fp32', 'bf16'"),
         (("--source", "nowhere"), "valid sources: synthetic"),
+        (("--source", "synthetic:v9"), "unknown synthetic world 'v9'; valid worlds: v5, v6"),
         (("--policy-high", tmp_path / "missing.pt"), "no such checkpoint"),
     ):
         code, _, err = run_cli("build-dataset", "--out", tmp_path / "o.h5", *args)

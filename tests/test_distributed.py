@@ -21,24 +21,36 @@ def _myrmb(args, cwd, launcher=()):
 
 
 @pytest.mark.skipif(not torch.distributed.is_available(), reason="this torch has no torch.distributed")
-def test_train_iqa_under_torchrun_matches_one_process(tiny_build, tmp_path):
+def test_train_iqa_under_torchrun_resumes_and_matches_one_process(tiny_build, tmp_path):
+    """One process trains an epoch and is stopped; two processes resume and finish the run equal to a
+    whole one-process run (one torchrun launch covers both the split batches and the resume)."""
     path, _ = tiny_build
     from myrmb_data.iqa.learned import IQAConfig
     from myrmb_data.iqa.train import train_iqa
     from myrmb_data.presets import get_iqa_preset
 
-    common = ["train-iqa", "--task", "low", "--preset", "tiny", "--dataset", str(path), "--device", "cpu"]
     tr = get_iqa_preset("tiny", "low")
-    train_iqa(path, IQAConfig("low"), tr, tmp_path / "one.pt", preset="tiny")  # the same run in one process
+    train_iqa(path, IQAConfig("low"), tr, tmp_path / "one.pt", preset="tiny")  # the whole run, one process
+
+    class Stopped(Exception):
+        pass
+
+    def stop(epoch):
+        raise Stopped
+
+    with pytest.raises(Stopped):
+        train_iqa(path, IQAConfig("low"), tr, tmp_path / "two.pt", preset="tiny", on_epoch=stop)
+    common = ["train-iqa", "--task", "low", "--preset", "tiny", "--dataset", str(path), "--device", "cpu"]
     torchrun = (sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2")
-    two = _myrmb([*common, "--out", "two.pt"], tmp_path, torchrun)
+    two = _myrmb([*common, "--out", "two.pt", "--resume"], tmp_path, torchrun)
     assert two.returncode == 0, two.stderr
     # only rank 0 writes and prints
-    assert two.stdout.count("wrote two.pt") == 1
+    assert two.stdout.count("resuming") == 1 and two.stdout.count("wrote two.pt") == 1
     assert sorted(p.name for p in tmp_path.iterdir()) == ["one.log.csv", "one.pt", "two.log.csv", "two.pt"]
     assert not list(tmp_path.glob("*.partial")) and not list(tmp_path.glob(".*.partial"))
     # the same batches, split over two processes: the same run up to floating-point reduction order
     log1, log2 = (pd.read_csv(tmp_path / f"{n}.log.csv") for n in ("one", "two"))
+    assert list(log2.epoch) == [1, 2, 3]
     assert np.allclose(log1.val_loss, log2.val_loss, rtol=1e-3)
     assert np.allclose(log1.train_loss, log2.train_loss, rtol=1e-3)
     assert list(log1.best) == list(log2.best)
@@ -47,34 +59,15 @@ def test_train_iqa_under_torchrun_matches_one_process(tiny_build, tmp_path):
     worst = max((s1[k].float() - s2[k].float()).abs().max().item() for k in s1)
     assert worst < 5e-3  # AdamW normalises each update: ~1e-7 gradient rounding moves small weights ~1e-4
 
-    # resume under torchrun: one process trains an epoch and is stopped, two processes finish the run
-    class Stopped(Exception):
-        pass
-
-    def stop(epoch):
-        raise Stopped
-
-    with pytest.raises(Stopped):
-        train_iqa(path, IQAConfig("low"), tr, tmp_path / "res.pt", preset="tiny", on_epoch=stop)
-    res = _myrmb([*common, "--out", "res.pt", "--resume"], tmp_path, torchrun)
-    assert res.returncode == 0, res.stderr
-    assert res.stdout.count("resuming") == 1 and res.stdout.count("wrote res.pt") == 1
-    log3 = pd.read_csv(tmp_path / "res.log.csv")
-    assert np.allclose(log1.val_loss, log3.val_loss, rtol=1e-3) and list(log3.epoch) == [1, 2, 3]
-
 
 @pytest.mark.skipif(not torch.distributed.is_available(), reason="this torch has no torch.distributed")
-def test_train_reference_policy_and_train_policy_under_torchrun(tiny_build, tmp_path):
+def test_train_reference_policy_and_train_policy_under_torchrun(tiny_build, tmp_path, train_tiny_judge):
     path, _ = tiny_build
     torchrun = (sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2")
-    from myrmb_data.presets import get_preset
-    from myrmb_data.reference_policy import load_checkpoint, train_and_save
-    from myrmb_data.sources import get_source
+    from myrmb_data.reference_policy import load_checkpoint
 
     ref = ["train-reference-policy", "--task", "low", "--preset", "tiny", "--device", "cpu", "--seed", "3"]
-    train_and_save(
-        "low", get_source("synthetic"), get_preset("tiny").policy("low"), tmp_path / "one.pt", seed=3
-    )
+    train_tiny_judge("low", tmp_path / "one.pt", seed=3)
     two = _myrmb([*ref, "--out", "two.pt"], tmp_path, torchrun)
     assert two.returncode == 0, two.stderr
     assert two.stdout.count("wrote two.pt") == 1

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import shutil
 import subprocess
 
 import h5py
@@ -13,9 +14,6 @@ import pytest
 from scipy import stats as sps
 
 from myrmb_data.judge import auc, judge_report
-from myrmb_data.presets import get_preset
-from myrmb_data.reference_policy import train_and_save
-from myrmb_data.sources import get_source
 
 
 def _brute_auc(score, positive):
@@ -31,8 +29,17 @@ def test_auc_counts_ordered_pairs_with_ties_as_halves():
     assert np.isnan(auc(score, np.zeros(40, bool)))
 
 
-def test_judge_report_against_the_file_read_directly(tiny_build):
-    path, _ = tiny_build
+def test_judge_report_against_the_file_read_directly(tiny_build, tmp_path):
+    path = tmp_path / "tiny.h5"
+    shutil.copyfile(tiny_build[0], path)
+    # the tiny judge is barely moved by a distortion: let every 7th one triple its action error
+    with h5py.File(path, "r+") as f:
+        lo = f["low"]
+        level, ref, mae = lo["level"][()], lo["ref_id"][()], lo["policy_mae"][()]
+        clean = {r: m for r, m, lv in zip(ref, mae, level) if lv == 0}
+        for row in np.flatnonzero(level > 0)[::7]:
+            mae[row] = 3 * clean[ref[row]]
+        lo["policy_mae"][...] = mae
     psnr = {"high": None, "low": None}
     with h5py.File(path, "r") as f:
         for task in ("high", "low"):
@@ -67,6 +74,11 @@ def test_judge_report_against_the_file_read_directly(tiny_build):
     assert m["spearman_psnr_error_rise"] == pytest.approx(
         sps.spearmanr(-psnr["low"][dist], rise[dist]).statistic
     )
+    clean = np.array([base[r] for r in ref])
+    harmful = rise[dist] > clean[dist]  # the distortion at least doubled the action error
+    assert m["harmful"] == harmful.sum() and 0 < harmful.sum() < dist.sum()
+    assert m["auc_ed_harmful"] == pytest.approx(_brute_auc(ed[dist], harmful))
+    assert m["auc_psnr_harmful"] == pytest.approx(_brute_auc(-psnr["low"][dist], harmful))
     assert set(rep["high"]["meaning"]) >= {"auc_ed", "auc_psnr", "right_to_wrong", "worst_cell"}
 
 
@@ -74,10 +86,10 @@ def _run(*args, cwd):
     return subprocess.run(["myrmb", *map(str, args)], cwd=cwd, capture_output=True, text=True, timeout=600)
 
 
-def test_judge_agreement_relabels_and_eval_iqa_scores_against_it(tiny_build, tmp_path):
+def test_judge_agreement_relabels_and_eval_iqa_scores_against_it(tiny_build, tmp_path, train_tiny_judge):
     path, _ = tiny_build
     second = tmp_path / "judge2.pt"  # `myrmb train-reference-policy --task low --preset tiny --seed 1`
-    train_and_save("low", get_source("synthetic"), get_preset("tiny").policy("low"), second, seed=1)
+    train_tiny_judge("low", second, seed=1)
     out = tmp_path / "judge2.csv"
     res = _run(
         "judge-agreement",

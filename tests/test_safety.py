@@ -20,6 +20,7 @@ from hypothesis import strategies as st
 
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import TEMP_SUFFIX, atomic_target, file_sha256
+from myrmb_data.presets import get_preset
 from myrmb_data.sources.real import PNG_MAGIC, decode_image
 from myrmb_data.sources.tfrecord import iter_records, masked_crc, parse_example, write_record
 from myrmb_data.store import validate
@@ -196,7 +197,9 @@ def test_a_build_killed_anywhere_reruns_to_the_same_digest(tiny_build, tmp_path)
         lines = _kill_when(cmd, env, ready)
         assert not out.exists(), name
         if name == "policy training":  # the silent first part of training is announced
-            assert any("on 72 clean samples, rendered first" in line for line in lines), lines
+            first = get_preset("tiny").policy("high")
+            said = f"on {first.n_train + first.n_val} clean samples, rendered first"
+            assert any(said in line for line in lines), lines
     assert _temps(tmp_path), "a SIGKILLed writer leaves its temporary file"
     res = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
     assert res.returncode == 0, res.stderr[-2000:]

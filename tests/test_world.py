@@ -1,6 +1,9 @@
+import dataclasses
+
 import numpy as np
 import pytest
 
+from myrmb_data.errors import MyRMBError
 from myrmb_data.sources import get_source
 from myrmb_data.sources.report import majority_baseline_accuracy, skill_distribution, z_action_r2
 from myrmb_data.sources.synthetic import scene as sc
@@ -14,23 +17,59 @@ from myrmb_data.sources.synthetic.expert import (
     expert_skill,
     route_action,
     route_rollout,
+    route_target,
     run_episode,
 )
 from myrmb_data.sources.synthetic.render import render
-from myrmb_data.sources.synthetic.world import low_state
+from myrmb_data.sources.synthetic.world import WORLD_VERSION, WORLDS, get_world, low_state
 from myrmb_data.tasks import TASKS
 
 SRC = get_source("synthetic")
+V6 = get_world("6")
 
 
-@pytest.fixture(scope="module")
-def high_labels():
-    return SRC.references("high", range(3000), seed=0, render_images=False).arrays
+def _labels(task, world):
+    return get_source(f"synthetic:v{world}").references(task, range(3000), seed=0, render_images=False).arrays
 
 
-@pytest.fixture(scope="module")
-def low_labels():
-    return SRC.references("low", range(3000), seed=0, render_images=False).arrays
+@pytest.fixture(scope="module", params=sorted(WORLDS))
+def high_labels(request):
+    return _labels("high", request.param)
+
+
+@pytest.fixture(scope="module", params=sorted(WORLDS))
+def low_labels(request):
+    return _labels("low", request.param)
+
+
+def test_a_world_is_chosen_by_its_version_and_the_default_is_the_default_builds():
+    assert SRC.describe()["world_version"] == WORLD_VERSION
+    assert get_source("synthetic:v6").describe()["world_version"] == "6"
+    assert get_source("synthetic:6").describe() == get_source("synthetic:v6").describe()
+    with pytest.raises(MyRMBError, match="unknown synthetic world 'v9'; valid worlds: v5, v6"):
+        get_source("synthetic:v9")
+    v5, v6 = get_source("synthetic:v5"), get_source("synthetic:v6")
+    a, b = v5.references("low", range(4), seed=0), v6.references("low", range(4), seed=0)
+    assert not np.array_equal(a.arrays["images/wrist45"], b.arrays["images/wrist45"])
+
+
+def test_version_6_layouts_add_entries_and_paint_after_every_draw_of_version_5():
+    for seed in range(20):
+        v5 = sc.sample_layout(np.random.default_rng(seed))
+        v6 = sc.sample_layout(np.random.default_rng(seed), entry_ends=True)
+        for field in ("clips", "anchor", "side_eye", "side_target"):
+            np.testing.assert_array_equal(getattr(v5, field), getattr(v6, field))
+        assert (v5.cable_colour, v5.clip_colour, v5.texture) == (v6.cable_colour, v6.clip_colour, v6.texture)
+        assert v5.marks is None and np.all(v5.entries == -1)
+    layouts = [sc.sample_layout(np.random.default_rng(s), entry_ends=True) for s in range(100)]
+    entries = np.concatenate([lay.entries for lay in layouts])
+    marks = np.concatenate([lay.marks for lay in layouts])
+    assert set(entries) == {-1.0, 1.0} and 0.35 < np.mean(entries == 1) < 0.65
+    for col, (lo, hi) in enumerate((sc.MARK_LENGTH, sc.MARK_CONTRAST)):
+        assert (
+            lo <= marks[:, col].min() < lo + 0.1 * (hi - lo)
+            and hi - 0.1 * (hi - lo) < marks[:, col].max() <= hi
+        )
 
 
 @pytest.mark.parametrize("task", ["high", "low"])
@@ -116,23 +155,44 @@ def test_episodes_end_and_histories_are_tokens_of_executed_skills():
             assert d.skill == expert_skill(d.state)
 
 
-def test_route_controller_threads_the_slot_and_stays_in_range():
+@pytest.mark.parametrize("entry", [-1.0, 1.0])
+def test_route_controller_threads_the_slot_from_its_entry_and_stays_in_range(entry):
     rng = np.random.default_rng(0)
     for _ in range(20):
         start = np.array(
             [
-                -0.05 + rng.uniform(-0.05, 0.05),
+                entry * (0.05 + rng.uniform(-0.05, 0.05)),
                 rng.uniform(-0.04, 0.04),
                 rng.uniform(0.03, 0.12),
                 rng.uniform(-0.7, 0.7),
             ]
         )
-        steps = route_rollout(start, rng, steps=200)
-        assert steps[-1].phase == 2 and steps[-1].pose[0] > 0.0  # ended sliding through the slot
+        steps = route_rollout(start, rng, entry, steps=200)
+        # ended sliding through the slot, away from the entry end
+        assert steps[-1].phase == 2 and -entry * steps[-1].pose[0] > 0.05
+        assert {s.phase for s in steps} == {0, 1, 2}
         acts = np.stack([s.action for s in steps])
         assert np.all(np.abs(acts) <= 1.0)
-    a, _ = route_action(np.array([-0.05, 0.03, 0.06, 0.0]))  # off to the +w side: move towards -w
+    a, _ = route_action(np.array([-0.05, 0.03, 0.06, 0.0]), entry)  # off to the +w side: move towards -w
     assert a[1] < 0
+
+
+def test_in_version_6_the_alignment_moves_towards_the_painted_entry_end():
+    """Wherever the gripper starts between the slot's ends, it aligns above the entry end: which way
+    it goes along the slot is the entry's sign, a decision read off the paint."""
+    agree, total = 0, 0
+    for i in range(300):
+        _, layout, k, _, grip, action = low_state(0, "policy", i, V6)
+        c, d, n = sc.clip_frame(layout, k)
+        rel = np.array(
+            [(grip.tip - c) @ d, (grip.tip - c) @ n, grip.z - layout.height, grip.yaw - layout.clips[k, 2]]
+        )
+        entry = layout.entries[k]
+        if route_target(rel, entry)[1] == 0 and abs(entry * 0.05 - rel[0]) > 0.02:
+            along = np.cos(rel[3]) * action[0] - np.sin(rel[3]) * action[1]  # tool frame -> along the slot
+            agree += np.sign(along) == entry
+            total += 1
+    assert total > 30 and agree == total, (agree, total)
 
 
 def test_route_labels_are_the_experts_intent_and_the_noisy_command_moves_the_gripper():
@@ -248,3 +308,45 @@ def test_a_tangles_loop_is_wound_around_the_fingers_in_both_wrist_views():
         cams = sc.cameras(layout, grip)
         for view in ("wrist45", "wrist225"):
             assert cams[view].project(extra)[2].mean() > 0.5, (seed, view)
+
+
+def test_in_version_6_the_gripper_and_the_cable_follow_each_clips_entry():
+    """Route decisions stand on the next clip's entry side, Go Next past the routed clip's far side, and
+    the cable runs through every routed clip from its entry end."""
+    r = np.random.default_rng(0)
+    for seed in range(30):
+        layout = sc.sample_layout(np.random.default_rng(seed), entry_ends=True)
+        for state, side in ((TaskState(True, False, 1, 1), 1.0), (TaskState(True, False, 2, 1), -1.0)):
+            c, d, _ = sc.clip_frame(layout, 1)
+            u = (sc.decision_gripper(layout, state, r).tip - c) @ d
+            assert np.sign(u) == side * layout.entries[1]
+        grip = sc.decision_gripper(layout, TaskState(True, False, 2, 2), r)
+        cable = sc.cable_points(layout, TaskState(True, False, 2, 2), grip, r)
+        for k in range(2):
+            c, d, _ = sc.clip_frame(layout, k)
+            e = layout.entries[k]
+            near = [np.linalg.norm(cable - p, axis=1) for p in (c + 0.03 * e * d, c, c - 0.03 * e * d)]
+            assert max(x.min() for x in near) < 0.003
+            first, middle, last = (int(np.argmin(x)) for x in near)
+            assert first < middle < last
+
+
+def test_which_end_takes_the_cable_is_a_visual_decision_with_cues_from_obvious_to_faint():
+    layout = sc.sample_layout(np.random.default_rng(3), entry_ends=True)
+    state = TaskState(True, False, 1, 1)
+    grip = sc.gripper_from_clip(layout, 1, np.array([0.0, 0.0, 0.06, 0.1]), held=True)
+
+    def views(**change):
+        return _render_views(dataclasses.replace(layout, **change), state, grip)
+
+    def mean_change(a, b):
+        return np.mean([np.abs(a[v] - b[v]).mean() for v in ("wrist45", "wrist225")])
+
+    plain = views(marks=None)
+    faint = views(marks=np.tile([sc.MARK_LENGTH[0], sc.MARK_CONTRAST[0]], (N_CLIPS, 1)))
+    obvious = views(marks=np.tile([sc.MARK_LENGTH[1], sc.MARK_CONTRAST[1]], (N_CLIPS, 1)))
+    mirrored = views(
+        marks=np.tile([sc.MARK_LENGTH[1], sc.MARK_CONTRAST[1]], (N_CLIPS, 1)), entries=-layout.entries
+    )
+    assert 0 < mean_change(faint, plain) < 0.5 * mean_change(obvious, plain)
+    assert mean_change(obvious, mirrored) > mean_change(obvious, plain)  # paint on the other end: seen

@@ -38,7 +38,9 @@ Variant = Literal["baseline", "quality", "confidence"]  # confidence.VARIANTS
 TaskOpt = typer.Option("high", "--task", help="high (skill selection) or low (routing)")
 SeedOpt = typer.Option(0, "--seed", help="dataset seed")
 SourceOpt = typer.Option(
-    "synthetic", "--source", help="synthetic, luo-raw:PATH, rlds:PATH, or high=SPEC,low=SPEC"
+    "synthetic",
+    "--source",
+    help="synthetic (synthetic:v6: another world version), luo-raw:PATH, rlds:PATH, or high=SPEC,low=SPEC",
 )
 TrustOpt = typer.Option(
     False, "--trust-pickle", help="allow pickled source files (luo-raw): they can run code"

@@ -1,6 +1,7 @@
 """Reference sources, looked up by a spec string: ``get_source("synthetic")``.
 
-- ``synthetic``: the embedded cable-routing world (the default; no download);
+- ``synthetic``: the embedded cable-routing world (the default; no download); ``synthetic:v6`` picks a
+  version of the world other than the default build's;
 - ``luo-raw:PATH``: Luo et al.'s release (pickles: needs ``trust_pickle``), both tasks;
 - ``rlds:PATH``: the Open X-Embodiment RLDS copy, low level only;
 - ``high=SPEC,low=SPEC``: a source per task, e.g. ``high=luo-raw:/data/luo,low=rlds:/data/oxe``.
@@ -18,9 +19,7 @@ from myrmb_data.tasks import TASKS
 def _synthetic(arg: str | None, trust_pickle: bool = False) -> ReferenceSource:
     from myrmb_data.sources.synthetic import SyntheticSource
 
-    if arg:
-        raise MyRMBError(f"source 'synthetic' takes no path, got {arg!r}")
-    return SyntheticSource()
+    return SyntheticSource(arg) if arg else SyntheticSource()
 
 
 def _luo(arg: str | None, trust_pickle: bool = False) -> ReferenceSource:

@@ -155,29 +155,33 @@ class RouteStep:
     phase: int
 
 
-def route_target(rel: np.ndarray) -> tuple[np.ndarray, int]:
+def route_target(rel: np.ndarray, entry: float = -1.0) -> tuple[np.ndarray, int]:
     """Target (u, w, dz, dyaw) in the clip frame for a gripper at ``rel`` (same order), and the phase.
 
-    u runs along the slot, w across it, dz is the height above the board. Phases: 0 align above the
-    slot entry, 1 descend to slot height, 2 slide the cable through the slot.
+    u runs along the slot, w across it, dz is the height above the board; the cable enters the slot at
+    its ``entry`` end (-1: u < 0, the anchor's side; +1: the other end, world version 6). Phases: 0 align
+    above the entry, 1 descend to slot height, 2 slide the cable through the slot to the other end.
     """
     u, w, dz, dyaw = rel
+    s = -float(entry)  # the direction the cable slides in
+    along = s * u
     aligned = abs(w) < 0.01 and abs(dyaw) < 0.15
-    if aligned and u > -0.06 and dz < 0.02:
-        return np.array([0.06, 0.0, 0.012, 0.0]), 2
-    if aligned and abs(u + 0.05) < 0.015:
-        return np.array([-0.05, 0.0, 0.012, 0.0]), 1
-    return np.array([-0.05, 0.0, max(0.05, min(dz, 0.09)), 0.0]), 0
+    if aligned and along > -0.06 and dz < 0.02:
+        return np.array([s * 0.06, 0.0, 0.012, 0.0]), 2
+    if aligned and abs(along + 0.05) < 0.015:
+        return np.array([s * -0.05, 0.0, 0.012, 0.0]), 1
+    return np.array([s * -0.05, 0.0, max(0.05, min(dz, 0.09)), 0.0]), 0
 
 
-def route_action(rel: np.ndarray) -> tuple[np.ndarray, int]:
-    """The expert's action [vx, vy, vz, wz] in the tool frame for clip-frame pose ``rel``, and the phase.
+def route_action(rel: np.ndarray, entry: float = -1.0) -> tuple[np.ndarray, int]:
+    """The expert's action [vx, vy, vz, wz] in the tool frame for clip-frame pose ``rel`` and the slot's
+    ``entry`` end, and the phase.
 
     A proportional controller whose translational velocity is capped at ``SPEED_CAP`` of the action range
     along its own direction (so the command keeps pointing at the target instead of saturating per
     axis).
     """
-    target, phase = route_target(rel)
+    target, phase = route_target(rel, entry)
     err = target - rel
     c, s = np.cos(rel[3]), np.sin(rel[3])  # clip frame -> tool frame: rotate by -dyaw
     v = GAIN * np.array([c * err[0] + s * err[1], -s * err[0] + c * err[1], err[2]]) / MAX_SPEED
@@ -188,12 +192,15 @@ def route_action(rel: np.ndarray) -> tuple[np.ndarray, int]:
     return np.clip(np.append(v, wz), -1.0, 1.0), phase
 
 
-def route_rollout(start_rel: np.ndarray, rng: np.random.Generator, steps: int = 40) -> list[RouteStep]:
-    """Run the Route controller from ``start_rel`` (clip frame) and return every step."""
+def route_rollout(
+    start_rel: np.ndarray, rng: np.random.Generator, entry: float = -1.0, steps: int = 40
+) -> list[RouteStep]:
+    """Run the Route controller from ``start_rel`` (clip frame) into a slot entered at its ``entry`` end
+    and return every step, until the cable has slid through."""
     rel = np.array(start_rel, float)
     out: list[RouteStep] = []
     for _ in range(steps):
-        intended, phase = route_action(rel)
+        intended, phase = route_action(rel, entry)
         # world version 4 labelled the step with the noisy command: noise no policy can predict, which
         # set a floor under every judge's error and hid a distortion's harm per sample
         executed = np.clip(intended + rng.normal(0.0, ACTION_NOISE, size=4), -1.0, 1.0)
@@ -204,6 +211,6 @@ def route_rollout(start_rel: np.ndarray, rng: np.random.Generator, steps: int = 
         rel[1] += DT * (s * v_tool[0] + c * v_tool[1])
         rel[2] = max(0.008, rel[2] + DT * executed[2] * MAX_SPEED)
         rel[3] += DT * executed[3] * MAX_YAW_RATE
-        if phase == 2 and rel[0] > 0.055:
+        if phase == 2 and -entry * rel[0] > 0.055:
             break
     return out

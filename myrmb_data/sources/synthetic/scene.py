@@ -5,6 +5,12 @@ gripper is from the clip) are drawn from ranges that go from obvious to faint, s
 distortions hide the cue of more decisions. With only coarse cues (world version 2) the reference policy
 decided the same way under every distortion and the ED labels did not track the harm done; with the
 tangle drawn far from the gripper (version 3) no reference policy learnt to choose Perturb.
+
+From world version 6 each clip takes the cable from one end of its slot, its *entry*, marked by paint on
+the ends of its jaws (``Layout.entries``, ``Layout.marks``): the Route controller slides from the entry
+end, so which way the low-level action goes is a visual decision with a cue from obvious (12 mm of strong
+paint) to faint (2 mm, low contrast), as the high level's skills are. In version 5 every clip took the
+cable from the anchor's side, unmarked, and the action was a continuous function of a pose.
 """
 
 from __future__ import annotations
@@ -29,6 +35,12 @@ OPEN_MIN, OPEN_MAX = 0.012, 0.035
 # 12 mm hugs the fingers and is barely visible.
 LOOP_RADIUS = (0.012, 0.032)
 DECISION_U = (0.015, 0.06)  # |distance| along the slot before the next clip / past the routed one
+# The paint on a clip's entry end (world version 6): metres along the slot from the jaws' end, and how far
+# its colour goes from the clip's towards MARK_COLOUR (1: all the way).
+MARK_LENGTH = (0.002, 0.012)
+MARK_CONTRAST = (0.4, 1.0)
+MARK_COLOUR = (1.0, 0.92, 0.12)
+JAW_HALF = np.array([0.016, 0.0055, 0.014])  # half size of a clip's jaw: along the slot, across, up
 
 _CABLE_COLOURS = [
     (0.95, 0.45, 0.10),
@@ -55,9 +67,13 @@ class Layout:
     lighting: Lighting
     side_eye: np.ndarray  # (3,)
     side_target: np.ndarray  # (3,)
+    entries: np.ndarray  # (3,) the end of each slot the cable enters from: -1 (the anchor's side) or +1
+    marks: np.ndarray | None  # (3, 2) paint length and contrast on each entry end; None: unmarked (v5)
 
 
-def sample_layout(rng: np.random.Generator) -> Layout:
+def sample_layout(rng: np.random.Generator, entry_ends: bool = False) -> Layout:
+    """A random board; ``entry_ends`` (world version 6) draws each clip's entry end and its paint, after
+    every draw of version 5, so the rest of a version-5 layout is unchanged."""
     h = float(rng.uniform(-0.08, 0.08))
     off = (float(rng.uniform(-0.02, 0.02)), float(rng.uniform(-0.02, 0.02)))
     xs = np.array([0.16, 0.31, 0.46]) + rng.uniform(-0.03, 0.03, 3) + off[0]
@@ -74,17 +90,26 @@ def sample_layout(rng: np.random.Generator) -> Layout:
     )
     side_eye = np.array([0.30, -0.42, h + 0.42]) + rng.uniform(-0.02, 0.02, 3)
     side_target = np.array([0.30, 0.15, h]) + rng.uniform(-0.015, 0.015, 3)
+    cable_colour = _CABLE_COLOURS[int(rng.integers(len(_CABLE_COLOURS)))]
+    clip_colour = _CLIP_COLOURS[int(rng.integers(len(_CLIP_COLOURS)))]
+    texture = int(rng.integers(N_TEXTURES))
+    entries, marks = -np.ones(N_CLIPS), None
+    if entry_ends:
+        entries = np.where(rng.random(N_CLIPS) < 0.5, -1.0, 1.0)
+        marks = np.stack([rng.uniform(*MARK_LENGTH, N_CLIPS), rng.uniform(*MARK_CONTRAST, N_CLIPS)], axis=1)
     return Layout(
         height=h,
         offset=off,
         clips=clips,
         anchor=anchor,
-        cable_colour=_CABLE_COLOURS[int(rng.integers(len(_CABLE_COLOURS)))],
-        clip_colour=_CLIP_COLOURS[int(rng.integers(len(_CLIP_COLOURS)))],
-        texture=int(rng.integers(N_TEXTURES)),
+        cable_colour=cable_colour,
+        clip_colour=clip_colour,
+        texture=texture,
         lighting=light,
         side_eye=side_eye,
         side_target=side_target,
+        entries=entries,
+        marks=marks,
     )
 
 
@@ -131,7 +156,8 @@ def gripper_from_clip(
 def decision_gripper(layout: Layout, state: TaskState, rng: np.random.Generator) -> Gripper:
     """Where the gripper hovers when the expert picks a skill in ``state``."""
     k = min(state.at_clip, N_CLIPS - 1)
-    side = -1.0 if state.at_clip >= state.routed else 1.0  # before the next clip, or past the routed one
+    # on the entry side of the next clip, or past the routed one (on its far side)
+    side = layout.entries[k] if state.at_clip >= state.routed else -layout.entries[k]
     rel = np.array(
         [
             side * rng.uniform(*DECISION_U),
@@ -165,9 +191,10 @@ def cable_points(layout: Layout, state: TaskState, grip: Gripper, rng: np.random
     """The cable's centre line (N, 3): anchor, through the routed clips, then to the gripper or the board."""
     floor = layout.height + CABLE_RADIUS
     ctrl = [layout.anchor, layout.anchor + np.array([0.03, 0.0, 0.0])]
-    for k in range(state.routed):
+    for k in range(state.routed):  # through each routed clip from its entry end
         c, d, _ = clip_frame(layout, k)
-        ctrl += [c - 0.03 * d, c, c + 0.03 * d]
+        e = layout.entries[k]
+        ctrl += [c + 0.03 * e * d, c, c - 0.03 * e * d]
     last = ctrl[-1]
     tip = grip.tip
     if state.held:
@@ -221,18 +248,32 @@ def gripper_boxes(grip: Gripper) -> list[Box]:
     return out
 
 
+def clip_parts(layout: Layout, k: int) -> list[Box]:
+    """Clip ``k``: its base, its two jaws and, where the layout marks entries, the paint on the jaws'
+    entry ends (a shell just outside the jaw, so it is drawn over it)."""
+    c, d, n = clip_frame(layout, k)
+    R = rot_z(layout.clips[k, 2])
+    base = c.copy()
+    base[2] = layout.height + 0.003
+    out = [Box(base, np.array([0.018, 0.02, 0.003]), R, layout.clip_colour)]
+    jaws = []
+    for side in (-1, 1):
+        centre = c + side * 0.0115 * n
+        centre[2] = layout.height + 0.014
+        jaws.append(centre)
+        out.append(Box(centre, JAW_HALF, R, layout.clip_colour))
+    if layout.marks is not None:
+        length, contrast = layout.marks[k]
+        colour = np.array(layout.clip_colour) + contrast * (np.array(MARK_COLOUR) - layout.clip_colour)
+        half = np.array([length / 2, JAW_HALF[1], JAW_HALF[2]]) + 0.0006
+        for centre in jaws:
+            p = centre + layout.entries[k] * (JAW_HALF[0] - length / 2) * d
+            out.append(Box(p, half, R, tuple(float(x) for x in colour)))
+    return out
+
+
 def clip_boxes(layout: Layout) -> list[Box]:
-    out = []
-    for k in range(N_CLIPS):
-        c, d, n = clip_frame(layout, k)
-        R = rot_z(layout.clips[k, 2])
-        base = c.copy()
-        base[2] = layout.height + 0.003
-        out.append(Box(base, np.array([0.018, 0.02, 0.003]), R, layout.clip_colour))
-        for side in (-1, 1):
-            centre = c + side * 0.0115 * n
-            centre[2] = layout.height + 0.014
-            out.append(Box(centre, np.array([0.016, 0.0055, 0.014]), R, layout.clip_colour))
+    out = [box for k in range(N_CLIPS) for box in clip_parts(layout, k)]
     a = layout.anchor.copy()
     a[2] = layout.height + 0.012
     out.append(Box(a - np.array([0.015, 0, 0]), np.array([0.015, 0.02, 0.012]), np.eye(3), (0.3, 0.3, 0.32)))

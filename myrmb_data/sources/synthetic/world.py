@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
+from myrmb_data.errors import MyRMBError
 from myrmb_data.seeding import rng as make_rng
 from myrmb_data.sources.base import ReferenceBatch
 from myrmb_data.sources.synthetic import scene as sc
@@ -14,13 +17,46 @@ from myrmb_data.sources.synthetic.render import render
 from myrmb_data.tasks import IMAGE_SIZE, task_spec
 from myrmb_data.workers import worker_pool
 
-WORLD_VERSION = "5"
 CHUNK = 32  # samples per worker task
 
 
-def _high_sample(seed: int, stream: str, i: int, draw: bool) -> dict[str, np.ndarray]:
+@dataclass(frozen=True)
+class World:
+    """What differs between the versions of the world a build can choose (``--source synthetic:v6``)."""
+
+    version: str
+    entry_ends: bool  # each clip takes the cable from a painted end (``scene.sample_layout``)
+    # where a low-level sample's Route rollout starts in the clip frame: u_centre + U(u range) along the
+    # slot, then U(range) across it, above the board and in yaw
+    u_centre: float
+    start: tuple[tuple[float, float], tuple[float, float], tuple[float, float], tuple[float, float]]
+
+
+WORLDS = {
+    # the rollout starts up to 10 cm before the (left) entry, up to 4 cm off the slot, turned up to 0.7 rad
+    "5": World("5", False, -0.05, ((-0.05, 0.05), (-0.04, 0.04), (0.03, 0.12), (-0.7, 0.7))),
+    # it starts between the slot's ends, so which way to go is read off the paint, nearly aligned with
+    # the slot (of three starts measured for issue 18, the one whose judge had the lowest clean error
+    # and the highest per-sample Spearman; none raised that Spearman over version 5's)
+    "6": World("6", True, 0.0, ((-0.04, 0.04), (-0.012, 0.012), (0.03, 0.10), (-0.2, 0.2))),
+}
+# The default build's world. Version 6 is selectable (``--source synthetic:v6``) and not yet the default:
+# the published builds, baselines and leaderboard are version 5's and move together when it changes.
+WORLD_VERSION = "5"
+
+
+def get_world(version: str) -> World:
+    name = version.removeprefix("v")
+    if name not in WORLDS:
+        raise MyRMBError(
+            f"unknown synthetic world {version!r}; valid worlds: {', '.join('v' + v for v in WORLDS)}"
+        )
+    return WORLDS[name]
+
+
+def _high_sample(world: World, seed: int, stream: str, i: int, draw: bool) -> dict[str, np.ndarray]:
     r = make_rng(seed, "synthetic", stream, "high", i)
-    layout = sc.sample_layout(r)
+    layout = sc.sample_layout(r, world.entry_ends)
     decisions = run_episode(r)
     step = int(r.integers(len(decisions)))
     d = decisions[step]
@@ -40,24 +76,23 @@ def _high_sample(seed: int, stream: str, i: int, draw: bool) -> dict[str, np.nda
 
 
 def low_state(
-    seed: int, stream: str, i: int
+    seed: int, stream: str, i: int, world: World = WORLDS[WORLD_VERSION]
 ) -> tuple[np.random.Generator, sc.Layout, int, int, sc.Gripper, np.ndarray]:
     """Where low-level sample ``i`` of (seed, stream) stands: its random stream (to draw the cable from),
     board layout, target clip, Route step, gripper and the expert's action; the first draws of its stream."""
     r = make_rng(seed, "synthetic", stream, "low", i)
-    layout = sc.sample_layout(r)
+    layout = sc.sample_layout(r, world.entry_ends)
     k = int(r.integers(N_CLIPS))
-    start = np.array(
-        [-0.05 + r.uniform(-0.05, 0.05), r.uniform(-0.04, 0.04), r.uniform(0.03, 0.12), r.uniform(-0.7, 0.7)]
-    )
-    steps = route_rollout(start, r)
+    (u, w, dz, dyaw) = world.start
+    start = np.array([world.u_centre + r.uniform(*u), r.uniform(*w), r.uniform(*dz), r.uniform(*dyaw)])
+    steps = route_rollout(start, r, layout.entries[k])
     step = int(r.integers(len(steps)))
     grip = sc.gripper_from_clip(layout, k, steps[step].pose, held=True)
     return r, layout, k, step, grip, steps[step].action
 
 
-def _low_sample(seed: int, stream: str, i: int, draw: bool) -> dict[str, np.ndarray]:
-    r, layout, k, step, grip, action = low_state(seed, stream, i)
+def _low_sample(world: World, seed: int, stream: str, i: int, draw: bool) -> dict[str, np.ndarray]:
+    r, layout, k, step, grip, action = low_state(seed, stream, i, world)
     out = {
         "z": np.float32(grip.z),
         "action": action.astype(np.float32),
@@ -76,21 +111,28 @@ def _low_sample(seed: int, stream: str, i: int, draw: bool) -> dict[str, np.ndar
 _SAMPLERS: dict[str, Callable[..., dict[str, np.ndarray]]] = {"high": _high_sample, "low": _low_sample}
 
 
+def _columns(task: str, n: int, draw: bool) -> dict[str, np.ndarray]:
+    """Empty columns for ``n`` samples of ``task`` (its features, images only if ``draw``, provenance)."""
+    cols = {
+        feat.name: np.empty((n, *feat.shape), feat.dtype)
+        for feat in task_spec(task).all_features
+        if draw or not feat.name.startswith("images/")
+    }
+    cols["episode"] = np.empty(n, np.int32)
+    cols["step"] = np.empty(n, np.int32)
+    return cols
+
+
 def _chunk_args(args: tuple) -> dict[str, np.ndarray]:
     return _chunk(*args)
 
 
-def _chunk(task: str, seed: int, stream: str, indices: Sequence[int], draw: bool) -> dict[str, np.ndarray]:
-    spec = task_spec(task)
-    n = len(indices)
-    cols: dict[str, np.ndarray] = {}
-    for feat in spec.all_features:
-        if draw or not feat.name.startswith("images/"):
-            cols[feat.name] = np.empty((n, *feat.shape), feat.dtype)
-    cols["episode"] = np.empty(n, np.int32)
-    cols["step"] = np.empty(n, np.int32)
+def _chunk(
+    world: World, task: str, seed: int, stream: str, indices: Sequence[int], draw: bool
+) -> dict[str, np.ndarray]:
+    cols = _columns(task, len(indices), draw)
     for row, i in enumerate(indices):
-        for key, value in _SAMPLERS[task](seed, stream, int(i), draw).items():
+        for key, value in _SAMPLERS[task](world, seed, stream, int(i), draw).items():
             cols[key][row] = value
     return cols
 
@@ -100,13 +142,17 @@ class SyntheticSource:
 
     Every sample is its own episode: sample ``i`` of (seed, task, stream) lays out a board, runs the
     expert and renders one decision (high) or one Route-controller step (low), from its own random
-    stream, so any index range can be generated alone and in any order.
+    stream, so any index range can be generated alone and in any order. ``world`` picks the version
+    (``WORLDS``; the default build's is ``WORLD_VERSION``).
     """
 
     name = "synthetic"
 
+    def __init__(self, world: str = WORLD_VERSION) -> None:
+        self.world = get_world(world)
+
     def describe(self) -> dict[str, str]:
-        return {"source": "synthetic", "world_version": WORLD_VERSION, "image_size": str(IMAGE_SIZE)}
+        return {"source": "synthetic", "world_version": self.world.version, "image_size": str(IMAGE_SIZE)}
 
     def references(
         self,
@@ -121,24 +167,21 @@ class SyntheticSource:
         """Samples ``indices`` of ``task``; ``render_images=False`` gives the labels alone (fast)."""
         spec = task_spec(task)
         indices = [int(i) for i in indices]
-        chunks = [indices[a : a + CHUNK] for a in range(0, len(indices), CHUNK)]
-        if workers > 1 and len(chunks) > 1:
-            parts = []
-            with worker_pool(workers) as pool:
-                jobs = [(task, seed, stream, c, render_images) for c in chunks]
-                for part, c in zip(pool.imap(_chunk_args, jobs), chunks):
-                    parts.append(part)
-                    if progress:
-                        progress(len(c))
-        else:
-            parts = []
-            for c in chunks:
-                parts.append(_chunk(task, seed, stream, c, render_images))
+        # each chunk's samples are copied into columns of the whole batch as they arrive: a build's
+        # policy data (6,400 high-level samples, ~0.9 GB) is held once, not once in parts and once joined
+        cols = _columns(task, len(indices), render_images)
+        starts = range(0, len(indices), CHUNK)
+        jobs = [(self.world, task, seed, stream, indices[a : a + CHUNK], render_images) for a in starts]
+        with contextlib.ExitStack() as stack:
+            if workers > 1 and len(jobs) > 1:
+                parts = stack.enter_context(worker_pool(workers)).imap(_chunk_args, jobs)
+            else:
+                parts = map(_chunk_args, jobs)
+            for a, part in zip(starts, parts):
+                for key, value in part.items():
+                    cols[key][a : a + len(value)] = value
                 if progress:
-                    progress(len(c))
-        if not parts:
-            parts = [_chunk(task, seed, stream, [], render_images)]
-        cols = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+                    progress(len(part["step"]))
         prov = {"episode": cols.pop("episode"), "step": cols.pop("step")}
         batch = ReferenceBatch(spec.name, cols, prov)
         return batch.check("synthetic source") if render_images else batch
