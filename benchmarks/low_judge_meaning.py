@@ -98,10 +98,11 @@ def main() -> None:
     head = " | ".join(f"steps {lo}-{hi - 1 if hi else 'end'}" for lo, hi, _ in groups)
     print(f"| judge | clean MAE | mean action change | Spearman(ED, rise) | {head} |")
     print("| --- " * (4 + len(groups)) + "|")
+    errors = {}  # per judge: action error, its rise over the reference's, action change
     for name, (action, ed) in judges.items():
         error = np.abs(action.astype(np.float64) - target).mean(1)
-        rise = error - error[base]
-        change = np.abs(action - action[base]).mean(1)
+        errors[name] = error, error - error[base], np.abs(action - action[base]).mean(1)
+        _, rise, change = errors[name]
         by_step = " | ".join(f"{spearman(ed[m], rise[m]):.3f}" for _, _, m in groups)
         print(
             f"| {name} | {error[~dist].mean():.4f} | {change[dist].mean():.4f} | "
@@ -109,9 +110,8 @@ def main() -> None:
         )
     # Why the per-sample figure is bounded: where a distortion moves the action by less than the judge's
     # clean error, the error is about as likely to fall as to rise (rise ~ change x the sign of the error)
-    action, ed = judges["build's judge"]
-    error = np.abs(action.astype(np.float64) - target).mean(1)
-    rise, change = error - error[base], np.abs(action - action[base]).mean(1)
+    ed = judges["build's judge"][1]
+    error, rise, change = errors["build's judge"]
     moved = dist & (change > error[base])
     print("the build's judge, by level: share of distorted samples whose action change exceeds the")
     print("reference's clean error / share whose error rises")
