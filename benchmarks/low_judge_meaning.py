@@ -5,7 +5,8 @@
 On the low-level references ``myrmb judge-agreement`` re-labels (the same seeded subset), prints for the
 build's judge and for each ``--judge`` checkpoint: the clean MAE, the mean absolute change a distortion
 makes to the judge's action, and the Spearman of ED with the rise of the judge's action error (all
-distorted rows, and by Route step: 0-6, 7-13, 14 on), then the same for the panel of all of them (mean
+distorted rows, and by Route step: 0-6, 7-13, 14 on) and the AUC of ED for the distortions that at
+least double the judge's error (as ``myrmb stats``), then the same for the panel of all of them (mean
 action; mean of the EDs, each standardised over the distorted rows). For a build of the synthetic world
 it also prints, over all its low-level references, the build's judge's clean MAE against how much of
 the target clip the wrist views show (the fraction of the clip's box corners inside each wrist view,
@@ -29,7 +30,7 @@ import numpy as np
 import torch
 
 from myrmb_data.build import run_policy
-from myrmb_data.judge import agreement_rows, spearman
+from myrmb_data.judge import agreement_rows, auc, spearman
 from myrmb_data.policy import action_mean
 from myrmb_data.reference_policy import load_checkpoint
 from myrmb_data.store import DatasetFile
@@ -96,17 +97,18 @@ def main() -> None:
     print(f"{args.file}: {len(chosen)} references, {int(dist.sum())} distorted samples")
     groups = [(lo, hi, dist & (step >= lo) & (step < (hi or step.max() + 1))) for lo, hi in STEP_GROUPS]
     head = " | ".join(f"steps {lo}-{hi - 1 if hi else 'end'}" for lo, hi, _ in groups)
-    print(f"| judge | clean MAE | mean action change | Spearman(ED, rise) | {head} |")
-    print("| --- " * (4 + len(groups)) + "|")
+    print(f"| judge | clean MAE | mean action change | Spearman(ED, rise) | {head} | AUC harmful |")
+    print("| --- " * (5 + len(groups)) + "|")
     errors = {}  # per judge: action error, its rise over the reference's, action change
     for name, (action, ed) in judges.items():
         error = np.abs(action.astype(np.float64) - target).mean(1)
         errors[name] = error, error - error[base], np.abs(action - action[base]).mean(1)
         _, rise, change = errors[name]
         by_step = " | ".join(f"{spearman(ed[m], rise[m]):.3f}" for _, _, m in groups)
+        harmful = rise[dist] > error[base][dist]  # as ``myrmb stats``: the error at least doubles
         print(
             f"| {name} | {error[~dist].mean():.4f} | {change[dist].mean():.4f} | "
-            f"{spearman(ed[dist], rise[dist]):.3f} | {by_step} |"
+            f"{spearman(ed[dist], rise[dist]):.3f} | {by_step} | {auc(ed[dist], harmful):.3f} |"
         )
     # Why the per-sample figure is bounded: where a distortion moves the action by less than the judge's
     # clean error, the error is about as likely to fall as to rise (rise ~ change x the sign of the error)

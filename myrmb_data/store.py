@@ -20,10 +20,10 @@ import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import h5py
 import numpy as np
-import pandas as pd
 
 from myrmb_data import __version__
 from myrmb_data.distortions import BUILTIN_TYPES, param_names
@@ -32,6 +32,9 @@ from myrmb_data.fileio import atomic_target
 from myrmb_data.progress import no_stage
 from myrmb_data.sources.base import PROVENANCE, ReferenceBatch
 from myrmb_data.tasks import IMAGE_SIZE, TASKS, task_spec
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 SCHEMA_VERSION = 1
 KIND_REFERENCES = "myrmb-references"
@@ -342,6 +345,8 @@ class DatasetFile:
     def index(self, task: str) -> pd.DataFrame:
         """sample_id, ref_id, distortion, level and split of every row of ``task``, in file order."""
         if task not in self._index:
+            import pandas as pd  # imported here: the CLI's start-up (every command) is 0.6 s shorter
+
             g = self._group(task)
             self._index[task] = pd.DataFrame({c: decode(g[c][()]) for c in INDEX_COLUMNS})
         return self._index[task]

@@ -182,29 +182,33 @@ def _kill_when(cmd: list[str], env: dict, ready) -> list[str]:
     return lines
 
 
-def test_a_build_killed_anywhere_reruns_to_the_same_digest(tiny_build, tmp_path):
+def test_a_build_killed_anywhere_reruns_to_the_same_digest(tiny_build, policy_cache, tmp_path):
     expected = tiny_build[1]["content_digest"]
     out = tmp_path / "k.h5"
-    cache = tmp_path / "cache"
-    env = {**os.environ, "MYRMB_CACHE": str(cache)}  # an empty cache: the policies are trained again
+    cold = tmp_path / "cache"  # an empty cache: the policies are trained
     cmd = [MYRMB, "build-dataset", "--preset", "tiny", "--out", str(out)]
-    points = {  # the progress lines say where the run is
-        "policy training": lambda lines: any(line.startswith("train policy high") for line in lines),
-        "labelling": lambda lines: bool(_temps(tmp_path)),
-        "just before publishing": lambda lines: any(os.path.getsize(p) > 40 << 20 for p in _temps(tmp_path)),
+    points = {  # the policy cache each run reads (tiny_build trained the session's), and the progress
+        # lines that say where the run is
+        "policy training": (cold, lambda lines: any(line.startswith("train policy high") for line in lines)),
+        "labelling": (policy_cache, lambda lines: bool(_temps(tmp_path))),
+        "just before publishing": (
+            policy_cache,
+            lambda lines: any(os.path.getsize(p) > 40 << 20 for p in _temps(tmp_path)),
+        ),
     }
-    for name, ready in points.items():
-        lines = _kill_when(cmd, env, ready)
+    for name, (cache, ready) in points.items():
+        lines = _kill_when(cmd, {**os.environ, "MYRMB_CACHE": str(cache)}, ready)
         assert not out.exists(), name
         if name == "policy training":  # the silent first part of training is announced
             first = get_preset("tiny").policy("high")
             said = f"on {first.n_train + first.n_val} clean samples, rendered first"
             assert any(said in line for line in lines), lines
     assert _temps(tmp_path), "a SIGKILLed writer leaves its temporary file"
-    res = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
+    res = subprocess.run(cmd, capture_output=True, text=True, env=os.environ, timeout=600)
     assert res.returncode == 0, res.stderr[-2000:]
     assert validate(out)["content_digest"] == expected
-    assert _temps(tmp_path) == [] and not list(cache.rglob("*" + TEMP_SUFFIX))
+    assert _temps(tmp_path) == []
+    assert not [p for c in (cold, policy_cache) for p in c.rglob("*" + TEMP_SUFFIX)]
 
 
 # ---- hostile TFRecord files -----------------------------------------------------------------------------

@@ -1,5 +1,6 @@
 """Sharded builds: shards from separate processes and from a Dask cluster merge to the single build."""
 
+import json
 import os
 import random
 import shutil
@@ -13,10 +14,10 @@ import h5py
 import numpy as np
 import pytest
 
-from myrmb_data.build import BuildConfig, build_dataset, shard_range
+from myrmb_data.build import BuildConfig, shard_range
 from myrmb_data.errors import MyRMBError
 from myrmb_data.presets import get_preset
-from myrmb_data.store import content_digest
+from myrmb_data.store import attrs_digest, content_digest
 
 
 def test_shard_ranges_tile_whole_chunks():
@@ -98,14 +99,18 @@ def test_merge_refuses_bad_shard_sets(tiny_build, process_shards, tmp_path, poli
     trunc.write_bytes(s3.read_bytes()[:5000])
     assert f"{trunc}: not a readable HDF5 file" in refused(s1, s2, trunc)
     assert "not a MyRMB shard file" in refused(s1, s2, tiny_build[0])
-    other = tmp_path / "seed1.h5"
-    build_dataset(
-        other, BuildConfig("synthetic", get_preset("tiny"), seed=1), log=lambda *_: None, shard=(3, 3)
-    )
+    # shards of other builds: attributes as a build with seed 1, or one cut into 4 shards, writes them
+    other, four = tmp_path / "seed1.h5", tmp_path / "four.h5"
+    for copy in (other, four):
+        shutil.copyfile(s3, copy)
+    with h5py.File(other, "r+") as f:
+        f.attrs["seed"] = 1
+        f.attrs["attrs_digest"] = attrs_digest(f)
+    with h5py.File(four, "r+") as f:
+        f.attrs["shard"] = json.dumps({**json.loads(f.attrs["shard"]), "count": 4})
+        f.attrs["attrs_digest"] = attrs_digest(f)
     err = refused(s1, s2, other)
     assert f"{other}: a different build configuration" in err and "seed" in err
-    four = tmp_path / "four.h5"
-    build_dataset(four, BuildConfig("synthetic", get_preset("tiny")), log=lambda *_: None, shard=(3, 4))
     assert "shard of 4 shards" in refused(s1, s2, four)
 
 
@@ -121,42 +126,22 @@ def dask_client():
     cluster.close()
 
 
-def test_dask_build_equals_the_single_build(tiny_build, dask_client, tmp_path, policy_cache):
-    from myrmb_data.distributed import build_with_dask
-
-    cfg = BuildConfig("synthetic", get_preset("tiny"))
-    # the default shard count (2 per worker: 4) gives shards with no rows of a task; they merge all the same
-    got = build_with_dask(tmp_path / "d.h5", cfg, workers=2, client=dask_client, log=lambda *_: None)
-    assert got["content_digest"] == tiny_build[1]["content_digest"]
-    folder = tmp_path / "d.h5.shards"
-    assert sorted(p.name for p in folder.glob("shard-*")) == [f"shard-{i}-of-4.h5" for i in (1, 2, 3, 4)]
-    with h5py.File(folder / "shard-1-of-4.h5") as f:
-        assert [f[t].attrs["count"] for t in ("high", "low")] == [0, 0]
-    # a rerun finds the complete shards and only merges
-    lines = []
-    again = build_with_dask(
-        tmp_path / "e.h5", cfg, shards=4, client=dask_client, shard_dir=folder, log=lines.append
-    )
-    assert again["content_digest"] == got["content_digest"] and "4 of 4 shards already complete" in lines[0]
-
-
-def test_a_killed_worker_is_retried_and_the_digest_is_unchanged(
+def test_dask_build_survives_a_killed_worker_and_equals_the_single_build(
     tiny_build, dask_client, tmp_path, policy_cache
 ):
     from myrmb_data.distributed import build_with_dask
 
     pids = dask_client.run(os.getpid)
-    folder = tmp_path / "k.shards"
+    folder = tmp_path / "d.h5.shards"
     result, killed = {}, []
 
     def run():
-        try:
+        try:  # the default shard count (2 per worker: 4) gives shards with no rows of a task
             result["summary"] = build_with_dask(
-                tmp_path / "k.h5",
+                tmp_path / "d.h5",
                 BuildConfig("synthetic", get_preset("tiny")),
-                shards=3,
+                workers=2,
                 client=dask_client,
-                shard_dir=folder,
                 log=lambda *_: None,
             )
         except Exception as exc:  # reported below
@@ -180,3 +165,18 @@ def test_a_killed_worker_is_retried_and_the_digest_is_unchanged(
     assert "error" not in result, result.get("error")
     assert result["summary"]["content_digest"] == tiny_build[1]["content_digest"]
     assert not list(folder.glob("*.partial")) and not list(folder.glob(".*.partial"))
+    assert sorted(p.name for p in folder.glob("shard-*")) == [f"shard-{i}-of-4.h5" for i in (1, 2, 3, 4)]
+    with h5py.File(folder / "shard-1-of-4.h5") as f:  # empty shards merge all the same
+        assert [f[t].attrs["count"] for t in ("high", "low")] == [0, 0]
+    # a rerun finds the complete shards and only merges
+    lines = []
+    again = build_with_dask(
+        tmp_path / "e.h5",
+        BuildConfig("synthetic", get_preset("tiny")),
+        shards=4,
+        client=dask_client,
+        shard_dir=folder,
+        log=lines.append,
+    )
+    assert again["content_digest"] == tiny_build[1]["content_digest"]
+    assert "4 of 4 shards already complete" in lines[0]
