@@ -21,6 +21,7 @@ from hypothesis import strategies as st
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import TEMP_SUFFIX, atomic_target, file_sha256
 from myrmb_data.presets import get_preset
+from myrmb_data.shards import read_shard
 from myrmb_data.sources.real import PNG_MAGIC, decode_image
 from myrmb_data.sources.tfrecord import iter_records, masked_crc, parse_example, write_record
 from myrmb_data.store import validate
@@ -112,10 +113,12 @@ def test_the_later_publisher_is_refused(tmp_path):
 
 
 def test_two_builds_to_one_out_started_together(tiny_build, tmp_path):
+    """One publishes, the other refuses in one line and leaves nothing behind. (Builds of one shard:
+    the same writer and publisher as a whole build, a third of the work.)"""
     out = tmp_path / "same.h5"
     procs = [
         subprocess.Popen(
-            [MYRMB, "build-dataset", "--preset", "tiny", "--out", str(out)],
+            [MYRMB, "build-dataset", "--preset", "tiny", "--shard", "3/3", "--out", str(out)],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
@@ -129,8 +132,9 @@ def test_two_builds_to_one_out_started_together(tiny_build, tmp_path):
     loser = next(err for c, err in results if c == 2)
     assert "already exists" in loser or "appeared while" in loser
     assert "Traceback" not in loser
-    assert validate(out)["content_digest"] == tiny_build[1]["content_digest"]
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["same.h5", "same.h5.build.json"]
+    shard = read_shard(out)  # complete, with its shard record
+    assert shard["shard"]["index"] == 3 and shard["counts"] == tiny_build[1]["counts"]
+    assert [p.name for p in tmp_path.iterdir()] == ["same.h5"]  # no temporary file left
 
 
 # ---- a full disk ----------------------------------------------------------------------------------------
