@@ -85,6 +85,9 @@ def process_group(device: str) -> Iterator[str]:
     torch.distributed.init_process_group("nccl" if cuda else "gloo")
     try:
         yield device
+        # every rank done with its collectives before any tears its connections down (a gloo rank that
+        # exits while its peer still closes the pair can abort; seen once in this project's CI)
+        torch.distributed.barrier()
     finally:
         torch.distributed.destroy_process_group()
 

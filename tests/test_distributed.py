@@ -125,6 +125,7 @@ def _fit_tiny(rank: int = 0, size: int = 1, init: str = "", loader_workers: int 
         )
     state = {k: v.clone() for k, v in trainer.model.state_dict().items()}
     if size > 1:
+        torch.distributed.barrier()  # as ``training.process_group`` does before tearing down
         torch.distributed.destroy_process_group()
     return {"state": state, "loss": means["loss"], "steps": list(trainer.history.step_losses)}
 
