@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from myrmb_data.build import run_policy
-from myrmb_data.judge import agreement_rows, auc, spearman
+from myrmb_data.judge import agreement_rows, auc, harmful, spearman
 from myrmb_data.policy import action_mean
 from myrmb_data.reference_policy import load_checkpoint
 from myrmb_data.store import DatasetFile
@@ -105,10 +105,10 @@ def main() -> None:
         errors[name] = error, error - error[base], np.abs(action - action[base]).mean(1)
         _, rise, change = errors[name]
         by_step = " | ".join(f"{spearman(ed[m], rise[m]):.3f}" for _, _, m in groups)
-        harmful = rise[dist] > error[base][dist]  # as ``myrmb stats``: the error at least doubles
+        worse = harmful(rise[dist], error[base][dist])  # as ``myrmb stats``
         print(
             f"| {name} | {error[~dist].mean():.4f} | {change[dist].mean():.4f} | "
-            f"{spearman(ed[dist], rise[dist]):.3f} | {by_step} | {auc(ed[dist], harmful):.3f} |"
+            f"{spearman(ed[dist], rise[dist]):.3f} | {by_step} | {auc(ed[dist], worse):.3f} |"
         )
     # Why the per-sample figure is bounded: where a distortion moves the action by less than the judge's
     # clean error, the error is about as likely to fall as to rise (rise ~ change x the sign of the error)

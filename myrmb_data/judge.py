@@ -42,6 +42,12 @@ def auc(score: np.ndarray, positive: np.ndarray) -> float:
     return float(u / (len(pos) * len(neg)))
 
 
+def harmful(rise: np.ndarray, clean: np.ndarray) -> np.ndarray:
+    """The low level's harmful distortions: the action error's ``rise`` over the reference's is more than
+    the ``clean`` error itself, i.e. the distortion at least doubles the error (the high level's flips)."""
+    return rise > clean
+
+
 def spearman(a: np.ndarray, b: np.ndarray) -> float:
     if len(a) < 3 or np.ptp(a) == 0 or np.ptp(b) == 0:
         return float("nan")
@@ -114,10 +120,10 @@ def meaning(f: DatasetFile, task: str, psnr: np.ndarray) -> dict:
         # as the high level's flips: the distortions that harm the decision, its error at least doubled.
         # A distortion that moves the action by less than the clean error raises or lowers that error
         # about equally often, so the Spearman above mixes those coin tosses into the ranking.
-        harmful = harm[dist] > score[base][dist]
-        out["harmful"] = int(harmful.sum())
-        out["auc_ed_harmful"] = auc(ed[dist], harmful)
-        out["auc_psnr_harmful"] = auc(-psnr[dist], harmful)
+        worse = harmful(harm[dist], score[base][dist])
+        out["harmful"] = int(worse.sum())
+        out["auc_ed_harmful"] = auc(ed[dist], worse)
+        out["auc_psnr_harmful"] = auc(-psnr[dist], worse)
     cells = pd.DataFrame({"cell": idx["distortion"] + "/" + idx["level"].astype(str), "ed": ed, "m": score})
     cells = cells[dist].groupby("cell").mean()
     reference = float(score[level == 0].mean())

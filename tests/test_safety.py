@@ -208,7 +208,8 @@ def test_a_build_killed_anywhere_reruns_to_the_same_digest(tiny_build, policy_ca
             said = f"on {first.n_train + first.n_val} clean samples, rendered first"
             assert any(said in line for line in lines), lines
     assert _temps(tmp_path), "a SIGKILLed writer leaves its temporary file"
-    res = subprocess.run(cmd, capture_output=True, text=True, env=os.environ, timeout=600)
+    env = {**os.environ, "MYRMB_CACHE": str(policy_cache)}
+    res = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
     assert res.returncode == 0, res.stderr[-2000:]
     assert validate(out)["content_digest"] == expected
     assert _temps(tmp_path) == []

@@ -83,7 +83,7 @@ def test_merge_refuses_bad_shard_sets(tiny_build, process_shards, tmp_path, poli
     def refused(*paths):
         code, _, err = run_cli("merge", *paths, "--out", out)
         assert code == 2 and err.count("myrmb: error:") == 1 and not out.exists()
-        return err.strip().splitlines()[-1]  # (earlier lines: progress of the builds made here)
+        return err.strip().splitlines()[-1]
 
     assert "shard 2/3 is missing" in refused(s1, s3)
     copy = tmp_path / "copy.h5"
@@ -131,6 +131,7 @@ def test_dask_build_survives_a_killed_worker_and_equals_the_single_build(
 ):
     from myrmb_data.distributed import build_with_dask
 
+    cfg = BuildConfig("synthetic", get_preset("tiny"))
     pids = dask_client.run(os.getpid)
     folder = tmp_path / "d.h5.shards"
     result, killed = {}, []
@@ -139,7 +140,7 @@ def test_dask_build_survives_a_killed_worker_and_equals_the_single_build(
         try:  # the default shard count (2 per worker: 4) gives shards with no rows of a task
             result["summary"] = build_with_dask(
                 tmp_path / "d.h5",
-                BuildConfig("synthetic", get_preset("tiny")),
+                cfg,
                 workers=2,
                 client=dask_client,
                 log=lambda *_: None,
@@ -172,7 +173,7 @@ def test_dask_build_survives_a_killed_worker_and_equals_the_single_build(
     lines = []
     again = build_with_dask(
         tmp_path / "e.h5",
-        BuildConfig("synthetic", get_preset("tiny")),
+        cfg,
         shards=4,
         client=dask_client,
         shard_dir=folder,
