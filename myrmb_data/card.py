@@ -10,7 +10,7 @@ import re
 from pathlib import Path
 
 from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import atomic_target
+from myrmb_data.fileio import atomic_target, require_file
 
 CARD = Path(__file__).resolve().parents[1] / "DATASET_CARD.md"
 
@@ -53,9 +53,7 @@ def render(text: str) -> str:
 
 def update(path: Path = CARD, check: bool = False) -> bool:
     """Rewrite the generated blocks; with ``check``, only report whether they are current."""
-    path = Path(path)
-    if not path.exists():
-        raise MyRMBError(f"{path}: no such file")
+    path = require_file(path)
     old = path.read_text()
     new = render(old)
     if not check and new != old:

@@ -12,6 +12,7 @@ model or schema) stay with its owner.
 from __future__ import annotations
 
 import json
+import pickle
 from collections.abc import Callable
 from pathlib import Path
 from typing import TypeVar
@@ -19,7 +20,7 @@ from typing import TypeVar
 import torch
 
 from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import atomic_target, file_sha256
+from myrmb_data.fileio import atomic_target, file_sha256, require_file
 
 T = TypeVar("T")
 
@@ -37,22 +38,36 @@ def save(path: Path, info: dict, tensors: dict, *, force: bool = True) -> str:
 def read(path: Path, fmt: str, what: str, keys: tuple[str, ...] = ()) -> tuple[dict, dict]:
     """(info, payload) of a checkpoint of format ``fmt`` holding ``keys``; ``what`` names the kind in
     the one-line refusal (e.g. "IQA" -> "not a MyRMB IQA checkpoint")."""
-    path = Path(path)
-    if not path.is_file():
-        raise MyRMBError(f"{path}: no such checkpoint")
+    path = require_file(path, "checkpoint")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
+        if not isinstance(payload, dict) or "info_json" not in payload:
+            raise KeyError("info_json")
         info = json.loads(payload["info_json"])
         missing = [k for k in keys if k not in payload]
         if missing:
             raise KeyError(", ".join(missing))
     except Exception as exc:  # a damaged, truncated or foreign file
-        msg = " ".join(str(exc).split())[:160]
-        raise MyRMBError(f"{path}: not a MyRMB {what} checkpoint ({type(exc).__name__}: {msg})") from None
+        raise MyRMBError(f"{path}: not a MyRMB {what} checkpoint ({_why(exc)})") from None
     if not isinstance(info, dict) or info.get("format") != fmt:
         got = info.get("format") if isinstance(info, dict) else None
         raise MyRMBError(f"{path}: checkpoint format {got!r}, expected {fmt!r}")
     return info, payload
+
+
+def _why(exc: Exception) -> str:
+    """What a failed ``read`` says about the file: torch's own message on a file that is no archive
+    of tensors is advice to unpickle it (``weights_only=False``), which is the wrong advice here."""
+    if isinstance(exc, EOFError):
+        return "empty or truncated"
+    if isinstance(exc, RuntimeError) and "zip archive" in str(exc):
+        return "a damaged or truncated torch archive"
+    if isinstance(exc, pickle.UnpicklingError):
+        return "not a torch.save file of tensors and plain values"
+    if isinstance(exc, KeyError):
+        return f"no {exc.args[0] if exc.args else 'info_json'} in it"
+    msg = " ".join(str(exc).split())[:160]
+    return f"{type(exc).__name__}: {msg}"
 
 
 def load_weights(path: Path, what: str, load: Callable[[], T]) -> T:

@@ -10,6 +10,11 @@ scored on the same fixed test subset. Written to ``--out``:
 - ``quality_embedding.md/.csv``: the framework with and without the quality embedding;
 - ``quality_groups.csv/.png``: the test samples cut into five equal groups by their stored q (bad, poor,
   fair, good, excellent), accuracy or MAE per group and variant, mean and std over seeds.
+
+Each finished run is also kept in ``.decision.progress.json`` there, with what the experiment was run on
+(dataset digest, IQA checkpoints, preset, seeds, device): a killed experiment continues with ``resume``,
+which trains only the runs it had not finished (each run is seeded by itself, so the tables are those an
+uninterrupted experiment writes). The file is removed once the tables are written.
 """
 
 from __future__ import annotations
@@ -21,11 +26,14 @@ import numpy as np
 import pandas as pd
 
 from myrmb_data.confidence import VARIANTS, DecisionConfig, IQAFeatures, train_decision
+from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import atomic_target, check_folder
 from myrmb_data.presets import get_decision_preset
+from myrmb_data.store import dataset_digest
 from myrmb_data.tasks import TASKS
 
 GROUPS = ("bad", "poor", "fair", "good", "excellent")
+PROGRESS = ".decision.progress.json"
 METRIC = {t: spec.metric for t, spec in TASKS.items()}  # the decision metric per task (TaskSpec)
 
 
@@ -39,6 +47,41 @@ def quality_groups(q: np.ndarray) -> np.ndarray:
     groups = np.empty(len(q), np.int64)
     groups[order] = np.arange(len(q)) * len(GROUPS) // len(q)
     return groups
+
+
+def _run_id(task: str, variant: str, qe: bool, seed: int) -> str:
+    return f"{task}/{variant}{'+qe' if qe else ''}/{seed}"
+
+
+def _finished_runs(out: Path, setup: dict, resume: bool, force: bool, total: int) -> dict[str, dict]:
+    """The runs an interrupted experiment in ``out`` finished (with ``resume``); refuses to mix setups and
+    to pass over an interrupted experiment silently."""
+    path = out / PROGRESS
+    if not path.is_file():
+        if resume:
+            raise MyRMBError(f"{out}: no interrupted experiment to resume (no {PROGRESS})")
+        return {}
+    try:
+        saved = json.loads(path.read_text())
+        runs = {r["id"]: r for r in saved["runs"]}
+    except (ValueError, KeyError, TypeError) as exc:
+        raise MyRMBError(
+            f"{path}: not a readable progress file ({exc}); pass --force to start over"
+        ) from None
+    if not resume:
+        if force:
+            return {}
+        raise MyRMBError(
+            f"{out}: holds an interrupted experiment ({len(runs)} of {total} runs finished); "
+            "pass --resume to continue it or --force to start over"
+        )
+    if saved.get("setup") != setup:
+        diff = sorted(k for k in setup if saved.get("setup", {}).get(k) != setup[k])
+        raise MyRMBError(
+            f"{path}: the interrupted experiment was run with another {', '.join(diff)}; "
+            "resume it with its own, or pass --force to start over"
+        )
+    return runs
 
 
 def _write(path: Path, text: str) -> None:
@@ -77,36 +120,51 @@ def run_experiment(
     log=print,
     progress=None,
     force: bool = False,
+    resume: bool = False,
 ) -> dict:
     """Every variant with the same seeds; the tables and figure in ``out`` (an earlier experiment's files
-    there are refused without ``force``, before any training)."""
+    there are refused without ``force``, before any training; ``resume`` continues an interrupted one)."""
     out = Path(out)
-    check_folder(out, OUTPUTS, force, [dataset, *checkpoints.values()])
     tasks = [t for t in TASKS if t in checkpoints]
     features = {t: IQAFeatures(checkpoints[t], dataset, t) for t in tasks}
-    records, groups = [], []
-    for task, variant, qe in runs_plan(tasks):
-        tr = get_decision_preset(preset, task)
-        for seed in range(seeds):
+    setup = {
+        "dataset_digest": dataset_digest(dataset),
+        "iqa_sha256": {t: features[t].sha256 for t in tasks},
+        "preset": preset,
+        "seeds": seeds,
+        "device": str(device),
+    }
+    plan = [(t, v, qe, seed) for t, v, qe in runs_plan(tasks) for seed in range(seeds)]
+    finished = _finished_runs(out, setup, resume, force, len(plan))
+    # an interrupted experiment's runs.csv is its own partial output, not an earlier result to protect
+    check_folder(
+        out, [n for n in OUTPUTS if not (resume and n == "runs.csv")], force, [dataset, *checkpoints.values()]
+    )
+    if finished:
+        log(f"resuming: {len(finished)} of {len(plan)} runs finished before the stop")
+    records, groups, done = [], [], []
+    for task, variant, qe, seed in plan:
+        run = finished.get(_run_id(task, variant, qe, seed))
+        if run is None:
             cfg = DecisionConfig(task, variant, qe)
+            tr = get_decision_preset(preset, task)
             res = train_decision(dataset, cfg, tr, seed=seed, iqa=features[task], device=device, log=log)
             m = METRIC[task]
-            records.append(
-                {
+            g = quality_groups(res["test_q"])
+            run = {
+                "id": _run_id(task, variant, qe, seed),
+                "record": {
                     "task": task,
                     "variant": variant,
                     "quality_embedding": qe,
                     "seed": seed,
-                    m: res["test"][m],
-                    "test_nll": res["test"]["nll"],
-                    "best_val_loss": res["best_val_loss"],
-                    "n_test": res["test"]["n"],
-                    "seconds": res["seconds"],
-                }
-            )
-            g = quality_groups(res["test_q"])
-            for k in range(len(GROUPS)):
-                groups.append(
+                    m: float(res["test"][m]),
+                    "test_nll": float(res["test"]["nll"]),
+                    "best_val_loss": float(res["best_val_loss"]),
+                    "n_test": int(res["test"]["n"]),
+                    "seconds": float(res["seconds"]),
+                },
+                "groups": [
                     {
                         "task": task,
                         "variant": variant + ("+qe" if qe else ""),
@@ -114,10 +172,17 @@ def run_experiment(
                         "group": GROUPS[k],
                         "value": float(res["per_sample"][g == k].mean()),
                     }
-                )
+                    for k in range(len(GROUPS))
+                ],
+            }
+        done.append(run)
+        records.append(run["record"])
+        groups.extend(run["groups"])
+        if run["id"] not in finished:
+            _write(out / PROGRESS, json.dumps({"setup": setup, "runs": done}) + "\n")
             _write(out / "runs.csv", pd.DataFrame(records).to_csv(index=False))  # so far, in case of a stop
-            if progress:
-                progress(1)
+        if progress:
+            progress(1)
     runs = pd.DataFrame(records)
     _write(out / "runs.csv", runs.to_csv(index=False))
     summary = {}
@@ -169,9 +234,11 @@ def run_experiment(
         "iqa_checkpoints": {
             t: {"path": str(p), "sha256": features[t].sha256} for t, p in checkpoints.items()
         },
+        "runs_resumed": len(finished),
         "summary": summary,
     }
     _write(out / "experiment.json", json.dumps(meta, indent=2, allow_nan=False) + "\n")
+    (out / PROGRESS).unlink(missing_ok=True)
     return {"runs": runs, "summary": summary}
 
 

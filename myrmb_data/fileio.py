@@ -1,4 +1,5 @@
-"""Safe file writing: a unique temporary file beside the target, fsync, then publish.
+"""Safe file writing: a unique temporary file beside the target, fsync, then publish; and the one
+refusal of an input path that is not a readable file.
 
 Publishing is ``os.link`` (the target must not exist: a second writer that got there first wins and this
 one is refused with one line) or, with ``force``, ``os.replace`` (the old file stays whole until the new
@@ -33,6 +34,18 @@ def file_sha256(path: Path) -> str:
         for block in iter(lambda: fh.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
+
+
+def require_file(path: Path, what: str = "file") -> Path:
+    """``path`` as a Path, refused in one line unless it names a readable file (``what`` names the kind)."""
+    path = Path(path)
+    if path.is_dir():
+        raise MyRMBError(f"{path}: a folder, not a {what}")
+    if not path.is_file():
+        raise MyRMBError(f"{path}: no such {what}")
+    if not os.access(path, os.R_OK):
+        raise MyRMBError(f"{path}: not readable (permission denied)")
+    return path
 
 
 def same_file(a: Path, b: Path) -> bool:

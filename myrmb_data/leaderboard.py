@@ -26,7 +26,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from myrmb_data import __version__
 from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import atomic_target, file_sha256
+from myrmb_data.fileio import atomic_target, file_sha256, require_file
 from myrmb_data.iqa.evaluate import MAX_PREDICTIONS_BYTES, evaluate
 from myrmb_data.store import DatasetFile, dataset_digest
 from myrmb_data.tasks import TASKS, task_spec
@@ -138,9 +138,7 @@ def slugify(name: str) -> str:
 
 def parse_meta(path: Path) -> SubmissionMeta:
     """Read and validate a metadata file; any problem is one MyRMBError naming the file."""
-    path = Path(path)
-    if not path.is_file():
-        raise MyRMBError(f"{path}: no such file")
+    path = require_file(path)
     if path.stat().st_size > MAX_META_BYTES:
         raise MyRMBError(f"{path}: larger than {MAX_META_BYTES >> 10} KiB")
     return parse_meta_text(path.read_bytes(), str(path))
@@ -260,8 +258,7 @@ def submit(preds: Path, meta_path: Path, dataset: Path, board: Path, replace: bo
     meta = parse_meta(meta_path)
     slug = f"{slugify(meta.method)}-{meta.task}"
     _check_board(board, slug, meta, replace)
-    if not preds.is_file():
-        raise MyRMBError(f"{preds}: no such file")
+    require_file(preds)
     if preds.stat().st_size > MAX_PREDICTIONS_BYTES:
         raise MyRMBError(f"{preds}: larger than the {MAX_PREDICTIONS_BYTES >> 20} MiB limit")
     digest = dataset_digest(dataset)

@@ -126,6 +126,8 @@ def _nulls(obj):
 def write_stats(path: Path, out_dir: Path, force: bool = False) -> dict:
     """The paper's statistics figures (policy accuracy or MAE, and mean ED, per type and level): PNG, CSV."""
     out_dir = Path(out_dir)
+    with DatasetFile(path):  # a file that is not a dataset is refused before the folder is made
+        pass
     check_folder(out_dir, stats_files(), force, [path])
     report = {}
     for task in TASKS:

@@ -28,7 +28,7 @@ import numpy as np
 from myrmb_data import __version__
 from myrmb_data.distortions import BUILTIN_TYPES, param_names
 from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import atomic_target
+from myrmb_data.fileio import atomic_target, require_file
 from myrmb_data.progress import no_stage
 from myrmb_data.sources.base import PROVENANCE, ReferenceBatch
 from myrmb_data.tasks import IMAGE_SIZE, TASKS, task_spec
@@ -198,9 +198,7 @@ def write_references(path: Path, batch: ReferenceBatch, attrs: dict, force: bool
 
 def open_file(path: Path, kind: str) -> h5py.File:
     """Open a MyRMB file for reading, checking its kind and schema version; errors are one line."""
-    path = Path(path)
-    if not path.is_file():
-        raise MyRMBError(f"{path}: no such file")
+    path = require_file(path)
     try:
         f = h5py.File(path, "r")
     except OSError as exc:

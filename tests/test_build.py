@@ -180,6 +180,10 @@ def test_validate_rejects_damaged_files(tiny_build, tmp_path, run_cli):
         f["x"] = np.arange(3)
     code, _, err = run_cli("validate", foreign)
     assert code == 2 and "not a MyRMB dataset file" in err
+    folder = tmp_path / "folder.h5"
+    folder.mkdir()
+    code, _, err = run_cli("validate", folder)
+    assert code == 2 and err.strip().endswith(f"{folder}: a folder, not a file"), err
 
 
 def test_an_interrupted_build_leaves_nothing(tmp_path, policy_cache, monkeypatch):

@@ -18,7 +18,7 @@ from myrmb_data.confidence import (
     weighted_loss,
 )
 from myrmb_data.errors import MyRMBError
-from myrmb_data.experiment import quality_groups
+from myrmb_data.experiment import quality_groups, run_experiment
 from myrmb_data.iqa.learned import IQAConfig
 from myrmb_data.iqa.train import train_iqa
 from myrmb_data.presets import get_decision_preset, get_iqa_preset
@@ -137,7 +137,29 @@ def test_train_policy_and_the_decision_experiment(tiny_build, iqa_ckpts, tmp_pat
         tmp_path / "x.pt",
     )
     assert code == 2 and "needs an IQA checkpoint" in err
+    # the experiment is stopped after four of its eight runs, then continued with --resume
     d = tmp_path / "exp"
+
+    class Stop(Exception):
+        pass
+
+    ticks = []
+
+    def stop_after_four(n):
+        ticks.append(n)
+        if len(ticks) == 4:
+            raise Stop
+
+    kw = dict(preset="tiny", seeds=2, log=lambda *a: None)
+    with pytest.raises(Stop):
+        run_experiment(path, {"low": iqa_ckpts["low"]}, d, progress=stop_after_four, **kw)
+    assert len(pd.read_csv(d / "runs.csv")) == 4 and not (d / "decision_table.md").exists()
+    with pytest.raises(
+        MyRMBError, match="holds an interrupted experiment \\(4 of 8 runs finished\\); pass --resume"
+    ):
+        run_experiment(path, {"low": iqa_ckpts["low"]}, d, **kw)
+    with pytest.raises(MyRMBError, match="was run with another seeds; resume it with its own"):
+        run_experiment(path, {"low": iqa_ckpts["low"]}, d, resume=True, **{**kw, "seeds": 3})
     code, out, err = run_cli(
         "experiment",
         "decision",
@@ -151,9 +173,23 @@ def test_train_policy_and_the_decision_experiment(tiny_build, iqa_ckpts, tmp_pat
         "2",
         "--out",
         d,
+        "--resume",
     )
     assert code == 0, err
+    assert (
+        "resuming: 4 of 8 runs finished before the stop" in out
+        and not (d / ".decision.progress.json").exists()
+    )
+    assert json.loads((d / "experiment.json").read_text())["runs_resumed"] == 4
     runs = pd.read_csv(d / "runs.csv")
+    # a run's result does not depend on the runs before it in the process (the resumed process starts
+    # cold): the fourth run, trained after three others, equals the same run trained alone
+    cfg, tr = DecisionConfig("low", "quality", False), get_decision_preset("tiny", "low")
+    alone = train_decision(
+        path, cfg, tr, seed=1, iqa=IQAFeatures(iqa_ckpts["low"], path, "low"), log=lambda *a: None
+    )
+    row = runs[(runs.variant == "quality") & (runs.seed == 1)]
+    assert row["mae"].item() == pytest.approx(alone["test"]["mae"], rel=0, abs=1e-12)
     assert len(runs) == 4 * 2 and set(runs.variant) == {"baseline", "quality", "confidence"}
     table = pd.read_csv(d / "decision_table.csv")
     assert list(table.columns) == ["variant", "low mae"] and len(table) == 3

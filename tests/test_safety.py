@@ -467,6 +467,10 @@ def test_train_iqa_force_keeps_the_old_checkpoint_until_the_new_one_is_complete(
 def test_folder_outputs_need_force(tiny_build, tmp_path, run_cli):
     path, _ = tiny_build
     out = tmp_path / "stats"
+    (tmp_path / "text.h5").write_text("not a dataset")
+    code, _, err = run_cli("stats", tmp_path / "text.h5", "--out", out)
+    assert code == 2 and "text.h5: not a readable HDF5 file" in _one_error_line(err)
+    assert not out.exists()  # refused before the folder is made
     code, _, err = run_cli("stats", path, "--out", out)
     assert code == 0, err
     before = {p.name: p.read_bytes() for p in out.iterdir()}
@@ -491,8 +495,26 @@ def test_a_checkpoint_written_twice_has_the_same_bytes(tmp_path):
     assert got == info and torch.equal(payload["state_dict"]["w"], tensors["state_dict"]["w"])
     with pytest.raises(MyRMBError, match="checkpoint format 'myrmb-test/1', expected 'other/1'"):
         checkpoints.read(tmp_path / "a.pt", "other/1", "test")
-    with pytest.raises(MyRMBError, match="not a MyRMB test checkpoint \\(KeyError: 'optimizer'\\)"):
+    with pytest.raises(MyRMBError, match="not a MyRMB test checkpoint \\(no optimizer in it\\)"):
         checkpoints.read(tmp_path / "a.pt", "myrmb-test/1", "test", ("optimizer",))
-    (tmp_path / "junk.pt").write_bytes(b"not a zip")
-    with pytest.raises(MyRMBError, match="junk.pt: not a MyRMB test checkpoint"):
-        checkpoints.read(tmp_path / "junk.pt", "myrmb-test/1", "test")
+    data = (tmp_path / "a.pt").read_bytes()
+    torch.save([1, 2], tmp_path / "list.pt")
+    (tmp_path / "folder.pt").mkdir()
+    bad = {
+        "junk.pt": (b"not a zip", "not a torch.save file of tensors and plain values"),
+        "half.pt": (data[: len(data) // 2], "a damaged or truncated torch archive"),
+        "empty.pt": (b"", "empty or truncated"),
+        "list.pt": (None, "no info_json in it"),
+        "folder.pt": (None, None),
+    }
+    for name, (content, why) in bad.items():
+        if content is not None:
+            (tmp_path / name).write_bytes(content)
+        want = (
+            f"{name}: a folder, not a checkpoint"
+            if why is None
+            else f"{name}: not a MyRMB test checkpoint ({why})"
+        )
+        with pytest.raises(MyRMBError) as exc:
+            checkpoints.read(tmp_path / name, "myrmb-test/1", "test")
+        assert str(exc.value).endswith(want), str(exc.value)

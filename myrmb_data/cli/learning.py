@@ -79,8 +79,10 @@ def experiment_decision(
     out: Path = typer.Option(Path("decision"), "--out", help="folder for the tables and the figure"),
     device: str = o.DeviceOpt,
     force: bool = o.ForceOpt,
+    resume: bool = typer.Option(False, "--resume", help="continue an interrupted experiment in --out"),
 ) -> None:
-    """Train every variant with the same seeds; write the decision tables and the quality-group figure."""
+    """Train every variant with the same seeds; write the decision tables and the quality-group figure.
+    A killed experiment continues with --resume (only its unfinished runs are trained)."""
     from myrmb_data.experiment import run_experiment, runs_plan
     from myrmb_data.iqa.evaluate import checkpoints_by_task
     from myrmb_data.progress import StageTimer
@@ -89,7 +91,7 @@ def experiment_decision(
     by_task = checkpoints_by_task(iqa)
     timer = StageTimer()
     with timer.stage("decision experiment", len(runs_plan(list(by_task))) * seeds) as step:
-        kw = dict(preset=preset, seeds=seeds, device=dev, force=force)
+        kw = dict(preset=preset, seeds=seeds, device=dev, force=force, resume=resume)
         run_experiment(dataset, by_task, out, log=typer.echo, progress=step, **kw)
     typer.echo((out / "decision_table.md").read_text())
     typer.echo(f"wrote {out}/: decision_table, quality_embedding, quality_groups (.md/.csv/.png), runs.csv")

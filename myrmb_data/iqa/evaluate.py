@@ -27,7 +27,7 @@ import torch
 from myrmb_data import __version__
 from myrmb_data.criteria import FITS, bootstrap, criteria, minmax
 from myrmb_data.errors import MyRMBError, require_extra
-from myrmb_data.fileio import atomic_target, check_writable
+from myrmb_data.fileio import atomic_target, check_writable, require_file
 from myrmb_data.iqa.registry import MethodOptions, get_method
 from myrmb_data.iqa.weights import locate
 from myrmb_data.progress import no_stage
@@ -65,9 +65,7 @@ def select_rows(f: DatasetFile, task: str, split: str | None, include_references
 
 def relabel(rows: Rows, path: Path, task: str) -> Rows:
     """``rows`` restricted to the samples of ``task`` that the labels CSV ``path`` holds, with its q."""
-    path = Path(path)
-    if not path.is_file():
-        raise MyRMBError(f"{path}: no such file")
+    path = require_file(path)
     try:
         df = pd.read_csv(path, dtype={"task": str, "sample_id": str}, keep_default_na=False)
         q = dict(zip(df.loc[df["task"] == task, "sample_id"], pd.to_numeric(df.loc[df["task"] == task, "q"])))
@@ -138,9 +136,7 @@ def method_scores(
 
 def read_predictions(path: Path, rows: Rows) -> np.ndarray:
     """Scores from a ``sample_id,score`` CSV, in the order of ``rows``; refused with counts and examples."""
-    path = Path(path)
-    if not path.is_file():
-        raise MyRMBError(f"{path}: no such file")
+    path = require_file(path)
     if path.stat().st_size > MAX_PREDICTIONS_BYTES:
         raise MyRMBError(f"{path}: larger than {MAX_PREDICTIONS_BYTES >> 20} MiB")
     try:

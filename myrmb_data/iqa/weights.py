@@ -23,7 +23,7 @@ from pathlib import Path
 import torch
 
 from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import atomic_target, file_sha256
+from myrmb_data.fileio import atomic_target, file_sha256, require_file
 
 
 @dataclass(frozen=True)
@@ -203,8 +203,7 @@ def import_files(paths: list[Path], weights_dir: Path | None = None) -> list[tup
     by_name = {w.filename: w for w in WEIGHTS.values()}
     done = []
     for src in map(Path, paths):
-        if not src.is_file():
-            raise MyRMBError(f"{src}: no such file")
+        require_file(src)
         w = by_name.get(src.name)
         if w is None:
             digest = file_sha256(src)
