@@ -292,6 +292,7 @@ def train_decision(
     return {
         "config": asdict(cfg),
         "training": tr.to_dict(),
+        "trained_on": trainer.runs_on(),
         "seed": seed,
         "best_val_loss": trainer.history.best,
         "history": [{k: r[k] for k in kept} for r in trainer.history.epochs],

@@ -179,6 +179,15 @@ class Trainer:
             self.forward_model = nn.parallel.DistributedDataParallel(model, device_ids=ids)
         self.history = History()
 
+    def runs_on(self) -> dict:
+        """Where and how this loop computes, for a checkpoint's record: the preset asks for bf16, the
+        device decides (fp32 on a CPU without bf16 hardware)."""
+        return {
+            "device": str(self.device),
+            "precision": "bf16" if self.cfg.bf16 else "fp32",
+            "processes": self.size,
+        }
+
     def forward(self, batch: Batch) -> torch.Tensor:
         """The head output of the model on ``batch`` (already on the device), under autocast."""
         with autocast(self.device, self.cfg.bf16):

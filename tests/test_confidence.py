@@ -122,6 +122,7 @@ def test_train_policy_and_the_decision_experiment(tiny_build, iqa_ckpts, tmp_pat
     payload = torch.load(ck, weights_only=True)
     info = json.loads(payload["info_json"])
     assert info["config"] == {"task": "high", "variant": "confidence", "quality_embedding": True}
+    assert info["trained_on"]["device"] == "cpu" and info["trained_on"]["processes"] == 1
     assert "mu.weight" in payload["generator"] and "mlp.0.weight" in payload["model"]
     code, _, err = run_cli(
         "train-policy",

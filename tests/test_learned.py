@@ -7,6 +7,7 @@ import pandas as pd
 import pytest
 import torch
 
+from myrmb_data import devices
 from myrmb_data.errors import MyRMBError
 from myrmb_data.iqa.learned import IQAConfig, MultiViewIQA, load_iqa, read_iqa_checkpoint
 from myrmb_data.iqa.train import best_so_far, side_files, train_iqa
@@ -48,6 +49,9 @@ def test_interrupted_training_resumes_to_the_same_result(tiny_build, tmp_path):
     path, _ = tiny_build
     cfg, tr = IQAConfig("low"), get_iqa_preset("tiny", "low")
     whole = train_iqa(path, cfg, tr, tmp_path / "whole.pt", seed=3)
+    # the record says what computed it: the preset asks for bf16, this CPU decides
+    precision = "bf16" if tr.bf16 and devices.bf16_native("cpu") else "fp32"
+    assert whole["trained_on"] == {"device": "cpu", "precision": precision, "processes": 1}
 
     class Killed(Exception):
         pass

@@ -128,7 +128,7 @@ def train_iqa(
         "val_samples": len(vrows),
         "samples_per_epoch": per_epoch,
     }
-    info = new_info(cfg, {"preset": preset, **tr.to_dict()}, data)
+    info = {**new_info(cfg, {"preset": preset, **tr.to_dict()}, data), "trained_on": trainer.runs_on()}
     start_epoch = 0
     if resume:
         expect = {k: info[k] for k in ("config", "training", "data")}
