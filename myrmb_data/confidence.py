@@ -49,7 +49,7 @@ from myrmb_data.policy import (
 )
 from myrmb_data.presets import DecisionTraining
 from myrmb_data.seeding import rng, shuffled
-from myrmb_data.store import dataset_digest
+from myrmb_data.store import DatasetFile, dataset_digest
 from myrmb_data.tasks import task_spec
 from myrmb_data.training import Optimisation, Trainer, average_gradients, is_main
 
@@ -202,6 +202,30 @@ class ConfidenceStep:
         self.opt.step()
 
 
+def fixed_test_subset(n_test: int, tr: DecisionTraining, task: str) -> np.ndarray:
+    """Positions in the test split of the fixed subset every decision run is scored on (seed 0 for
+    every seed and variant, so runs pair up)."""
+    return np.sort(shuffled(n_test, tr.test_samples, 0, "decision-test", task))
+
+
+def constant_baseline(dataset: Path, task: str, tr: DecisionTraining) -> float:
+    """The decision metric, on the runs' test subset, of the best input-blind predictor fitted on the
+    train split: the majority skill (accuracy) or the per-component median action (it minimises the
+    MAE). A decision model that does not beat it has learnt nothing from its inputs."""
+    pcfg, label = PolicyConfig.for_task(task), task_spec(task).label
+    with DatasetFile(dataset) as f:
+        train = f.column(task, label, f.rows(task, "train"))
+        test_rows = f.rows(task, "test")
+        truth = f.column(task, label, test_rows[fixed_test_subset(len(test_rows), tr, task)])
+    if pcfg.categorical:
+        values, counts = np.unique(train, return_counts=True)
+        guess = np.full(len(truth), values[np.argmax(counts)])
+    else:
+        guess = np.repeat(np.median(train, axis=0, keepdims=True), len(truth), axis=0)
+        guess, truth = guess.astype(np.float64), truth.astype(np.float64)
+    return float(decision_score(pcfg, torch.from_numpy(guess), torch.from_numpy(truth)).mean())
+
+
 class DecisionData:
     """The splits of a decision run: seeded epoch orders of the train split, and the fixed validation
     and test subsets (seed 0 for every seed and variant, so runs pair up); batches carry the IQA
@@ -215,7 +239,7 @@ class DecisionData:
         if min(len(self.train.rows), len(self.val.rows), len(self.test.rows)) == 0:
             raise MyRMBError(f"{dataset}: the {cfg.task}-level train, val and test splits must be non-empty")
         self.vidx = np.sort(shuffled(len(self.val.rows), tr.val_samples, 0, "decision-val", cfg.task))
-        self.tidx = np.sort(shuffled(len(self.test.rows), tr.test_samples, 0, "decision-test", cfg.task))
+        self.tidx = fixed_test_subset(len(self.test.rows), tr, cfg.task)
         self.epochs = [
             shuffled(len(self.train.rows), tr.samples_per_epoch or None, seed, "decision-epoch", cfg.task, e)
             for e in range(tr.epochs)

@@ -6,7 +6,7 @@ scored on the same fixed test subset. Written to ``--out``:
 
 - ``runs.csv``: one row per run (task, variant, embedding, seed, test metric, best val loss, seconds);
 - ``decision_table.md/.csv``: accuracy (high) and MAE (low) per variant, mean +- std over seeds
-  (the paper's decision table);
+  (the paper's decision table), below the input-blind constant predictor on the same test subset;
 - ``quality_embedding.md/.csv``: the framework with and without the quality embedding;
 - ``quality_groups.csv/.png``: the test samples cut into five equal groups by their stored q (bad, poor,
   fair, good, excellent), accuracy or MAE per group and variant, mean and std over seeds.
@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from myrmb_data.confidence import VARIANTS, DecisionConfig, IQAFeatures, train_decision
+from myrmb_data.confidence import VARIANTS, DecisionConfig, IQAFeatures, constant_baseline, train_decision
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import atomic_target, check_folder
 from myrmb_data.presets import get_decision_preset
@@ -140,6 +140,7 @@ def run_experiment(
     check_folder(
         out, [n for n in OUTPUTS if not (resume and n == "runs.csv")], force, [dataset, *checkpoints.values()]
     )
+    constant = {t: constant_baseline(dataset, t, get_decision_preset(preset, t)) for t in tasks}
     if finished:
         log(f"resuming: {len(finished)} of {len(plan)} runs finished before the stop")
     records, groups, done = [], [], []
@@ -190,7 +191,11 @@ def run_experiment(
     def cell(sel: pd.DataFrame, m: str) -> str:
         return f"{sel[m].mean():.4f} ± {sel[m].std(ddof=1) if len(sel) > 1 else 0.0:.4f}"
 
-    table = []
+    # the floor every variant must clear: the input-blind predictor on the same test subset
+    table = [{"variant": "constant predictor (majority skill / median action)"}]
+    for t in tasks:
+        table[0][f"{t} {METRIC[t]}"] = f"{constant[t]:.4f}"
+        summary.setdefault(t, {})["constant"] = {"mean": constant[t], "std": 0.0}
     for v in VARIANTS:
         row = {
             "variant": {
@@ -207,12 +212,14 @@ def run_experiment(
                 "std": float(sel[METRIC[t]].std(ddof=1)),
             }
         table.append(row)
-    head = (
-        f"Test subset, mean ± std over {seeds} seeds (accuracy: higher is better; MAE: lower is better).\n\n"
+    head = f"Test subset, mean ± std over {seeds} seeds (accuracy: higher is better; MAE: lower is better)."
+    floor = (
+        " The constant predictor is fitted on the train split without looking at any input; a variant "
+        "that does not beat it has learnt nothing from the images."
     )
     dt = pd.DataFrame(table)
     _write(out / "decision_table.csv", dt.to_csv(index=False))
-    _write(out / "decision_table.md", head + _md(dt))
+    _write(out / "decision_table.md", head + floor + "\n\n" + _md(dt))
     qe_rows = []
     for qe in (False, True):
         row = {"variant": "confidence" + (" + quality embedding" if qe else "")}
@@ -222,7 +229,7 @@ def run_experiment(
         qe_rows.append(row)
     qt = pd.DataFrame(qe_rows)
     _write(out / "quality_embedding.csv", qt.to_csv(index=False))
-    _write(out / "quality_embedding.md", head + _md(qt))
+    _write(out / "quality_embedding.md", head + "\n\n" + _md(qt))
     gdf = pd.DataFrame(groups)
     agg = gdf.groupby(["task", "variant", "group"], sort=False)["value"].agg(["mean", "std"]).reset_index()
     _write(out / "quality_groups.csv", agg.to_csv(index=False))

@@ -12,11 +12,13 @@ from myrmb_data.confidence import (
     DecisionConfig,
     IQAFeatures,
     confidence_reward,
+    fixed_test_subset,
     normalise_rewards,
     reinforce_loss,
     train_decision,
     weighted_loss,
 )
+from myrmb_data.dataset import MyRMBDataset
 from myrmb_data.errors import MyRMBError
 from myrmb_data.experiment import quality_groups, run_experiment
 from myrmb_data.iqa.learned import IQAConfig
@@ -193,9 +195,22 @@ def test_train_policy_and_the_decision_experiment(tiny_build, iqa_ckpts, tmp_pat
     assert row["mae"].item() == pytest.approx(alone["test"]["mae"], rel=0, abs=1e-12)
     assert len(runs) == 4 * 2 and set(runs.variant) == {"baseline", "quality", "confidence"}
     table = pd.read_csv(d / "decision_table.csv")
-    assert list(table.columns) == ["variant", "low mae"] and len(table) == 3
+    assert list(table.columns) == ["variant", "low mae"] and len(table) == 4
     base = runs[(runs.variant == "baseline")]["mae"]
-    assert table.loc[0, "low mae"] == f"{base.mean():.4f} ± {base.std(ddof=1):.4f}"
+    assert table.loc[1, "low mae"] == f"{base.mean():.4f} ± {base.std(ddof=1):.4f}"
+    # the floor: the train split's median action, scored on the runs' test subset
+    train = np.stack([s["action"].numpy() for s in MyRMBDataset(path, "low", "train", keys=("action",))])
+    test = MyRMBDataset(path, "low", "test", keys=("action",))
+    truth = np.stack(
+        [
+            test[int(i)]["action"].numpy()
+            for i in fixed_test_subset(len(test), get_decision_preset("tiny", "low"), "low")
+        ]
+    )
+    assert table.loc[0, "variant"].startswith("constant predictor")
+    assert float(table.loc[0, "low mae"]) == pytest.approx(
+        np.abs(truth - np.median(train, 0)).mean(), abs=5e-5
+    )
     groups = pd.read_csv(d / "quality_groups.csv")
     assert set(groups.group) == {"bad", "poor", "fair", "good", "excellent"}
     assert len(groups) == 4 * 5
