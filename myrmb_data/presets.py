@@ -159,6 +159,8 @@ class DecisionTraining:
 # 2 tasks, 3 seeds: 24 trainings) finishes in under 60 minutes on a 2-core CPU: 3 epochs of 640 samples,
 # batch 32, bf16; validation on 256 and test on 1,200 fixed samples. It cuts the paper's training by
 # about 600x, so its numbers compare the variants at an early stage of training, not at convergence.
+# (Measured: 36 min on the 2-core AMX CPU; on a 2-core AVX2-only CPU the runs train in fp32 and a
+# high-level run takes 3.6-4.3 min instead of 1.6-1.8, so the experiment takes over an hour there.)
 DECISION_PRESETS: dict[str, dict[str, DecisionTraining]] = {
     "paper": {"high": DecisionTraining(100, 128, 3e-4), "low": DecisionTraining(100, 256, 1e-3)},
     "cpu": {
