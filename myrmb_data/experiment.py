@@ -53,7 +53,7 @@ def _run_id(task: str, variant: str, qe: bool, seed: int) -> str:
     return f"{task}/{variant}{'+qe' if qe else ''}/{seed}"
 
 
-def _finished_runs(out: Path, setup: dict, resume: bool, force: bool, total: int) -> dict[str, dict]:
+def _finished_runs(out: Path, setup: dict, resume: bool, force: bool) -> dict[str, dict]:
     """The runs an interrupted experiment in ``out`` finished (with ``resume``); refuses to mix setups and
     to pass over an interrupted experiment silently."""
     path = out / PROGRESS
@@ -71,8 +71,9 @@ def _finished_runs(out: Path, setup: dict, resume: bool, force: bool, total: int
     if not resume:
         if force:
             return {}
+        of = f" of {saved['total']}" if "total" in saved else ""  # the interrupted experiment's plan
         raise MyRMBError(
-            f"{out}: holds an interrupted experiment ({len(runs)} of {total} runs finished); "
+            f"{out}: holds an interrupted experiment ({len(runs)}{of} runs finished); "
             "pass --resume to continue it or --force to start over"
         )
     if saved.get("setup") != setup:
@@ -135,7 +136,7 @@ def run_experiment(
         "device": str(device),
     }
     plan = [(t, v, qe, seed) for t, v, qe in runs_plan(tasks) for seed in range(seeds)]
-    finished = _finished_runs(out, setup, resume, force, len(plan))
+    finished = _finished_runs(out, setup, resume, force)
     # an interrupted experiment's runs.csv is its own partial output, not an earlier result to protect
     check_folder(
         out, [n for n in OUTPUTS if not (resume and n == "runs.csv")], force, [dataset, *checkpoints.values()]
@@ -180,7 +181,7 @@ def run_experiment(
         records.append(run["record"])
         groups.extend(run["groups"])
         if run["id"] not in finished:
-            _write(out / PROGRESS, json.dumps({"setup": setup, "runs": done}) + "\n")
+            _write(out / PROGRESS, json.dumps({"setup": setup, "total": len(plan), "runs": done}) + "\n")
             _write(out / "runs.csv", pd.DataFrame(records).to_csv(index=False))  # so far, in case of a stop
         if progress:
             progress(1)

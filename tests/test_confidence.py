@@ -157,10 +157,11 @@ def test_train_policy_and_the_decision_experiment(tiny_build, iqa_ckpts, tmp_pat
     with pytest.raises(Stop):
         run_experiment(path, {"low": iqa_ckpts["low"]}, d, progress=stop_after_four, **kw)
     assert len(pd.read_csv(d / "runs.csv")) == 4 and not (d / "decision_table.md").exists()
-    with pytest.raises(
-        MyRMBError, match="holds an interrupted experiment \\(4 of 8 runs finished\\); pass --resume"
-    ):
-        run_experiment(path, {"low": iqa_ckpts["low"]}, d, **kw)
+    for seeds in (2, 3):  # the count is the interrupted experiment's, whatever this call asks for
+        with pytest.raises(
+            MyRMBError, match="holds an interrupted experiment \\(4 of 8 runs finished\\); pass --resume"
+        ):
+            run_experiment(path, {"low": iqa_ckpts["low"]}, d, **{**kw, "seeds": seeds})
     with pytest.raises(MyRMBError, match="was run with another seeds; resume it with its own"):
         run_experiment(path, {"low": iqa_ckpts["low"]}, d, resume=True, **{**kw, "seeds": 3})
     code, out, err = run_cli(
