@@ -64,6 +64,10 @@ def _finished_runs(out: Path, setup: dict, resume: bool, force: bool) -> dict[st
     try:
         saved = json.loads(path.read_text())
         runs = {r["id"]: r for r in saved["runs"]}
+        if not isinstance(saved["setup"], dict) or not all(
+            isinstance(r["record"], dict) and isinstance(r["groups"], list) for r in runs.values()
+        ):
+            raise ValueError("not the layout this toolkit writes")
     except (ValueError, KeyError, TypeError) as exc:
         raise MyRMBError(
             f"{path}: not a readable progress file ({exc}); pass --force to start over"
@@ -76,8 +80,8 @@ def _finished_runs(out: Path, setup: dict, resume: bool, force: bool) -> dict[st
             f"{out}: holds an interrupted experiment ({len(runs)}{of} runs finished); "
             "pass --resume to continue it or --force to start over"
         )
-    if saved.get("setup") != setup:
-        diff = sorted(k for k in setup if saved.get("setup", {}).get(k) != setup[k])
+    if saved["setup"] != setup:
+        diff = sorted(k for k in setup if saved["setup"].get(k) != setup[k])
         raise MyRMBError(
             f"{path}: the interrupted experiment was run with another {', '.join(diff)}; "
             "resume it with its own, or pass --force to start over"
@@ -146,7 +150,8 @@ def run_experiment(
         log(f"resuming: {len(finished)} of {len(plan)} runs finished before the stop")
     records, groups, done = [], [], []
     for task, variant, qe, seed in plan:
-        run = finished.get(_run_id(task, variant, qe, seed))
+        rid = _run_id(task, variant, qe, seed)
+        run = finished.get(rid)
         if run is None:
             cfg = DecisionConfig(task, variant, qe)
             tr = get_decision_preset(preset, task)
@@ -154,7 +159,7 @@ def run_experiment(
             m = METRIC[task]
             g = quality_groups(res["test_q"])
             run = {
-                "id": _run_id(task, variant, qe, seed),
+                "id": rid,
                 "record": {
                     "task": task,
                     "variant": variant,
@@ -180,7 +185,7 @@ def run_experiment(
         done.append(run)
         records.append(run["record"])
         groups.extend(run["groups"])
-        if run["id"] not in finished:
+        if rid not in finished:
             _write(out / PROGRESS, json.dumps({"setup": setup, "total": len(plan), "runs": done}) + "\n")
             _write(out / "runs.csv", pd.DataFrame(records).to_csv(index=False))  # so far, in case of a stop
         if progress:
