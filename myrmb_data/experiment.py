@@ -14,7 +14,9 @@ scored on the same fixed test subset. Written to ``--out``:
 Each finished run is also kept in ``.decision.progress.json`` there, with what the experiment was run on
 (dataset digest, IQA checkpoints, preset, seeds, device): a killed experiment continues with ``resume``,
 which trains only the runs it had not finished (each run is seeded by itself, so the tables are those an
-uninterrupted experiment writes). The file is removed once the tables are written.
+uninterrupted experiment writes). The file is removed once the tables are written; ``experiment.json``
+then records the same setup with the training preset, where the runs trained (device, precision,
+processes), the toolkit and library versions, and the summary.
 """
 
 from __future__ import annotations
@@ -25,12 +27,14 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from myrmb_data import __version__
 from myrmb_data.confidence import VARIANTS, DecisionConfig, IQAFeatures, constant_baseline, train_decision
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import atomic_target, check_folder
 from myrmb_data.presets import get_decision_preset
 from myrmb_data.store import dataset_digest
 from myrmb_data.tasks import TASKS
+from myrmb_data.versions import library_versions
 
 GROUPS = ("bad", "poor", "fair", "good", "excellent")
 PROGRESS = ".decision.progress.json"
@@ -65,7 +69,10 @@ def _finished_runs(out: Path, setup: dict, resume: bool, force: bool) -> dict[st
         saved = json.loads(path.read_text())
         runs = {r["id"]: r for r in saved["runs"]}
         if not isinstance(saved["setup"], dict) or not all(
-            isinstance(r["record"], dict) and isinstance(r["groups"], list) for r in runs.values()
+            isinstance(r["record"], dict)
+            and isinstance(r["groups"], list)
+            and isinstance(r.get("trained_on", {}), dict)
+            for r in runs.values()
         ):
             raise ValueError("not the layout this toolkit writes")
     except (ValueError, KeyError, TypeError) as exc:
@@ -171,6 +178,7 @@ def run_experiment(
                     "n_test": int(res["test"]["n"]),
                     "seconds": float(res["seconds"]),
                 },
+                "trained_on": res["trained_on"],
                 "groups": [
                     {
                         "task": task,
@@ -242,12 +250,21 @@ def run_experiment(
     _plot_groups(agg, tasks, out / "quality_groups.png")
     meta = {
         "dataset": str(dataset),
+        "dataset_digest": setup["dataset_digest"],
         "preset": preset,
+        "training": {t: get_decision_preset(preset, t).to_dict() for t in tasks},
         "seeds": seeds,
+        # every distinct (device, precision, processes) the runs trained on, resumed ones included
+        "trained_on": [
+            json.loads(k)
+            for k in sorted({json.dumps(r["trained_on"], sort_keys=True) for r in done if "trained_on" in r})
+        ],
         "iqa_checkpoints": {
             t: {"path": str(p), "sha256": features[t].sha256} for t, p in checkpoints.items()
         },
         "runs_resumed": len(finished),
+        "toolkit_version": __version__,
+        "libraries": library_versions(),
         "summary": summary,
     }
     _write(out / "experiment.json", json.dumps(meta, indent=2, allow_nan=False) + "\n")

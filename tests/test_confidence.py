@@ -7,6 +7,7 @@ import pandas as pd
 import pytest
 import torch
 
+import myrmb_data
 from myrmb_data.confidence import (
     ConfidenceGenerator,
     DecisionConfig,
@@ -24,6 +25,8 @@ from myrmb_data.experiment import quality_groups, run_experiment
 from myrmb_data.iqa.learned import IQAConfig
 from myrmb_data.iqa.train import train_iqa
 from myrmb_data.presets import get_decision_preset, get_iqa_preset
+from myrmb_data.store import dataset_digest
+from myrmb_data.versions import library_versions
 
 
 def test_reinforce_loss_matches_a_hand_computed_example():
@@ -189,7 +192,12 @@ def test_train_policy_and_the_decision_experiment(tiny_build, iqa_ckpts, tmp_pat
         "resuming: 4 of 8 runs finished before the stop" in out
         and not (d / ".decision.progress.json").exists()
     )
-    assert json.loads((d / "experiment.json").read_text())["runs_resumed"] == 4
+    meta = json.loads((d / "experiment.json").read_text())
+    assert meta["runs_resumed"] == 4 and meta["dataset_digest"] == dataset_digest(path)
+    assert meta["trained_on"] == [{"device": "cpu", "precision": "fp32", "processes": 1}]
+    assert meta["training"]["low"] == get_decision_preset("tiny", "low").to_dict()
+    assert meta["toolkit_version"] == myrmb_data.__version__ and meta["libraries"] == library_versions()
+    assert meta["libraries"]["torch"] == torch.__version__.split("+")[0]
     runs = pd.read_csv(d / "runs.csv")
     # a run's result does not depend on the runs before it in the process (the resumed process starts
     # cold): the fourth run, trained after three others, equals the same run trained alone
