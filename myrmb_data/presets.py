@@ -156,11 +156,11 @@ class DecisionTraining:
 
 # The paper: 100 epochs; batch 128, lr 3e-4 high level; 256, 1e-3 low level (its implementation details).
 # ``cpu`` is sized so that `myrmb experiment decision --seeds 3` (3 variants + the quality-embedding run,
-# 2 tasks, 3 seeds: 24 trainings) finishes in under 60 minutes on a 2-core CPU: 3 epochs of 640 samples,
+# 2 tasks, 3 seeds: 24 trainings) finishes in under 60 minutes on a 2-core AMX CPU: 3 epochs of 640 samples,
 # batch 32, bf16; validation on 256 and test on 1,200 fixed samples. It cuts the paper's training by
 # about 600x, so its numbers compare the variants at an early stage of training, not at convergence.
-# (Measured: 36 min on the 2-core AMX CPU; on a 2-core AVX2-only CPU the runs train in fp32 and a
-# high-level run takes 3.6-4.3 min instead of 1.6-1.8, so the experiment takes over an hour there.)
+# (Measured: 36 min on the 2-core AMX CPU; on a 2-core AVX2-only CPU the runs train in fp32, a
+# high-level run takes 3.6-5.6 min instead of 1.6-1.8, and the experiment took 94 min.)
 DECISION_PRESETS: dict[str, dict[str, DecisionTraining]] = {
     "paper": {"high": DecisionTraining(100, 128, 3e-4), "low": DecisionTraining(100, 256, 1e-3)},
     "cpu": {

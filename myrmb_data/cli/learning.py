@@ -75,7 +75,7 @@ def experiment_decision(
     dataset: Path = o.DatasetOpt,
     iqa: list[Path] = typer.Option(..., "--iqa", help="IQA checkpoint, once per task to run"),
     preset: o.TrainPreset = typer.Option(
-        "cpu", "--preset", help="cpu: 36 min on 2 AMX cores, over an hour on 2 AVX2 cores"
+        "cpu", "--preset", help="cpu: 36 min on 2 AMX cores, 94 min on 2 AVX2 cores"
     ),
     seeds: int = typer.Option(3, "--seeds", min=1, help="seeds per variant"),
     out: Path = typer.Option(Path("decision"), "--out", help="folder for the tables and the figure"),
