@@ -116,18 +116,23 @@ def resolve_policy(
         return LoadedPolicy(policy, info, sha, str(given))
     train = cfg.preset.policy(task)
     path = cache_dir() / f"{task}-{cache_key(task, source, cfg.seed, train, device=cfg.device)}.pt"
-    if not path.exists():
-        path.parent.mkdir(parents=True, exist_ok=True)
-        log(
-            f"training the {task}-level reference policy ({train.steps} steps, batch {train.batch}, "
-            f"{'bf16' if training_on(train, cfg.device).bf16 else 'fp32'}) on {train.n_train + train.n_val} "
-            f"clean samples, rendered first (its progress starts after them); cached at {path}"
+    if path.exists():
+        try:
+            policy, info, sha = load_checkpoint(path, task)
+            return LoadedPolicy(policy, info, sha, str(path))
+        except MyRMBError as exc:  # the cache is the toolkit's own: a damaged entry is a miss
+            log(f"the cached policy cannot be used ({exc}); training it again")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    log(
+        f"training the {task}-level reference policy ({train.steps} steps, batch {train.batch}, "
+        f"{'bf16' if training_on(train, cfg.device).bf16 else 'fp32'}) on {train.n_train + train.n_val} "
+        f"clean samples, rendered first (its progress starts after them); cached at {path}"
+    )
+    with timer.stage(f"train policy {task}", train.steps) as step:
+        policy, info = train_reference_policy(
+            task, source, cfg.seed, train, workers=workers, device=cfg.device, progress=step
         )
-        with timer.stage(f"train policy {task}", train.steps) as step:
-            policy, info = train_reference_policy(
-                task, source, cfg.seed, train, workers=workers, device=cfg.device, progress=step
-            )
-        save_checkpoint(path, policy, info)
+    save_checkpoint(path, policy, info)
     policy, info, sha = load_checkpoint(path, task)
     return LoadedPolicy(policy, info, sha, str(path))
 

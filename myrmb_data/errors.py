@@ -14,6 +14,18 @@ class MyRMBError(Exception):
     """
 
 
+def user_message(exc: MyRMBError) -> str:
+    """The one line the user reads. A MyRMBError raised in a DataLoader worker comes back re-raised
+    with the worker's traceback in its text ("Caught MyRMBError in DataLoader worker process 0 ...");
+    its last line is the original message."""
+    text = str(exc)
+    if text.startswith("Caught MyRMBError") and "Original Traceback" in text:
+        last = text.strip().splitlines()[-1]
+        head = f"{MyRMBError.__module__}.{MyRMBError.__qualname__}: "
+        text = last[len(head) :] if last.startswith(head) else last
+    return text
+
+
 class Terminated(BaseException):
     """SIGTERM arrived. A ``BaseException`` like ``KeyboardInterrupt``: it unwinds every ``with`` (partial
     files removed, worker pools ended) and no ``except Exception`` swallows it."""

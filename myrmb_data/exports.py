@@ -58,7 +58,7 @@ def _folder_target(out: Path, force: bool, source: Path) -> Iterator[Path]:
     out = Path(out)
     if Path(source).resolve().is_relative_to(out.resolve()):
         raise MyRMBError(f"{out}: is or holds the dataset being exported; export elsewhere")
-    check_writable(out, force, [source])
+    check_writable(out, force, [source], folder=True)
     remove_stale_temps(out)
     parent = out.parent if str(out.parent) else Path(".")
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.{os.getpid()}.", suffix=TEMP_SUFFIX, dir=parent))
@@ -153,13 +153,18 @@ def export_hf(f: DatasetFile, out: Path, progress=None) -> dict:
             counts[task][split] = n
             if not n:
                 continue
-            data = ds.Dataset.from_generator(
-                _hf_examples,
-                gen_kwargs={"path": str(f.path), "task": task, "split": split},
-                features=hf_features(task, f.params),
-                cache_dir=str(cache),
-                keep_in_memory=False,
-            )
+            try:
+                data = ds.Dataset.from_generator(
+                    _hf_examples,
+                    gen_kwargs={"path": str(f.path), "task": task, "split": split},
+                    features=hf_features(task, f.params),
+                    cache_dir=str(cache),
+                    keep_in_memory=False,
+                )
+            except ds.exceptions.DatasetGenerationError as exc:
+                if isinstance(exc.__cause__, MyRMBError):  # our reader's one line (a damaged chunk)
+                    raise exc.__cause__ from None
+                raise
             (out / task).mkdir(exist_ok=True)
             shards = -(-n // SHARD_ROWS)
             for i in range(shards):

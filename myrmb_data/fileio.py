@@ -56,13 +56,18 @@ def same_file(a: Path, b: Path) -> bool:
         return Path(a).resolve() == Path(b).resolve()
 
 
-def check_writable(target: Path, force: bool = False, inputs: Iterable[Path | None] = ()) -> None:
-    """Refuse an existing target without ``force``, a target that is one of ``inputs``, and a target whose
-    folder cannot be written."""
+def check_writable(
+    target: Path, force: bool = False, inputs: Iterable[Path | None] = (), folder: bool = False
+) -> None:
+    """Refuse an existing target without ``force``, a target that is one of ``inputs``, a target whose
+    folder cannot be written, and (even with ``force``) a file where a folder goes or the reverse."""
     target = Path(target)
     for src in inputs:
         if src is not None and same_file(target, src):
             raise MyRMBError(f"{target}: is also an input of this command ({src}); write elsewhere")
+    if target.exists() and target.is_dir() != folder:
+        found, wanted = ("a folder", "file") if target.is_dir() else ("a file", "folder")
+        raise MyRMBError(f"{target}: is {found}; this command writes a {wanted} there")
     if target.exists() and not force:
         raise MyRMBError(f"{target}: already exists (pass --force to overwrite)")
     parent = target.parent if str(target.parent) else Path(".")
@@ -72,13 +77,21 @@ def check_writable(target: Path, force: bool = False, inputs: Iterable[Path | No
         raise MyRMBError(f"{target}: folder {parent} is not writable")
 
 
-def check_folder(folder: Path, names: Iterable[str], force: bool, inputs: Iterable[Path | None] = ()) -> None:
+def check_folder(
+    folder: Path, names: Iterable[str], force: bool, inputs: Iterable[Path | None] = (), create: bool = True
+) -> None:
     """For a command that writes several files into ``folder``: refuse before any work if one of them
-    exists (without ``force``) or is an input. The folder is created when missing."""
+    exists (without ``force``) or is an input. A missing folder is created, or with ``create=False``
+    only checked to be creatable (the command makes it once it has something to write)."""
     folder = Path(folder)
     inputs = list(inputs)
     if folder.exists() and not folder.is_dir():
         raise MyRMBError(f"{folder}: exists and is not a folder")
+    if not folder.exists() and not create:
+        base = next(p for p in folder.absolute().parents if p.exists())
+        if not base.is_dir() or not os.access(base, os.W_OK):
+            raise MyRMBError(f"{folder}: cannot be created ({base} is not a writable folder)")
+        return
     folder.mkdir(parents=True, exist_ok=True)
     for name in names:
         check_writable(folder / name, force, inputs)

@@ -182,6 +182,13 @@ def check_ids_belong(preds: Path, dataset: Path, task: str) -> None:
                     f"task {task!r} (first: {_few(mine)})"
                 )
             if t == task:
+                refs = set(idx["sample_id"][idx["level"] == 0])
+                clean = mine[mine.isin(refs)]
+                if len(clean):
+                    raise MyRMBError(
+                        f"{preds}: {len(clean)} sample ids are references (level 0), which are not "
+                        f"scored; leave them out (first: {_few(clean)})"
+                    )
                 other = mine[split[mine].to_numpy() != BOARD_SPLIT]
                 if len(other):
                     raise MyRMBError(

@@ -7,10 +7,9 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy import stats as sps
 
 from myrmb_data.fileio import atomic_target, check_folder
-from myrmb_data.judge import format_judge, judge_report
+from myrmb_data.judge import format_judge, judge_report, spearman
 from myrmb_data.store import DatasetFile
 from myrmb_data.tasks import TASKS, task_spec
 
@@ -69,7 +68,7 @@ def label_checks(table: pd.DataFrame, task: str) -> dict:
     ref = table[table.level == 0].iloc[0]
     cells = table[table.level > 0]
     harm = spec.harm(ref[spec.metric], cells[spec.metric])
-    rho = float(sps.spearmanr(cells["ed"], harm).statistic)
+    rho = spearman(cells["ed"].to_numpy(), np.asarray(harm))  # NaN where the harm is constant
     mono = {}
     for name, grp in cells.groupby("distortion", sort=False):
         ed = grp.sort_values("level")["ed"].to_numpy()
@@ -128,19 +127,20 @@ def write_stats(path: Path, out_dir: Path, force: bool = False) -> dict:
     out_dir = Path(out_dir)
     with DatasetFile(path):  # a file that is not a dataset is refused before the folder is made
         pass
-    check_folder(out_dir, stats_files(), force, [path])
-    report = {}
-    for task in TASKS:
-        table = cell_table(path, task)
+    check_folder(out_dir, stats_files(), force, [path], create=False)
+    # everything is read before anything is written: a damaged file leaves no folder, no half of one
+    tables = {task: cell_table(path, task) for task in TASKS}
+    report = {task: label_checks(table, task) for task, table in tables.items()}
+    judge = judge_report(path)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for task, table in tables.items():
         with atomic_target(out_dir / f"{task}_cells.csv", force) as tmp:
             table.to_csv(tmp, index=False, float_format="%.6g")
         spec = task_spec(task)
         plot_cells(table, task, spec.metric, spec.metric_label, out_dir / f"{task}_{spec.metric}.png", force)
         plot_cells(table, task, "ed", "mean Euclidean distance (ED)", out_dir / f"{task}_ed.png", force)
-        report[task] = label_checks(table, task)
     with atomic_target(out_dir / "stats.json", force) as tmp:
         tmp.write_text(json.dumps(_nulls(report), indent=2, allow_nan=False))
-    judge = judge_report(path)
     with atomic_target(out_dir / "judge.json", force) as tmp:
         tmp.write_text(json.dumps(_nulls(judge), indent=2, allow_nan=False))
     return {"tasks": report, "judge": judge}

@@ -31,7 +31,7 @@ from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import atomic_target, require_file
 from myrmb_data.progress import no_stage
 from myrmb_data.sources.base import PROVENANCE, ReferenceBatch
-from myrmb_data.tasks import IMAGE_SIZE, TASKS, task_spec
+from myrmb_data.tasks import TASKS, task_spec
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -273,9 +273,13 @@ class DatasetFile:
     def _open(self) -> h5py.File:
         if self._f is None:
             f = open_file(self.path, self.kind)
-            if self.require_complete and not f.attrs.get("complete"):
+            try:
+                if self.require_complete and not f.attrs.get("complete"):
+                    raise MyRMBError(f"{self.path}: incomplete dataset file")
+                check_layout(self.path, f)
+            except BaseException:
                 f.close()
-                raise MyRMBError(f"{self.path}: incomplete dataset file")
+                raise
             self._f = f
         return self._f
 
@@ -293,6 +297,18 @@ class DatasetFile:
 
     def __getstate__(self) -> dict:  # never send an open handle to another process
         return {**self.__dict__, "_f": None, "_index": {}, "_images": {}}
+
+    @contextlib.contextmanager
+    def _reading(self, task: str, what: str) -> Iterator[None]:
+        """A damaged chunk (HDF5's filter or checksum failing, a bad deflate stream) is one line naming
+        the file and the field, not a traceback from deep inside h5py."""
+        try:
+            yield
+        except (OSError, zlib.error) as exc:
+            reason = " ".join(str(exc).split())[:160]
+            raise MyRMBError(
+                f"{self.path}: {task}/{what} cannot be read, the file is damaged ({reason})"
+            ) from None
 
     # -- the file as a whole
     @property
@@ -346,7 +362,12 @@ class DatasetFile:
             import pandas as pd  # imported here: the CLI's start-up (every command) is 0.6 s shorter
 
             g = self._group(task)
-            self._index[task] = pd.DataFrame({c: decode(g[c][()]) for c in INDEX_COLUMNS})
+            with self._reading(task, "index"):
+                cols = {c: decode(g[c][()]) for c in ROW_COLUMNS}
+            if self.complete:  # an unfinished build's unwritten rows are still its fill values
+                names = distortion_names(self._open())
+                check_rows(self.path, task, cols, names, normalised=self.kind == KIND_DATASET)
+            self._index[task] = pd.DataFrame({c: cols[c] for c in INDEX_COLUMNS})
         return self._index[task]
 
     def rows(self, task: str, split: str | None = None, include_references: bool = True) -> np.ndarray:
@@ -370,7 +391,8 @@ class DatasetFile:
         """One field of ``task`` (all rows, or the sorted ``rows``); byte strings come back as str."""
         self._check(task, [key])
         ds = self._group(task)[key]
-        data = ds[()] if rows is None else self._take(ds, np.asarray(rows, np.int64))
+        with self._reading(task, key):
+            data = ds[()] if rows is None else self._take(ds, np.asarray(rows, np.int64))
         return decode(data)
 
     def decision_score(self, task: str) -> np.ndarray:
@@ -382,7 +404,8 @@ class DatasetFile:
         """Rows ``lo:hi`` of ``keys`` (decoded unless ``raw``: the stored bytes, for copying)."""
         self._check(task, keys)
         g = self._group(task)
-        return {k: g[k][lo:hi] if raw else decode(g[k][lo:hi]) for k in keys}
+        with self._reading(task, f"rows {lo}-{hi - 1}"):
+            return {k: g[k][lo:hi] if raw else decode(g[k][lo:hi]) for k in keys}
 
     def blocks(self, task: str, keys, rows: np.ndarray, size: int = 256):
         """Blocks of ``keys`` at the sorted ``rows``, each read as one contiguous slice."""
@@ -390,7 +413,9 @@ class DatasetFile:
         g = self._group(task)
         for a in range(0, len(rows), size):
             sel = np.asarray(rows[a : a + size], np.int64)
-            yield {k: decode(self._take(g[k], sel)) for k in keys}
+            with self._reading(task, f"rows {sel.min()}-{sel.max()}" if len(sel) else "rows"):
+                block = {k: decode(self._take(g[k], sel)) for k in keys}
+            yield block
 
     @staticmethod
     def _take(ds: h5py.Dataset, sel: np.ndarray) -> np.ndarray:
@@ -402,13 +427,19 @@ class DatasetFile:
     def sample(self, task: str, keys, row: int) -> dict[str, np.ndarray]:
         """One row of ``keys``: images by a raw chunk read where the layout allows (one row per chunk)."""
         g = self._group(task)
-        return {k: self.image(task, k, row) if self.is_image(task, k) else g[k][row] for k in keys}
+        with self._reading(task, f"row {row}"):
+            return {k: self.image(task, k, row) if self.is_image(task, k) else g[k][row] for k in keys}
 
     def image(self, task: str, key: str, row: int) -> np.ndarray:
         if (task, key) not in self._images:
             ds = self._group(task)[key]
             self._images[task, key] = ds, _direct_codec(ds)
         ds, codec = self._images[task, key]
+        with self._reading(task, f"{key} row {row}"):
+            return self._image(ds, codec, row)
+
+    @staticmethod
+    def _image(ds: h5py.Dataset, codec: str | None, row: int) -> np.ndarray:
         if codec is not None:  # one row per chunk: read the chunk's bytes, skipping h5py's selection path
             mask, raw = ds.id.read_direct_chunk((row,) + (0,) * (ds.ndim - 1))
             if mask == 0:
@@ -654,27 +685,20 @@ def _validate(path: Path, stage) -> dict:
         elif _toolkit(attrs) >= ATTRS_DIGEST_SINCE:
             raise MyRMBError(f"{path}: no attribute digest recorded (toolkit {attrs.get('toolkit_version')})")
         summary: dict = {"tasks": {}}
+        missing = [t for t in TASKS if t not in f]
+        if missing:
+            raise MyRMBError(f"{path}: missing task group {missing[0]!r}")
+        check_layout(path, f)
         params = file_params(f)
         for task in TASKS:
-            if task not in f:
-                raise MyRMBError(f"{path}: missing task group {task!r}")
             g = f[task]
-            n = int(g.attrs.get("count", -1))
             for p, field in fields(task, params):
-                if p not in g:
-                    raise MyRMBError(f"{path}: missing dataset {task}/{p}")
-                ds = g[p]
-                if ds.dtype != field.dtype or ds.shape != (n, *field.shape):
-                    raise MyRMBError(
-                        f"{path}: {task}/{p} is {ds.dtype} {ds.shape}, "
-                        f"expected {field.dtype} {(n, *field.shape)}"
-                    )
-                if ds.dtype.kind == "f" and not field.nullable:
-                    bad = _count_nonfinite(ds)
+                if g[p].dtype.kind == "f" and not field.nullable:
+                    bad = _count_nonfinite(g[p])
                     if bad:
                         raise MyRMBError(f"{path}: {task}/{p} has {bad} NaN or infinite values")
-            _check_task(path, task, g, n)
-            summary["tasks"][task] = n
+            check_rows(path, task, {c: g[c][()] for c in ROW_COLUMNS}, distortion_names(f), normalised=True)
+            summary["tasks"][task] = len(g["level"])
         if stage is None:
             digest = content_digest(f)
         else:
@@ -696,26 +720,68 @@ def _count_nonfinite(ds: h5py.Dataset) -> int:
     return bad
 
 
-def _check_task(path: Path, task: str, g: h5py.Group, n: int) -> None:
-    ids = g["sample_id"][()]
-    if len(np.unique(ids)) != n:
+def check_layout(path: Path, f: h5py.File) -> None:
+    """Every field of each task group the file holds, at the schema's dtype and shape (metadata only:
+    cheap enough for every open, so no reader meets a column it cannot use)."""
+    params = file_params(f)
+    for task in (t for t in TASKS if t in f):
+        g = f[task]
+        try:
+            n = int(g.attrs["count"])
+        except (KeyError, TypeError, ValueError):
+            raise MyRMBError(f"{path}: task group {task!r} has no row count") from None
+        for p, field in fields(task, params):
+            ds = g.get(p)
+            if not isinstance(ds, h5py.Dataset):
+                raise MyRMBError(f"{path}: missing dataset {task}/{p}")
+            if ds.dtype != field.dtype or ds.shape != (n, *field.shape):
+                raise MyRMBError(
+                    f"{path}: {task}/{p} is {ds.dtype} {ds.shape}, expected {field.dtype} {(n, *field.shape)}"
+                )
+
+
+def distortion_names(f: h5py.File) -> set[str]:
+    """The distortion names a file's rows may carry: its recorded types' and the references'."""
+    raw = f.attrs.get("distortion_params")
+    types = json.loads(raw) if isinstance(raw, (str, bytes)) else (raw or {t: () for t in BUILTIN_TYPES})
+    return {DISTORTION_NONE, *map(str, types)}
+
+
+# The per-row columns whose consistency every reader relies on (``check_rows``).
+ROW_COLUMNS = ("sample_id", "ref_id", "distortion", "level", "split", "ed", "q")
+
+
+def check_rows(path: Path, task: str, cols: dict[str, np.ndarray], names: set[str], normalised: bool) -> None:
+    """The facts about a task's rows that selection by split and reference relies on: unique ids,
+    known distortions and levels, one reference row per ``ref_id`` and one split per reference, finite
+    ED (0 for references) and, once normalised, q in [0, 1]."""
+    import pandas as pd  # the CLI's start-up stays fast
+
+    dist, level, ref, split = (decode(cols[c]) for c in ("distortion", "level", "ref_id", "split"))
+    ed, q = cols["ed"], cols["q"]
+    if len(np.unique(cols["sample_id"])) != len(level):
         raise MyRMBError(f"{path}: {task}/sample_id has duplicates")
-    dist, level, ref = decode(g["distortion"][()]), g["level"][()], g["ref_id"][()]
-    if np.any((dist == DISTORTION_NONE) != (level == 0)):
-        raise MyRMBError(f"{path}: {task}: level 0 must mark exactly the references")
     if np.any((level < 0) | (level > 5)):
         raise MyRMBError(f"{path}: {task}/level outside 0..5")
-    ed, q = g["ed"][()], g["q"][()]
-    if np.any(ed < 0) or np.any(ed[level == 0] != 0):
-        raise MyRMBError(f"{path}: {task}/ed must be >= 0 and 0 for references")
-    if np.any(~np.isfinite(q)) or np.any((q < 0) | (q > 1)):
-        raise MyRMBError(f"{path}: {task}/q outside [0, 1] or not finite")
-    split = decode(g["split"][()])
+    unknown = sorted(set(np.unique(dist)) - names)
+    if unknown:
+        raise MyRMBError(
+            f"{path}: {task}/distortion has unknown type(s) {', '.join(repr(str(u)) for u in unknown)}"
+        )
+    if np.any((dist == DISTORTION_NONE) != (level == 0)):
+        raise MyRMBError(f"{path}: {task}: level 0 must mark exactly the references")
     if not set(np.unique(split)) <= set(SPLITS):
         raise MyRMBError(f"{path}: {task}/split has values other than {', '.join(SPLITS)}")
-    for r in np.unique(ref):
-        if len(np.unique(split[ref == r])) != 1:
-            raise MyRMBError(f"{path}: {task}: reference {r} appears in more than one split")
-    for v in task_spec(task).views:
-        if g[f"images/{v}"].shape[1:] != (IMAGE_SIZE, IMAGE_SIZE, 3):
-            raise MyRMBError(f"{path}: {task}/images/{v} is not {IMAGE_SIZE}x{IMAGE_SIZE} RGB")
+    refs = ref[level == 0]
+    if len(np.unique(refs)) != len(refs):
+        raise MyRMBError(f"{path}: {task}: a reference appears more than once")
+    orphans = np.unique(ref[~np.isin(ref, refs)])
+    if len(orphans):
+        raise MyRMBError(f"{path}: {task}: distorted rows of reference {orphans[0]}, which the file lacks")
+    per_ref = pd.DataFrame({"r": ref, "s": split}).groupby("r")["s"].nunique()
+    if len(per_ref) and per_ref.max() > 1:
+        raise MyRMBError(f"{path}: {task}: reference {per_ref.idxmax()} appears in more than one split")
+    if np.any(~np.isfinite(ed)) or np.any(ed < 0) or np.any(ed[level == 0] != 0):
+        raise MyRMBError(f"{path}: {task}/ed must be finite, >= 0 and 0 for references")
+    if normalised and (np.any(~np.isfinite(q)) or np.any((q < 0) | (q > 1))):
+        raise MyRMBError(f"{path}: {task}/q outside [0, 1] or not finite")

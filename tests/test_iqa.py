@@ -272,6 +272,45 @@ def test_bad_predictions_are_refused_with_counts(tiny_build, tmp_path):
         evaluate(path, "high", predictions=wrong, n_boot=0)
 
 
+def test_one_predictions_file_of_every_sample_scores_each_task(tiny_build, tmp_path, run_cli):
+    """eval-iqa takes a file of every sample (both tasks, every split, references too) and scores the
+    rows asked for; the leaderboard's call still wants exactly the scored rows."""
+    from myrmb_data.store import DatasetFile
+
+    path, _ = tiny_build
+    scored = pd.concat([per_sample_scores(path, t, "psnr", "test") for t in ("high", "low")])
+    with DatasetFile(path) as f:
+        every = [i for t in f.tasks for i in f.index(t)["sample_id"]]
+    rest = pd.DataFrame({"sample_id": [i for i in every if i not in set(scored.sample_id)]})
+    rest["score"] = np.random.default_rng(0).random(len(rest))
+    whole = tmp_path / "every.csv"
+    pd.concat([rest, scored]).to_csv(whole, index=False, float_format="%.17g")
+    code, out, err = run_cli(
+        "eval-iqa", "--predictions", whole, "--dataset", path, "--bootstrap", "0", "--json"
+    )
+    assert code == 0, err
+    got = {r["task"]: r["criteria"] for r in json.loads(out)}
+    for t in ("high", "low"):
+        assert got[t] == pytest.approx(evaluate(path, t, method="psnr", n_boot=0)["criteria"], abs=1e-12)
+    with pytest.raises(MyRMBError, match="unknown sample ids for this task and split"):
+        evaluate(path, "high", predictions=whole, n_boot=0)  # as `submit` scores it
+
+    stray = tmp_path / "stray.csv"
+    pd.concat([scored, pd.DataFrame({"sample_id": ["high-99999-agn-1"], "score": [0.5]})]).to_csv(
+        stray, index=False
+    )
+    code, _, err = run_cli("eval-iqa", "--predictions", stray, "--dataset", path, "--bootstrap", "0")
+    assert code == 2 and "1 unknown sample ids in this dataset (first: high-99999-agn-1)" in err
+    high_only = tmp_path / "high.csv"
+    scored[scored.sample_id.str.startswith("high")].to_csv(high_only, index=False)
+    code, _, err = run_cli("eval-iqa", "--predictions", high_only, "--dataset", path, "--bootstrap", "0")
+    assert code == 2 and "no scores for any of the 50 samples" in err and "--task" in err
+    code, _, err = run_cli(
+        "eval-iqa", "--predictions", high_only, "--dataset", path, "--bootstrap", "0", "--task", "high"
+    )
+    assert code == 0, err
+
+
 def test_bad_eval_arguments(tiny_build, run_cli):
     path, _ = tiny_build
     code, _, err = run_cli("eval-iqa", "--method", "brisque", "--dataset", path)

@@ -83,7 +83,7 @@ def test_valid_submission_scores_exactly_like_eval_iqa(subs, tmp_path, run_cli):
     assert code == 2 and "missing or changed" in err
 
 
-def _cases(df: pd.DataFrame, meta: dict, low_ids, val_ids):
+def _cases(df: pd.DataFrame, meta: dict, low_ids, val_ids, test_refs):
     s = df.copy()
     nan = s.copy()
     nan.loc[3, "score"] = np.nan
@@ -111,6 +111,11 @@ def _cases(df: pd.DataFrame, meta: dict, low_ids, val_ids):
         "non-numeric": (word, meta, "1 non-numeric or non-finite scores"),
         "wrong task": (low, meta, "are of the low-level task, but the metadata says task 'high'"),
         "wrong split": (val, meta, "of split 'val'; submissions are scored on the 'test' split"),
+        "references": (
+            pd.concat([s, pd.DataFrame({"sample_id": test_refs, "score": 1.0})]),
+            meta,
+            f"{len(test_refs)} sample ids are references (level 0), which are not scored",
+        ),
         "wrong digest": (s, {**meta, "dataset_digest": "0" * 64}, "does not match"),
         "missing field": (s, {k: v for k, v in meta.items() if k != "authors"}, "field 'authors': missing"),
         "task in meta": (s, {**meta, "task": "middle"}, "field 'task'"),
@@ -142,8 +147,11 @@ def test_bad_submissions_are_refused_and_write_nothing(subs, tmp_path, run_cli, 
         val_ids = decode(high["sample_id"][()])[
             (decode(high["split"][()]) == "val") & (high["level"][()] > 0)
         ]
+        test_refs = decode(high["sample_id"][()])[
+            (decode(high["split"][()]) == "test") & (high["level"][()] == 0)
+        ]
     board = tmp_path / "board"
-    for name, (frame, m, message) in _cases(df, meta, low_ids, val_ids).items():
+    for name, (frame, m, message) in _cases(df, meta, low_ids, val_ids, test_refs).items():
         folder = tmp_path / name.replace(" ", "_")
         folder.mkdir()
         preds, mp = _write(folder, m, frame)

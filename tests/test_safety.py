@@ -216,6 +216,21 @@ def test_a_build_killed_anywhere_reruns_to_the_same_digest(tiny_build, policy_ca
     assert not [p for c in (cold, policy_cache) for p in c.rglob("*" + TEMP_SUFFIX)]
 
 
+def test_a_damaged_cached_policy_is_trained_again(tiny_build, policy_cache, tmp_path, run_cli, monkeypatch):
+    cache = tmp_path / "cache"
+    shutil.copytree(policy_cache, cache)
+    low = next((cache / "policies").glob("low-*.pt"))  # the quicker of the two to train again
+    whole = low.read_bytes()
+    low.write_bytes(whole[: len(whole) // 3])  # a cache entry cut short (a full disk, a bad copy)
+    monkeypatch.setenv("MYRMB_CACHE", str(cache))
+    out = tmp_path / "again.h5"
+    code, stdout, err = run_cli("build-dataset", "--preset", "tiny", "--out", out)
+    assert code == 0, err
+    assert f"the cached policy cannot be used ({low}: " in stdout and "training it again" in stdout
+    assert validate(out)["content_digest"] == tiny_build[1]["content_digest"]
+    assert low.read_bytes() == whole  # trained again to the same bytes
+
+
 # ---- hostile TFRecord files -----------------------------------------------------------------------------
 
 
@@ -366,6 +381,112 @@ def _fuzz(path: str, seed: int) -> dict:
     return counts
 
 
+def _set(f, key: str, row: int, value) -> None:
+    data = f[key][()]
+    data[row] = value
+    f[key][...] = data
+
+
+def _replace(f, key: str, data) -> None:
+    del f[key]
+    f.create_dataset(key, data=data)
+
+
+# Edits that keep a file openable as HDF5 but break what every reader relies on (not only `validate`).
+BROKEN = {
+    "q not finite": (lambda f: _set(f, "high/q", 5, np.nan), "high/q outside [0, 1] or not finite"),
+    "unknown split": (lambda f: _set(f, "high/split", 3, b"bogus"), "high/split has values other than"),
+    "orphan row": (lambda f: _set(f, "high/ref_id", 7, 99999), "distorted rows of reference 99999"),
+    "small images": (
+        lambda f: _replace(f, "high/images/side", np.zeros((260, 64, 64, 3), np.uint8)),
+        "high/images/side is uint8 (260, 64, 64, 3), expected uint8 (260, 128, 128, 3)",
+    ),
+    "q as text": (lambda f: _replace(f, "low/q", np.array([b"x"] * 260)), "low/q is |S1"),
+    "short column": (lambda f: _replace(f, "low/ed", np.zeros(100, np.float32)), "low/ed is float32 (100,)"),
+    "unknown type": (lambda f: _set(f, "low/distortion", 9, b"zzz"), "unknown type(s) 'zzz'"),
+    "level 77": (lambda f: _set(f, "low/level", 9, 77), "low/level outside 0..5"),
+    "duplicate id": (
+        lambda f: _set(f, "low/sample_id", 9, f["low/sample_id"][10]),
+        "sample_id has duplicates",
+    ),
+    "no count": (lambda f: f["low"].attrs.__delitem__("count"), "task group 'low' has no row count"),
+}
+
+
+@pytest.mark.parametrize("broken", BROKEN)
+def test_every_reader_refuses_a_broken_file_in_one_line(tiny_build, tmp_path, run_cli, broken):
+    import h5py
+
+    edit, reason = BROKEN[broken]
+    path = tmp_path / "broken.h5"
+    shutil.copyfile(tiny_build[0], path)
+    with h5py.File(path, "a") as f:
+        edit(f)
+    commands = [
+        ["info", path],
+        ["eval-iqa", "--method", "psnr", "--dataset", path, "--bootstrap", "0"],
+        ["stats", path, "--out", tmp_path / "stats"],
+        ["export", path, "--format", "iqa-folder", "--out", tmp_path / "export"],
+    ]
+    for args in commands:
+        code, _, err = run_cli(*args)
+        assert code == 2, (args, err)
+        line = _one_error_line(err)
+        assert line.startswith(f"myrmb: error: {path}: ") and reason in line, (args, line)
+    assert not (tmp_path / "stats").exists() and not (tmp_path / "export").exists()
+
+
+def _damaged_copy(src: Path, path: Path) -> None:
+    """``src`` with its low-level wrist45 view stored gzip-compressed (as `--compression gzip` stores
+    it) and row 30's deflate stream garbled, as a bad disk block would leave it."""
+    import h5py
+
+    shutil.copyfile(src, path)
+    with h5py.File(path, "a") as f:
+        data = f["low/images/wrist45"][()]
+        del f["low/images/wrist45"]
+        f.create_dataset("low/images/wrist45", data=data, chunks=(1, 128, 128, 3), compression="gzip")
+        info = f["low/images/wrist45"].id.get_chunk_info(30)
+    with open(path, "r+b") as fh:
+        fh.seek(info.byte_offset + info.size // 2)
+        block = fh.read(64)
+        fh.seek(info.byte_offset + info.size // 2)
+        fh.write(bytes(b ^ 0xFF for b in block))
+
+
+def test_a_damaged_chunk_is_one_line_naming_field_and_rows(tiny_build, tmp_path):
+    path = tmp_path / "rot.h5"
+    _damaged_copy(tiny_build[0], path)
+    for args in (
+        ["stats", path, "--out", tmp_path / "stats"],
+        ["eval-iqa", "--method", "psnr", "--split", "all", "--dataset", path, "--bootstrap", "0"],
+    ):
+        res = subprocess.run([MYRMB, *map(str, args)], capture_output=True, text=True, timeout=300)
+        assert res.returncode == 2, res.stderr[-2000:]
+        line = _one_error_line(res.stderr)
+        assert f"{path}: low/" in line and "cannot be read, the file is damaged" in line, line
+    assert not (tmp_path / "stats").exists()
+
+
+def test_a_damaged_chunk_read_by_a_dataloader_worker_is_still_one_line(tiny_build, tmp_path):
+    import torch
+
+    from myrmb_data.dataset import MyRMBDataset
+    from myrmb_data.errors import user_message
+
+    path = tmp_path / "rot.h5"
+    _damaged_copy(tiny_build[0], path)
+    data = MyRMBDataset(path, "low", split=None)
+    loader = torch.utils.data.DataLoader(data, batch_size=None, num_workers=1, multiprocessing_context="fork")
+    with pytest.raises(MyRMBError) as caught:
+        list(loader)
+    assert "Original Traceback" in str(caught.value)  # what torch re-raises in the main process
+    assert user_message(caught.value) == (
+        f"{path}: low/images/wrist45 row 30 cannot be read, the file is damaged "
+        "(Error -3 while decompressing data: incorrect data check)"
+    )
+
+
 def test_bit_flips_never_crash_validate_and_data_flips_are_caught(tiny_build, tmp_path):
     import json
     import sys
@@ -480,6 +601,27 @@ def test_folder_outputs_need_force(tiny_build, tmp_path, run_cli):
     code, _, err = run_cli("stats", path, "--out", out, "--force")
     assert code == 0, err
     assert sorted(before) == sorted(p.name for p in out.iterdir())
+
+
+def test_a_folder_where_a_file_goes_is_refused_even_with_force(tiny_build, tmp_path, run_cli):
+    path, _ = tiny_build
+    folder, file = tmp_path / "taken.h5", tmp_path / "taken.txt"
+    folder.mkdir()
+    file.write_text("keep me")
+    cases = [
+        (["build-dataset", "--preset", "tiny", "--out", folder, "--force"], folder, "is a folder"),
+        (
+            ["eval-iqa", "--method", "psnr", "--dataset", path, "--out", folder, "--force"],
+            folder,
+            "is a folder",
+        ),
+        (["export", path, "--format", "iqa-folder", "--out", file, "--force"], file, "is a file"),
+    ]
+    for args, target, found in cases:
+        code, _, err = run_cli(*args)  # the build's was an IsADirectoryError after all its work
+        assert code == 2 and f"{target}: {found}; this command writes a" in _one_error_line(err), err
+    assert folder.is_dir() and not any(folder.iterdir()) and file.read_text() == "keep me"
+    assert not _temps(tmp_path)
 
 
 def test_a_checkpoint_written_twice_has_the_same_bytes(tmp_path):

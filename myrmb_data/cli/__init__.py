@@ -22,7 +22,7 @@ import threading
 
 from myrmb_data.cli import data, iqa, leaderboard, learning, weights  # noqa: F401  (they register commands)
 from myrmb_data.cli.app import app
-from myrmb_data.errors import MyRMBError, Terminated
+from myrmb_data.errors import MyRMBError, Terminated, user_message
 
 __all__ = ["app", "main", "run"]
 
@@ -81,7 +81,7 @@ def run(argv: list[str] | None = None) -> int:
     try:
         rv = app(args=argv, prog_name="myrmb", standalone_mode=False)
     except MyRMBError as exc:
-        return _fail(str(exc))
+        return _fail(user_message(exc))
     except Terminated:
         print("myrmb: terminated", file=sys.stderr)
         return 143

@@ -17,6 +17,7 @@ import dataclasses
 import json
 import platform
 import time
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -76,7 +77,7 @@ def relabel(rows: Rows, path: Path, task: str) -> Rows:
         raise MyRMBError(f"{path}: q must be finite and within [0, 1]")
     keep = np.array([s in q for s in rows.sample_id], bool)
     if not keep.any():
-        raise MyRMBError(f"{path}: labels no {task}-level sample of this split")
+        raise MyRMBError(f"{path}: no label for any {task}-level sample of this split")
     return Rows(
         rows.index[keep],
         rows.sample_id[keep],
@@ -134,8 +135,11 @@ def method_scores(
     )
 
 
-def read_predictions(path: Path, rows: Rows) -> np.ndarray:
-    """Scores from a ``sample_id,score`` CSV, in the order of ``rows``; refused with counts and examples."""
+def read_predictions(path: Path, rows: Rows, others: Collection[str] = ()) -> np.ndarray:
+    """Scores from a ``sample_id,score`` CSV, in the order of ``rows``; refused with counts and examples.
+
+    The file holds exactly the ids of ``rows``, or also some of ``others`` (the dataset's other ids, which
+    are ignored: one file of every sample scores each task and split)."""
     path = require_file(path)
     if path.stat().st_size > MAX_PREDICTIONS_BYTES:
         raise MyRMBError(f"{path}: larger than {MAX_PREDICTIONS_BYTES >> 20} MiB")
@@ -165,13 +169,17 @@ def read_predictions(path: Path, rows: Rows) -> np.ndarray:
             f"{path}: {len(set(ids[dup]))} duplicated sample ids (first: {few(dict.fromkeys(ids[dup]))})"
         )
     wanted = set(rows.sample_id)
-    unknown = [i for i in ids if i not in wanted]
+    unknown = [i for i in ids if i not in wanted and i not in others]
     if unknown:
-        raise MyRMBError(
-            f"{path}: {len(unknown)} unknown sample ids for this task and split (first: {few(unknown)})"
-        )
+        where = "in this dataset" if others else "for this task and split"
+        raise MyRMBError(f"{path}: {len(unknown)} unknown sample ids {where} (first: {few(unknown)})")
     got = dict(zip(ids, scores))
     missing = [i for i in rows.sample_id if i not in got]
+    if len(missing) == len(rows.sample_id):
+        raise MyRMBError(
+            f"{path}: no scores for any of the {len(missing)} samples of this task and split "
+            f"(first: {few(missing)}); --task and --split choose what is scored"
+        )
     if missing:
         raise MyRMBError(f"{path}: {len(missing)} sample ids missing (first: {few(missing)})")
     return np.array([got[i] for i in rows.sample_id])
@@ -226,9 +234,13 @@ def evaluate(
     n_boot: int = 1000,
     higher_is_better: bool = True,
     labels: Path | None = None,
+    any_rows: bool = False,
     stage=None,
 ) -> dict:
     """One task's result: the method's (or the predictions') criteria against q, with metadata.
+
+    A predictions file holds exactly the scored rows, or with ``any_rows`` (``eval-iqa``) any of the
+    dataset's samples besides them (the rest are ignored; the leaderboard wants exactly its split's).
 
     ``labels`` (a ``task,sample_id,q`` CSV, e.g. a second judge's from ``myrmb judge-agreement
     --out``) replaces the stored q and restricts the rows to those it labels. ``stage``
@@ -261,7 +273,9 @@ def evaluate(
                 name = f"{method}:{Path(opts.checkpoint).name}"
         else:
             # a predictions file covers the whole split; only the relabelled samples are scored
-            raw = read_predictions(predictions, everything)[np.isin(everything.index, rows.index)]
+            others = {i for t in f.tasks for i in f.index(t)["sample_id"]} if any_rows else ()
+            raw = read_predictions(predictions, everything, others)
+            raw = raw[np.isin(everything.index, rows.index)]
             hib, name = higher_is_better, Path(predictions).name
     check_scores(raw, name)
     with stage(f"bootstrap {task}", n_boot) as step:
@@ -371,6 +385,7 @@ def run_eval(req: EvalRequest, stage=None) -> list[dict]:
             n_boot=req.n_boot,
             higher_is_better=req.higher_is_better,
             labels=req.labels,
+            any_rows=True,
             stage=stage,
         )
         for t, ckpt in plan
