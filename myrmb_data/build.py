@@ -22,7 +22,7 @@ from myrmb_data import __version__
 from myrmb_data import distortions as D
 from myrmb_data.devices import device_name, label_kernels, resolve_precision
 from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import atomic_target, check_writable
+from myrmb_data.fileio import atomic_target, check_writable, make_folder
 from myrmb_data.policy import Policy, decide
 from myrmb_data.presets import LABEL_PRECISION, Preset
 from myrmb_data.progress import StageTimer
@@ -122,7 +122,10 @@ def resolve_policy(
             return LoadedPolicy(policy, info, sha, str(path))
         except MyRMBError as exc:  # the cache is the toolkit's own: a damaged entry is a miss
             log(f"the cached policy cannot be used ({exc}); training it again")
-    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        make_folder(path.parent)
+    except MyRMBError as exc:
+        raise MyRMBError(f"{exc} (the policy cache: set $MYRMB_CACHE to a writable folder)") from None
     log(
         f"training the {task}-level reference policy ({train.steps} steps, batch {train.batch}, "
         f"{'bf16' if training_on(train, cfg.device).bf16 else 'fp32'}) on {train.n_train + train.n_val} "

@@ -22,7 +22,7 @@ from pathlib import Path
 
 from myrmb_data.build import BuildConfig, build_attrs, build_dataset, resolve_policy
 from myrmb_data.errors import MyRMBError, require_extra
-from myrmb_data.fileio import atomic_target, check_writable
+from myrmb_data.fileio import atomic_target, check_writable, make_folder
 from myrmb_data.progress import StageTimer
 from myrmb_data.shards import config_of, merge, shard_matches
 from myrmb_data.sources import get_source
@@ -93,7 +93,7 @@ def build_with_dask(
     if shards < 1:
         raise MyRMBError(f"--shards must be >= 1, got {shards}")
     folder = Path(shard_dir) if shard_dir else out.with_name(out.name + ".shards")
-    folder.mkdir(parents=True, exist_ok=True)
+    make_folder(folder)
     source = get_source(cfg.source, cfg.trust_pickle)
     policies = policies or {}
     loaded = {

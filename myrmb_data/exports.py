@@ -30,7 +30,7 @@ import numpy as np
 
 from myrmb_data import __version__
 from myrmb_data.errors import MyRMBError, require_extra
-from myrmb_data.fileio import TEMP_SUFFIX, check_writable, remove_stale_temps
+from myrmb_data.fileio import TEMP_SUFFIX, check_writable, remove_stale_temps, temp_beside
 from myrmb_data.progress import no_stage
 from myrmb_data.store import INDEX_COLUMNS, SPLITS, DatasetFile, fields
 from myrmb_data.tasks import TASKS, task_spec
@@ -61,7 +61,7 @@ def _folder_target(out: Path, force: bool, source: Path) -> Iterator[Path]:
     check_writable(out, force, [source], folder=True)
     remove_stale_temps(out)
     parent = out.parent if str(out.parent) else Path(".")
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.{os.getpid()}.", suffix=TEMP_SUFFIX, dir=parent))
+    tmp = temp_beside(out, tempfile.mkdtemp)
     try:
         yield tmp
         if out.exists():  # --force: the old export stays whole until the new one is complete

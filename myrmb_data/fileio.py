@@ -48,6 +48,16 @@ def require_file(path: Path, what: str = "file") -> Path:
     return path
 
 
+def require_folder(path: Path, what: str = "folder") -> Path:
+    """``path`` as a Path, refused in one line unless it names a folder (``what`` says whose)."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise MyRMBError(f"{path}: a file, not a folder ({what})")
+    if not path.is_dir():
+        raise MyRMBError(f"{path}: no such folder ({what})")
+    return path
+
+
 def same_file(a: Path, b: Path) -> bool:
     """Whether two paths name one file (hard links and symlinks included); a missing path by its name."""
     try:
@@ -77,6 +87,18 @@ def check_writable(
         raise MyRMBError(f"{target}: folder {parent} is not writable")
 
 
+def make_folder(folder: Path) -> Path:
+    """Create ``folder`` (and its parents) where missing, or say in one line why it cannot be."""
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise MyRMBError(f"{folder}: exists and is not a folder")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise MyRMBError(f"{folder}: cannot be created ({exc.strerror})") from None
+    return folder
+
+
 def check_folder(
     folder: Path, names: Iterable[str], force: bool, inputs: Iterable[Path | None] = (), create: bool = True
 ) -> None:
@@ -92,7 +114,7 @@ def check_folder(
         if not base.is_dir() or not os.access(base, os.W_OK):
             raise MyRMBError(f"{folder}: cannot be created ({base} is not a writable folder)")
         return
-    folder.mkdir(parents=True, exist_ok=True)
+    make_folder(folder)
     for name in names:
         check_writable(folder / name, force, inputs)
 
@@ -159,6 +181,20 @@ def check_space(target: Path, need: int) -> None:
         raise MyRMBError(f"{target}: not written: needs about {need / 1e9:.2f} GB, {what}; {kept}")
 
 
+def temp_beside(target: Path, make=tempfile.mkstemp) -> Path:
+    """A new temporary file (``make=tempfile.mkdtemp``: folder) beside ``target``, named
+    .<name>.<pid>.<random>.partial: unique per writer, so a later run can tell a dead writer's leftovers."""
+    folder = target.parent if str(target.parent) else Path(".")
+    try:
+        made = make(prefix=f".{target.name}.{os.getpid()}.", suffix=TEMP_SUFFIX, dir=folder)
+    except OSError as exc:  # a folder that says it is writable and is not (read-only mount, /proc)
+        raise MyRMBError(f"{target}: cannot be written in {folder} ({exc.strerror})") from None
+    if isinstance(made, tuple):
+        os.close(made[0])
+        made = made[1]
+    return Path(made)
+
+
 @contextlib.contextmanager
 def atomic_target(
     target: Path, force: bool = False, inputs: Iterable[Path | None] = (), need_bytes: int = 0
@@ -175,10 +211,7 @@ def atomic_target(
         check_space(target, need_bytes)
     folder = target.parent if str(target.parent) else Path(".")
     remove_stale_temps(target)
-    # .<name>.<pid>.<random>.partial: unique per writer, and a later run can tell a dead writer's leftovers
-    fd, name = tempfile.mkstemp(prefix=f".{target.name}.{os.getpid()}.", suffix=TEMP_SUFFIX, dir=folder)
-    os.close(fd)
-    tmp = Path(name)
+    tmp = temp_beside(target)
     umask = os.umask(0)
     os.umask(umask)
     os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; a published file gets the usual permissions

@@ -26,7 +26,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from myrmb_data import __version__
 from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import atomic_target, file_sha256, require_file
+from myrmb_data.fileio import atomic_target, file_sha256, make_folder, require_file
 from myrmb_data.iqa.evaluate import MAX_PREDICTIONS_BYTES, evaluate
 from myrmb_data.store import DatasetFile, dataset_digest
 from myrmb_data.tasks import TASKS, task_spec
@@ -278,7 +278,7 @@ def submit(preds: Path, meta_path: Path, dataset: Path, board: Path, replace: bo
     result = score(preds, meta, dataset)
     folder = board / "submissions"
     target = folder / f"{slug}.json"
-    folder.mkdir(parents=True, exist_ok=True)
+    make_folder(folder)
     record = {
         "format": SUBMISSION_FORMAT,
         "meta": meta.model_dump(),
@@ -300,6 +300,15 @@ def _no_constants(name: str) -> float:
     raise ValueError(f"{name} is not a number JSON allows")
 
 
+def require_board(board: Path) -> Path:
+    """``board``, refused in one line unless it is a leaderboard folder (one holding ``submissions/``)."""
+    board = Path(board)
+    if not (board / "submissions").is_dir():
+        what = "no such folder" if not board.exists() else "not a leaderboard folder (it has no submissions/)"
+        raise MyRMBError(f"{board}: {what}; `myrmb submit` starts a board")
+    return board
+
+
 def load_submissions(board: Path) -> list[dict]:
     """Every stored record of the board, each re-validated (a hand edit is caught here, not rendered)."""
     out = []
@@ -307,6 +316,8 @@ def load_submissions(board: Path) -> list[dict]:
         try:
             rec = json.loads(p.read_bytes().decode("utf-8"), parse_constant=_no_constants)
             StoredSubmission.model_validate(rec)
+        except OSError as exc:  # a folder, an unreadable file
+            raise MyRMBError(f"{p}: not a readable submission record ({exc.strerror})") from None
         except (ValueError, UnicodeDecodeError, RecursionError) as exc:  # JSON and pydantic errors
             if isinstance(exc, ValidationError):
                 err = exc.errors()[0]
@@ -323,7 +334,14 @@ def check(board: Path, dataset: Path) -> list[str]:
     """Rescore every stored submission and compare ``leaderboard.json`` with the records; returns the
     problems found (empty: the board matches its data)."""
     problems = []
-    recs = load_submissions(board)
+    recs = load_submissions(require_board(board))
+    digest = dataset_digest(dataset)
+    scored_on = sorted({r["meta"]["dataset_digest"] for r in recs})
+    if recs and digest not in scored_on:
+        raise MyRMBError(
+            f"{dataset}: build {digest[:16]}..., but the board was scored on "
+            f"{', '.join(d[:16] + '...' for d in scored_on)}; check it against that build"
+        )
     js = Path(board) / "leaderboard.json"
     if not js.is_file():
         problems.append(f"{js.name} is missing (run `myrmb leaderboard render`)")
@@ -331,6 +349,9 @@ def check(board: Path, dataset: Path) -> list[str]:
         problems.append(f"{js.name} differs from the stored submissions (run `myrmb leaderboard render`)")
     for rec in recs:
         p = rec["_path"]
+        if rec["meta"]["dataset_digest"] != digest:
+            problems.append(f"{p.name}: scored on another build ({rec['meta']['dataset_digest'][:16]}...)")
+            continue
         preds = p.with_name(rec["predictions"])
         if not preds.is_file() or file_sha256(preds) != rec["predictions_sha256"]:
             problems.append(f"{p.name}: predictions file {preds.name} is missing or changed")
@@ -542,8 +563,7 @@ def read_board_json(path: Path) -> list[dict]:
 def render(board: Path) -> tuple[Path, Path, Path]:
     """Write ``README.md``, ``index.html`` and ``leaderboard.json`` of the board from its stored
     submissions."""
-    board = Path(board)
-    board.mkdir(parents=True, exist_ok=True)
+    board = require_board(board)
     recs = load_submissions(board)
     md, page, js = board / "README.md", board / "index.html", board / "leaderboard.json"
     with atomic_target(md, force=True) as tmp:

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from myrmb_data.fileio import atomic_target, check_folder
+from myrmb_data.fileio import atomic_target, check_folder, make_folder
 from myrmb_data.judge import format_judge, judge_report, spearman
 from myrmb_data.store import DatasetFile
 from myrmb_data.tasks import TASKS, task_spec
@@ -132,7 +132,7 @@ def write_stats(path: Path, out_dir: Path, force: bool = False) -> dict:
     tables = {task: cell_table(path, task) for task in TASKS}
     report = {task: label_checks(table, task) for task, table in tables.items()}
     judge = judge_report(path)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    make_folder(out_dir)
     for task, table in tables.items():
         with atomic_target(out_dir / f"{task}_cells.csv", force) as tmp:
             table.to_csv(tmp, index=False, float_format="%.6g")

@@ -211,8 +211,12 @@ def test_existing_output_needs_force(tiny_build, run_cli):
     assert path.read_bytes() == before
 
 
-def test_bad_build_arguments(tmp_path, run_cli):
+def test_bad_build_arguments(tmp_path, run_cli, monkeypatch):
+    a_file = tmp_path / "a-file"
+    a_file.write_text("x")
     for args, msg in (
+        (("--source", f"rlds:{a_file}"), f"{a_file}: a file, not a folder (rlds)"),
+        (("--source", f"luo-raw:{tmp_path / 'none'}"), "none: no such folder (luo-raw)"),
         (("--preset", "huge"), "'huge' is not one of 'paper', 'tiny'"),
         (("--precision", "fp8"), "'fp8' is not one of 'auto', 'fp32', 'bf16'"),
         (("--source", "nowhere"), "valid sources: synthetic"),
@@ -221,6 +225,9 @@ def test_bad_build_arguments(tmp_path, run_cli):
     ):
         code, _, err = run_cli("build-dataset", "--out", tmp_path / "o.h5", *args)
         assert code == 2 and msg in err, (args, err)
+    monkeypatch.setenv("MYRMB_CACHE", str(a_file))  # the policy cache is checked before any work
+    code, _, err = run_cli("build-dataset", "--preset", "tiny", "--out", tmp_path / "o.h5")
+    assert code == 2 and "set $MYRMB_CACHE to a writable folder" in err and err.count("\n") == 1, err
     assert not (tmp_path / "o.h5").exists()
 
 

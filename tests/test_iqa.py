@@ -15,7 +15,7 @@ from myrmb_data.criteria import bootstrap, criteria, fit_logistic4, minmax
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import file_sha256
 from myrmb_data.iqa import classic, weights
-from myrmb_data.iqa.evaluate import evaluate, per_sample_scores
+from myrmb_data.iqa.evaluate import evaluate, format_result, per_sample_scores
 from myrmb_data.sources import get_source
 
 
@@ -224,6 +224,10 @@ def test_eval_on_a_build_and_predictions_give_the_same_numbers(tiny_build, tmp_p
     assert res["n"] == 50 and res["dataset_digest"] == summary["content_digest"]
     assert set(res["per_type"]) == {"agn", "gb", "mb", "jpeg", "md"}
     assert res["intervals"]["srcc"][0] <= res["criteria"]["srcc"] <= res["intervals"]["srcc"][1]
+    # the tiny build's test split holds 2 references: the line says what its intervals are worth
+    assert res["references"] == 2 and "2 references: the intervals say little" in format_result(res)
+    assert "references" not in format_result({**res, "references": 40})
+    assert "references" not in format_result({k: v for k, v in res.items() if k != "intervals"})
     preds = per_sample_scores(path, "low", "ssim", "test")
     csv = tmp_path / "preds.csv"
     preds.to_csv(csv, index=False, float_format="%.17g")

@@ -100,6 +100,7 @@ def _cases(df: pd.DataFrame, meta: dict, low_ids, val_ids, test_refs):
     val.loc[0, "sample_id"] = val_ids[0]
     return {
         "missing ids": (s.iloc[5:], meta, "5 sample ids missing (first: high-"),
+        "no scores": (s.iloc[:0], meta, f"no scores for any of the {len(s)} samples of this task and split"),
         "duplicates": (pd.concat([s, s.iloc[:2]]), meta, "2 duplicated sample ids"),
         "unknown ids": (
             extra,
@@ -158,6 +159,7 @@ def test_bad_submissions_are_refused_and_write_nothing(subs, tmp_path, run_cli, 
         code, _, err = run_cli("submit", preds, "--meta", mp, "--dataset", path, "--board", board)
         assert code == 2 and message in err, (name, err)
         assert err.count("\n") == 1, (name, err)  # one line
+        assert "--task" not in err, (name, err)  # submit takes the task from the metadata
         assert not board.exists(), name
     preds, mp = _write(tmp_path, meta, df)
     monkeypatch.setattr(lb, "MAX_PREDICTIONS_BYTES", 100)
@@ -328,6 +330,26 @@ def test_stored_records_are_revalidated(subs, tmp_path, run_cli):
     rec_path.write_text(good)
     code, _, err = run_cli("leaderboard", "render", "--board", board)
     assert code == 0, err
+
+
+def test_render_and_check_need_a_board_and_its_build(subs, tmp_path, run_cli):
+    path = subs[0]
+    for folder, reason in [(tmp_path / "typo", "no such folder"), (tmp_path, "not a leaderboard folder")]:
+        for args in (("render",), ("check", "--dataset", path)):
+            code, _, err = run_cli("leaderboard", *args, "--board", folder)
+            assert code == 2 and reason in err and err.count("\n") == 1, err
+    assert not (tmp_path / "typo").exists()  # a mistyped --board is not a new, empty board
+    board = tmp_path / "board"
+    assert _submit_ok(run_cli, subs, tmp_path, board)[0] == 0
+    rec_path = board / "submissions" / "psnr-test-high.json"
+    rec = json.loads(rec_path.read_text())
+    rec["meta"]["dataset_digest"] = "0" * 64  # as if scored on another build
+    rec_path.write_text(json.dumps(rec))
+    code, _, err = run_cli("leaderboard", "check", "--board", board, "--dataset", path)
+    assert code == 2 and "the board was scored on 0000000000000000...; check it against that build" in err
+    (board / "submissions" / "odd.json").mkdir()
+    code, _, err = run_cli("leaderboard", "render", "--board", board)
+    assert code == 2 and "odd.json: not a readable submission record" in err and err.count("\n") == 1
 
 
 def test_replace_never_takes_another_methods_slot(subs, tmp_path, run_cli):

@@ -13,6 +13,7 @@ import threading
 import time
 from pathlib import Path
 
+import h5py
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -81,6 +82,36 @@ def test_report_never_writes_over_its_inputs(tiny_build, tmp_path, run_cli):
     assert code == 2 and "already exists" in err
     code, _, err = run_cli("report", res, "--out", tmp_path / "psnr.json.csv")
     assert code == 2 and "another suffix" in err
+
+
+def test_report_refuses_what_is_not_a_result_in_one_line(tmp_path, run_cli):
+    good = {
+        "method": "psnr",
+        "task": "high",
+        "criteria": {"plcc": 0.5, "srcc": 0.5, "krcc": 0.4, "rmse": 0.2},
+    }
+    cases = {
+        b"{": "not a readable result file",
+        b"\xff\xfe": "not a readable result file",  # not UTF-8
+        b"[]": "holds no eval-iqa result",
+        b"null": "needs method, task, criteria",
+        json.dumps({**good, "criteria": {}}).encode(): "criteria must give plcc",
+        json.dumps({**good, "criteria": {**good["criteria"], "srcc": "high"}}).encode(): "as numbers",
+        json.dumps({**good, "task": "both"}).encode(): "task must be high or low",
+    }
+    for i, (data, reason) in enumerate(cases.items()):
+        bad = tmp_path / f"bad{i}.json"
+        bad.write_bytes(data)
+        code, _, err = run_cli("report", bad, "--out", tmp_path / f"r{i}.md")
+        assert code == 2 and reason in _one_error_line(err) and str(bad) in err, (data, err)
+        assert not (tmp_path / f"r{i}.md").exists() and not (tmp_path / f"r{i}.csv").exists()
+    ok = tmp_path / "ok.json"
+    ok.write_text(json.dumps([good]))
+    code, out, err = run_cli("report", ok, "--out", tmp_path / "ok.md")
+    assert (
+        code == 0
+        and "| high | psnr | 0.5000 | 0.5000 | 0.4000 | 0.2000 |" in (tmp_path / "ok.md").read_text()
+    )
 
 
 def test_existing_pictures_need_force(tmp_path, run_cli):
@@ -219,7 +250,10 @@ def test_a_build_killed_anywhere_reruns_to_the_same_digest(tiny_build, policy_ca
 def test_a_damaged_cached_policy_is_trained_again(tiny_build, policy_cache, tmp_path, run_cli, monkeypatch):
     cache = tmp_path / "cache"
     shutil.copytree(policy_cache, cache)
-    low = next((cache / "policies").glob("low-*.pt"))  # the quicker of the two to train again
+    with h5py.File(tiny_build[0]) as f:
+        used = json.loads(f.attrs["policies"])["low"]["sha256"]
+    # the quicker of the two to train again; the session cache also holds other tests' sources' policies
+    low = next(p for p in (cache / "policies").glob("low-*.pt") if file_sha256(p) == used)
     whole = low.read_bytes()
     low.write_bytes(whole[: len(whole) // 3])  # a cache entry cut short (a full disk, a bad copy)
     monkeypatch.setenv("MYRMB_CACHE", str(cache))
@@ -523,13 +557,33 @@ def test_weights_without_a_published_checksum_are_used_only_once_imported(weight
     folder = weights.cache_dirs()[w.cache]
     folder.mkdir(parents=True, exist_ok=True)
     placed = folder / w.filename
-    torch.save({"alpha": torch.ones(3), "beta": torch.ones(3)}, placed)  # put there by hand, not imported
+    ones = torch.ones(1, 1475, 1, 1) / 2950
+    torch.save({"alpha": ones, "beta": ones}, placed)  # put there by hand, not imported
     with pytest.raises(
         MyRMBError, match="publisher gives no checksum; install it with `myrmb weights import"
     ):
         weights.locate("dists")
     src = tmp_path / w.filename
     shutil.move(placed, src)
+    # what is imported must at least be the tensors DISTS reads; nothing is installed otherwise
+    junk = tmp_path / "junk" / w.filename
+    junk.parent.mkdir()
+    for content, reason in [
+        (b"not a pickle", "not a PyTorch weight file"),
+        ({"alpha": ones}, "does not hold the tensors of dists_weights.pt (alpha (1, 1475, 1, 1)"),
+        ({"alpha": ones, "beta": torch.ones(3)}, "does not hold the tensors"),
+    ]:
+        junk.write_bytes(content) if isinstance(content, bytes) else torch.save(content, junk)
+        code, _, err = run_cli("weights", "import", junk)
+        assert code == 2 and reason in _one_error_line(err), err
+        assert not placed.exists()
+    (tmp_path / "a-file").write_text("x")
+    for where, reason in [
+        (tmp_path / "a-file", "exists and is not a folder"),
+        ("/proc/x", "cannot be created"),
+    ]:
+        code, _, err = run_cli("weights", "import", src, "--weights-dir", where)
+        assert code == 2 and reason in _one_error_line(err), err
     code, _, err = run_cli("weights", "import", src)
     assert code == 0, err
     assert weights.locate("dists") == placed
@@ -622,6 +676,19 @@ def test_a_folder_where_a_file_goes_is_refused_even_with_force(tiny_build, tmp_p
         assert code == 2 and f"{target}: {found}; this command writes a" in _one_error_line(err), err
     assert folder.is_dir() and not any(folder.iterdir()) and file.read_text() == "keep me"
     assert not _temps(tmp_path)
+
+
+def test_a_folder_that_takes_no_files_is_one_line(tiny_build, tmp_path, run_cli):
+    """/proc lets root pass the access check and then refuses every new file: the write itself fails."""
+    path, _ = tiny_build
+    for args in (
+        ["eval-iqa", "--method", "psnr", "--dataset", path, "--bootstrap", "0", "--out", "/proc/e.json"],
+        ["export", path, "--format", "iqa-folder", "--out", "/proc/ex"],
+        ["stats", path, "--out", "/proc/st"],
+    ):
+        code, _, err = run_cli(*args)
+        line = _one_error_line(err)
+        assert code == 2 and "/proc" in line and ("cannot be" in line or "not writable" in line), err
 
 
 def test_a_checkpoint_written_twice_has_the_same_bytes(tmp_path):

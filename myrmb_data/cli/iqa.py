@@ -25,7 +25,7 @@ def eval_iqa(
     view_pool: str = typer.Option("mean", "--view-pool", help="pool the views' scores: mean or min"),
     fit: str = typer.Option("none", "--fit", help="none or logistic4 (before PLCC and RMSE)"),
     n_boot: int = typer.Option(
-        1000, "--bootstrap", min=0, help="bootstrap resamples over references (0: none)"
+        1000, "--bootstrap", min=0, max=100_000, help="bootstrap resamples over references (0: none)"
     ),
     include_references: bool = o.IncludeRefsOpt,
     weights_dir: Path = o.WeightsDirOpt,

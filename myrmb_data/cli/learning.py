@@ -35,7 +35,8 @@ def train_reference_policy_cmd(
             kw = dict(seed=seed, workers=o.workers(workers), device=dev, force=force, progress=step)
             info, sha = train_and_save(task, src, train, out, **kw)
         if main:
-            typer.echo(f"wrote {out} (sha256 {sha}); held-out {info['metrics']}")
+            held_out = ", ".join(f"{k.replace('_', ' ')} {v:.4f}" for k, v in info["metrics"].items())
+            typer.echo(f"wrote {out} (sha256 {sha}); held-out {held_out}")
             typer.echo(timer.summary())
 
 

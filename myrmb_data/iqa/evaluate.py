@@ -176,9 +176,10 @@ def read_predictions(path: Path, rows: Rows, others: Collection[str] = ()) -> np
     got = dict(zip(ids, scores))
     missing = [i for i in rows.sample_id if i not in got]
     if len(missing) == len(rows.sample_id):
+        hint = "; --task and --split choose what is scored" if others else ""  # eval-iqa's file of any rows
         raise MyRMBError(
             f"{path}: no scores for any of the {len(missing)} samples of this task and split "
-            f"(first: {few(missing)}); --task and --split choose what is scored"
+            f"(first: {few(missing)}){hint}"
         )
     if missing:
         raise MyRMBError(f"{path}: {len(missing)} sample ids missing (first: {few(missing)})")
@@ -206,7 +207,11 @@ def score_report(
     raw: np.ndarray, higher_is_better: bool, rows: Rows, fit: str, n_boot: int, seed: int = 0, progress=None
 ) -> dict:
     pred = minmax(raw, higher_is_better)
-    out = {"n": int(len(pred)), "criteria": criteria(pred, rows.q, fit)}
+    out = {
+        "n": int(len(pred)),
+        "references": int(len(np.unique(rows.ref_id))),
+        "criteria": criteria(pred, rows.q, fit),
+    }
     if n_boot:
         out["intervals"] = bootstrap(
             pred, rows.q, rows.ref_id, n=n_boot, seed=seed, fit=fit, progress=progress
@@ -397,6 +402,9 @@ def run_eval(req: EvalRequest, stage=None) -> list[dict]:
     return results
 
 
+FEW_REFERENCES = 10  # a bootstrap over fewer resamples too few distinct groups to mean much
+
+
 def format_result(r: dict) -> str:
     """One line per result: the four criteria with their bootstrap intervals."""
     c, ci = r["criteria"], r.get("intervals", {})
@@ -404,5 +412,7 @@ def format_result(r: dict) -> str:
     def cell(k: str) -> str:
         return f"{c[k]:.4f}" + (f" [{ci[k][0]:.3f}, {ci[k][1]:.3f}]" if k in ci else "")
 
-    head = f"{r['method']} {r['task']} ({r['split']}, n={r['n']})"
+    few = ci and r.get("references", FEW_REFERENCES) < FEW_REFERENCES
+    refs = f", {r['references']} references: the intervals say little" if few else ""
+    head = f"{r['method']} {r['task']} ({r['split']}, n={r['n']}{refs})"
     return f"{head}: PLCC {cell('plcc')}  SRCC {cell('srcc')}  KRCC {cell('krcc')}  RMSE {cell('rmse')}"

@@ -10,17 +10,35 @@ import pandas as pd
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import atomic_target, check_writable, same_file
 
+CRITERIA = ("plcc", "srcc", "krcc", "rmse")
+
 
 def load_results(paths: list[Path]) -> list[dict]:
+    """Every eval-iqa result in ``paths`` (a file holds one result or a list of them), checked."""
     out = []
     for p in map(Path, paths):
         try:
             data = json.loads(p.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
+        except (OSError, ValueError) as exc:  # ValueError: bad JSON or not UTF-8 text
             raise MyRMBError(f"{p}: not a readable result file ({exc})") from None
-        for r in data if isinstance(data, list) else [data]:
+        results = data if isinstance(data, list) else [data]
+        if not results:
+            raise MyRMBError(f"{p}: holds no eval-iqa result (an empty list)")
+        for r in results:
             if not isinstance(r, dict) or not {"method", "task", "criteria"} <= set(r):
                 raise MyRMBError(f"{p}: not an eval-iqa result (needs method, task, criteria)")
+            crit = r["criteria"]
+            if r["task"] not in ("high", "low") or not (
+                isinstance(crit, dict)
+                and all(
+                    isinstance(crit.get(k), (int, float)) and not isinstance(crit.get(k), bool)
+                    for k in CRITERIA
+                )
+            ):
+                raise MyRMBError(
+                    f"{p}: not an eval-iqa result (task must be high or low, criteria must give "
+                    f"{', '.join(CRITERIA)} as numbers)"
+                )
             out.append(r)
     return out
 
@@ -32,7 +50,7 @@ def table(results: list[dict]) -> pd.DataFrame:
             "method": r["method"],
             "split": r.get("split"),
             "n": r.get("n"),
-            **{k.upper(): r["criteria"][k] for k in ("plcc", "srcc", "krcc", "rmse")},
+            **{k.upper(): r["criteria"][k] for k in CRITERIA},
         }
         for r in results
     ]

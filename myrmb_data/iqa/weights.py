@@ -23,7 +23,7 @@ from pathlib import Path
 import torch
 
 from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import atomic_target, file_sha256, require_file
+from myrmb_data.fileio import atomic_target, file_sha256, make_folder, require_file
 
 
 @dataclass(frozen=True)
@@ -34,6 +34,8 @@ class WeightFile:
     url: str
     sha256: str | None  # full digest, or the published prefix; None: the publisher gives none
     description: str
+    # with no published checksum: the tensors (name, shape) the file must hold to be imported
+    tensors: tuple[tuple[str, tuple[int, ...]], ...] = ()
 
 
 WEIGHTS: dict[str, WeightFile] = {
@@ -70,6 +72,7 @@ WEIGHTS: dict[str, WeightFile] = {
             "https://github.com/photosynthesis-team/piq/releases/download/v0.4.1/dists_weights.pt",
             None,
             "DISTS alpha/beta layer weights, as piq releases them",
+            tensors=(("alpha", (1, 1475, 1, 1)), ("beta", (1, 1475, 1, 1))),  # 1475: VGG16's channels + RGB
         ),
         WeightFile(
             "clip_rn50",
@@ -198,10 +201,26 @@ def status(weights_dir: Path | None = None) -> list[dict]:
     return rows
 
 
+def _check_content(w: WeightFile, src: Path) -> None:
+    """A file whose publisher gives no checksum must at least be the tensors its method reads."""
+    try:
+        state = torch.load(src, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many kinds (UnpicklingError, RuntimeError, EOFError, ...)
+        raise MyRMBError(
+            f"{src}: not a PyTorch weight file ({type(exc).__name__}); expected {w.url}"
+        ) from None
+    if not isinstance(state, dict) or not all(
+        isinstance(state.get(k), torch.Tensor) and tuple(state[k].shape) == shape for k, shape in w.tensors
+    ):
+        want = ", ".join(f"{k} {shape}" for k, shape in w.tensors)
+        raise MyRMBError(f"{src}: does not hold the tensors of {w.filename} ({want}); expected {w.url}")
+
+
 def import_files(paths: list[Path], weights_dir: Path | None = None) -> list[tuple[Path, Path]]:
-    """Verify files downloaded elsewhere and copy each to its cache under its canonical name."""
+    """Verify files downloaded elsewhere and copy each to its cache under its canonical name. Every file
+    and every destination folder is checked before the first is copied."""
     by_name = {w.filename: w for w in WEIGHTS.values()}
-    done = []
+    plan = []
     for src in map(Path, paths):
         require_file(src)
         w = by_name.get(src.name)
@@ -212,8 +231,13 @@ def import_files(paths: list[Path], weights_dir: Path | None = None) -> list[tup
             raise MyRMBError(f"{src}: not a known weight file (known: {', '.join(sorted(by_name))})")
         if checksum_ok(w, src) is False:
             raise MyRMBError(f"{src}: SHA-256 does not match {w.sha256} expected for {w.filename}")
+        if w.tensors:
+            _check_content(w, src)
         dest_dir = Path(weights_dir) if weights_dir else cache_dirs()[w.cache]
-        dest_dir.mkdir(parents=True, exist_ok=True)
+        make_folder(dest_dir)
+        plan.append((src, w, dest_dir))
+    done = []
+    for src, w, dest_dir in plan:
         dest = dest_dir / w.filename
         with atomic_target(dest, force=True, inputs=[src]) as tmp:
             shutil.copyfile(src, tmp)

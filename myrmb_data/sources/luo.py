@@ -33,6 +33,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from myrmb_data.errors import MyRMBError
+from myrmb_data.fileio import require_folder
 from myrmb_data.sources.base import ReferenceBatch
 from myrmb_data.sources.real import FramePlan, check_array, check_images
 from myrmb_data.tasks import HISTORY_LEN, SKILLS
@@ -112,8 +113,7 @@ class LuoRawSource:
         if not arg:
             raise MyRMBError("source 'luo-raw' needs a folder: --source luo-raw:PATH")
         self.root, self.skill_map = parse_options(arg)
-        if not self.root.is_dir():
-            raise MyRMBError(f"{self.root}: no such folder (luo-raw)")
+        require_folder(self.root, "luo-raw")
         self.trust_pickle = trust_pickle
         self._plans: dict[tuple, FramePlan] = {}
 

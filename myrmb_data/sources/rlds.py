@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from myrmb_data.errors import MyRMBError
+from myrmb_data.fileio import require_folder
 from myrmb_data.sources.base import ReferenceBatch
 from myrmb_data.sources.real import FramePlan, decode_image
 from myrmb_data.sources.tfrecord import iter_records, parse_example
@@ -76,8 +77,7 @@ class RLDSSource:
         if not arg:
             raise MyRMBError("source 'rlds' needs a folder: --source rlds:PATH")
         self.root = Path(arg)
-        if not self.root.is_dir():
-            raise MyRMBError(f"{self.root}: no such folder (rlds)")
+        require_folder(self.root, "rlds")
         self._plans: dict[int, FramePlan] = {}
 
     @cached_property
