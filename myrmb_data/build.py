@@ -56,6 +56,8 @@ from myrmb_data.store import (
 from myrmb_data.tasks import TASKS, task_spec
 from myrmb_data.training import autocast, to_device
 
+MAX_LABEL_THREADS = 256  # more than the cores only to reproduce a file labelled on a larger machine
+
 
 @dataclass(frozen=True)
 class BuildConfig:
@@ -73,8 +75,8 @@ class BuildConfig:
         object.__setattr__(self, "precision", resolve_precision(self.precision, self.device))
         if self.compression not in COMPRESSIONS:
             raise MyRMBError(f"unknown compression {self.compression!r}; valid: {', '.join(COMPRESSIONS)}")
-        if self.label_threads < 1:
-            raise MyRMBError(f"--label-threads must be >= 1, got {self.label_threads}")
+        if not 1 <= self.label_threads <= MAX_LABEL_THREADS:  # torch.set_num_threads(10**5) segfaults
+            raise MyRMBError(f"--label-threads must be 1..{MAX_LABEL_THREADS}, got {self.label_threads}")
 
     @property
     def per_reference(self) -> int:

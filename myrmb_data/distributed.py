@@ -89,7 +89,7 @@ def build_with_dask(
     out = Path(out)
     check_writable(out, force)
     timer = timer or StageTimer()
-    shards = shards or 2 * workers
+    shards = 2 * workers if shards is None else shards
     if shards < 1:
         raise MyRMBError(f"--shards must be >= 1, got {shards}")
     folder = Path(shard_dir) if shard_dir else out.with_name(out.name + ".shards")

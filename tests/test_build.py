@@ -216,6 +216,8 @@ def test_bad_build_arguments(tmp_path, run_cli, monkeypatch):
     a_file.write_text("x")
     for args, msg in (
         (("--source", f"rlds:{a_file}"), f"{a_file}: a file, not a folder (rlds)"),
+        (("--label-threads", "100000"), "--label-threads must be 1..256, got 100000"),  # was a segfault
+        (("--executor", "dask", "--shards", "0"), "--shards must be >= 1, got 0"),  # was the default
         (("--source", f"luo-raw:{tmp_path / 'none'}"), "none: no such folder (luo-raw)"),
         (("--preset", "huge"), "'huge' is not one of 'paper', 'tiny'"),
         (("--precision", "fp8"), "'fp8' is not one of 'auto', 'fp32', 'bf16'"),
