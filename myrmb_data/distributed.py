@@ -145,6 +145,11 @@ def build_with_dask(
             own.close()
     with timer.stage("merge"):
         summary = merge(paths, out, force=force, timer=timer)
+    kept = sum(p.stat().st_size for p in folder.iterdir() if p.is_file())
+    log(
+        f"the shards stay in {folder} ({kept / 1e6:.1f} MB): a rerun with the same settings only merges "
+        "them; delete the folder once you no longer need that"
+    )
     return {**summary, "shard_dir": str(folder)}
 
 

@@ -181,3 +181,4 @@ def test_dask_build_survives_a_killed_worker_and_equals_the_single_build(
     )
     assert again["content_digest"] == tiny_build[1]["content_digest"]
     assert "4 of 4 shards already complete" in lines[0]
+    assert f"the shards stay in {folder} (" in lines[-1] and "only merges them" in lines[-1]

@@ -145,12 +145,6 @@ def build_dataset_cmd(
     what = f"shard {shard} " if shard else ""
     n = sum(summary["counts"].values())
     typer.echo(f"wrote {what}{out}: {n} samples, digest {summary['content_digest'][:16]}")
-    if "shard_dir" in summary:  # --executor dask
-        kept = sum(p.stat().st_size for p in Path(summary["shard_dir"]).iterdir() if p.is_file())
-        typer.echo(
-            f"its shards stay in {summary['shard_dir']} ({kept / 1e6:.1f} MB): a rerun with the same "
-            "settings only merges them; delete the folder once you no longer need that"
-        )
     typer.echo(timer.summary())
 
 
