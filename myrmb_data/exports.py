@@ -61,7 +61,7 @@ def _folder_target(out: Path, force: bool, source: Path) -> Iterator[Path]:
     check_writable(out, force, [source], folder=True)
     remove_stale_temps(out)
     parent = out.parent if str(out.parent) else Path(".")
-    tmp = temp_beside(out, tempfile.mkdtemp)
+    tmp = temp_beside(out, folder=True)
     try:
         yield tmp
         if out.exists():  # --force: the old export stays whole until the new one is complete

@@ -181,18 +181,19 @@ def check_space(target: Path, need: int) -> None:
         raise MyRMBError(f"{target}: not written: needs about {need / 1e9:.2f} GB, {what}; {kept}")
 
 
-def temp_beside(target: Path, make=tempfile.mkstemp) -> Path:
-    """A new temporary file (``make=tempfile.mkdtemp``: folder) beside ``target``, named
+def temp_beside(target: Path, folder: bool = False) -> Path:
+    """A new temporary file (or, with ``folder``, folder) beside ``target``, named
     .<name>.<pid>.<random>.partial: unique per writer, so a later run can tell a dead writer's leftovers."""
-    folder = target.parent if str(target.parent) else Path(".")
+    parent = target.parent if str(target.parent) else Path(".")
+    kw = dict(prefix=f".{target.name}.{os.getpid()}.", suffix=TEMP_SUFFIX, dir=parent)
     try:
-        made = make(prefix=f".{target.name}.{os.getpid()}.", suffix=TEMP_SUFFIX, dir=folder)
+        if folder:
+            return Path(tempfile.mkdtemp(**kw))
+        fd, name = tempfile.mkstemp(**kw)
     except OSError as exc:  # a folder that says it is writable and is not (read-only mount, /proc)
-        raise MyRMBError(f"{target}: cannot be written in {folder} ({exc.strerror})") from None
-    if isinstance(made, tuple):
-        os.close(made[0])
-        made = made[1]
-    return Path(made)
+        raise MyRMBError(f"{target}: cannot be written in {parent} ({exc.strerror})") from None
+    os.close(fd)
+    return Path(name)
 
 
 @contextlib.contextmanager
