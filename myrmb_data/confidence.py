@@ -278,7 +278,7 @@ def train_decision(
             f"variant {cfg.variant!r}{' with --quality-embedding' if cfg.quality_embedding else ''} "
             "needs an IQA checkpoint (--iqa CKPT from `myrmb train-iqa`)"
         )
-    pcfg = PolicyConfig.for_task(cfg.task)
+    pcfg = PolicyConfig.for_task(cfg.task, tr.width)
     torch.manual_seed(seed)
     model = Policy(pcfg, extra_dim=HIDDEN[-1] if cfg.quality_embedding else 0).to(
         memory_format=torch.channels_last

@@ -33,9 +33,9 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from myrmb_data.presets import PAPER_WIDTH
 from myrmb_data.tasks import HISTORY_LEN, SKILLS, task_spec
 
-FEATURE_DIM = 512
 Z_DIM = 64
 HIST_EMB = 4
 HIDDEN = (256, 256)
@@ -51,11 +51,12 @@ class PolicyConfig:
     views: tuple[str, ...]
     fusion: str  # "mean" (high level) or "concat" (low level)
     history: bool  # whether the skill history is an input
+    width: int = PAPER_WIDTH  # the ResNet-18s' base width (``resnet18_gn``)
 
     @classmethod
-    def for_task(cls, task: str) -> PolicyConfig:
+    def for_task(cls, task: str, width: int = PAPER_WIDTH) -> PolicyConfig:
         spec = task_spec(task)
-        return cls(task, spec.views, spec.fusion, "history" in spec.input_names)
+        return cls(task, spec.views, spec.fusion, "history" in spec.input_names, width)
 
     @property
     def input_keys(self) -> tuple[str, ...]:
@@ -94,13 +95,63 @@ class GroupNorm(nn.GroupNorm):
         return super().forward(x)
 
 
-def resnet18_gn() -> nn.Module:
-    """ResNet-18 with GroupNorm(32) in place of BatchNorm, global average pooling, no classifier."""
+def resnet18_gn(width: int = PAPER_WIDTH) -> nn.Module:
+    """ResNet-18 with GroupNorm(32) in place of BatchNorm, global average pooling, no classifier; its
+    pooled feature has ``8 * width`` channels.
+
+    At the paper's width this is torchvision's ``resnet18`` (whose initialisation the published builds'
+    bytes depend on). torchvision builds no other width, so a narrower one is assembled here from its
+    ``BasicBlock`` with the same layout, module names and initialisation; a layer narrower than 32
+    channels gets one group per channel."""
     import torchvision  # here, not at the top: its import takes seconds that a refused command need not pay
 
-    net = torchvision.models.resnet18(weights=None, norm_layer=lambda c: GroupNorm(32, c))
-    net.fc = nn.Identity()
-    return net
+    if width == PAPER_WIDTH:
+        net = torchvision.models.resnet18(weights=None, norm_layer=lambda c: GroupNorm(32, c))
+        net.fc = nn.Identity()
+        return net
+    if width < 1:
+        raise ValueError(f"width must be >= 1, got {width}")
+    return NarrowResNet18(width)
+
+
+class NarrowResNet18(nn.Module):
+    """torchvision's ResNet-18 layout (stem, four stages of two ``BasicBlock``s, average pooling) with
+    stage widths ``width * (1, 2, 4, 8)``; see ``resnet18_gn``."""
+
+    def __init__(self, width: int) -> None:
+        from torchvision.models.resnet import BasicBlock, conv1x1
+
+        super().__init__()
+
+        def norm(c: int) -> GroupNorm:
+            return GroupNorm(min(32, c), c)
+
+        self.conv1 = nn.Conv2d(3, width, kernel_size=7, stride=2, padding=3, bias=False)
+        self.bn1 = norm(width)
+        self.relu = nn.ReLU(inplace=True)
+        self.maxpool = nn.MaxPool2d(kernel_size=3, stride=2, padding=1)
+        inplanes = width
+        for i, planes in enumerate(width * m for m in (1, 2, 4, 8)):
+            stride = 1 if i == 0 else 2
+            down = None
+            if stride != 1 or inplanes != planes:
+                down = nn.Sequential(conv1x1(inplanes, planes, stride), norm(planes))
+            blocks = [BasicBlock(inplanes, planes, stride, down, norm_layer=norm)]
+            blocks.append(BasicBlock(planes, planes, norm_layer=norm))
+            self.add_module(f"layer{i + 1}", nn.Sequential(*blocks))
+            inplanes = planes
+        self.avgpool = nn.AdaptiveAvgPool2d(1)
+        for m in self.modules():  # torchvision's ResNet initialisation
+            if isinstance(m, nn.Conv2d):
+                nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
+            elif isinstance(m, nn.GroupNorm):
+                nn.init.constant_(m.weight, 1)
+                nn.init.constant_(m.bias, 0)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = self.maxpool(self.relu(self.bn1(self.conv1(x))))
+        x = self.layer4(self.layer3(self.layer2(self.layer1(x))))
+        return torch.flatten(self.avgpool(x), 1)
 
 
 def images_to_input(x: torch.Tensor) -> torch.Tensor:
@@ -122,16 +173,17 @@ def mlp(width: int, hidden: tuple[int, ...] = HIDDEN) -> nn.Sequential:
 class MultiViewEncoder(nn.Module):
     """One ResNet-18-GN per view, fused by mean or concatenation."""
 
-    def __init__(self, views: tuple[str, ...], fusion: str) -> None:
+    def __init__(self, views: tuple[str, ...], fusion: str, width: int = PAPER_WIDTH) -> None:
         super().__init__()
         if fusion not in ("mean", "concat"):
             raise ValueError(f"fusion must be mean or concat, got {fusion!r}")
         self.views, self.fusion = views, fusion
-        self.nets = nn.ModuleDict({v: resnet18_gn() for v in views})
-        self.out_dim = FEATURE_DIM * (len(views) if fusion == "concat" else 1)
+        self.nets = nn.ModuleDict({v: resnet18_gn(width) for v in views})
+        self.feature_dim = 8 * width  # one view's pooled feature
+        self.out_dim = self.feature_dim * (len(views) if fusion == "concat" else 1)
 
     def per_view(self, images: dict[str, torch.Tensor]) -> list[torch.Tensor]:
-        """Each view's pooled feature (N, 512), in ``views`` order."""
+        """Each view's pooled feature (N, ``feature_dim``), in ``views`` order."""
         return [self.nets[v](images_to_input(images[v])) for v in self.views]
 
     def fuse(self, feats: list[torch.Tensor]) -> torch.Tensor:
@@ -148,7 +200,7 @@ class Policy(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.extra_dim = extra_dim  # an extra embedding concatenated before the MLP (the IQA model's)
-        self.encoder = MultiViewEncoder(cfg.views, cfg.fusion)
+        self.encoder = MultiViewEncoder(cfg.views, cfg.fusion, cfg.width)
         self.z_fc = nn.Linear(1, Z_DIM)
         width = self.encoder.out_dim + Z_DIM + extra_dim
         if cfg.history:
@@ -208,7 +260,9 @@ class ViewReadouts(nn.Module):
         super().__init__()
         self.policy = policy
         out = len(SKILLS) if policy.cfg.categorical else ACTION_DIM
-        self.readouts = nn.ModuleDict({v: nn.Linear(FEATURE_DIM, out) for v in policy.cfg.views})
+        self.readouts = nn.ModuleDict(
+            {v: nn.Linear(policy.encoder.feature_dim, out) for v in policy.cfg.views}
+        )
 
     def forward(self, batch: dict[str, torch.Tensor]):
         views, features = self.policy.views_and_features(batch)

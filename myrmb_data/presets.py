@@ -6,6 +6,10 @@ from dataclasses import asdict, dataclass, field
 
 from myrmb_data.errors import MyRMBError
 
+# The ResNet-18's base width of every model (``policy.resnet18_gn``): the paper's 64, whose pooled
+# feature has 8 x 64 = 512 channels.
+PAPER_WIDTH = 64
+
 
 @dataclass(frozen=True)
 class PolicyTraining:
@@ -20,6 +24,7 @@ class PolicyTraining:
     # bf16 autocast for training speed where the device computes bf16 in hardware (``devices.bf16_native``;
     # fp32 elsewhere, where emulated bf16 is slower); the labels' precision is ``LABEL_PRECISION``
     bf16: bool = True
+    width: int = PAPER_WIDTH  # the ResNet-18s' base width (``policy.resnet18_gn``)
 
 
 # The label embeddings' precision by default: ``auto`` is bf16 where the device computes bf16 in hardware
@@ -60,14 +65,19 @@ class Preset:
         return asdict(self)
 
 
+# Every model of the ``tiny`` presets (a smoke run: a few training steps, judges no better than chance)
+# is a width-16 ResNet-18, a 16th of the paper's width's convolution work, so a tiny build and the test
+# suite take seconds per model, not minutes.
+TINY_WIDTH = 16
+
 PRESETS: dict[str, Preset] = {
     "paper": Preset("paper", 1192, 1000),
     "tiny": Preset(
         "tiny",
         10,
         10,
-        policy_high=PolicyTraining(48, 24, 4, 8, 1e-3),
-        policy_low=PolicyTraining(48, 24, 4, 8, 1e-3),
+        policy_high=PolicyTraining(48, 24, 4, 8, 1e-3, width=TINY_WIDTH),
+        policy_low=PolicyTraining(48, 24, 4, 8, 1e-3, width=TINY_WIDTH),
         chunk=4,
     ),
 }
@@ -94,6 +104,7 @@ class IQATraining:
     samples_per_epoch: int | None = None  # None: the whole train split each epoch; else a seeded subset
     val_samples: int | None = None  # None: the whole val split; else a fixed seeded subset
     bf16: bool = False  # bf16 autocast (CPU AMX / GPU); the paper's settings train in fp32
+    width: int = PAPER_WIDTH  # the mviqa model's ResNet-18 base width (``policy.resnet18_gn``)
 
     def steps(self) -> int | None:
         """Optimiser steps of the whole run (a progress bar's total); None where it depends on the data."""
@@ -116,8 +127,8 @@ IQA_PRESETS: dict[str, dict[str, IQATraining]] = {
         "low": IQATraining(6, 32, 3e-4, samples_per_epoch=4096, val_samples=1024, bf16=True),
     },
     "tiny": {
-        "high": IQATraining(3, 8, 1e-3, samples_per_epoch=24, val_samples=16),
-        "low": IQATraining(3, 8, 1e-3, samples_per_epoch=24, val_samples=16),
+        t: IQATraining(3, 8, 1e-3, samples_per_epoch=24, val_samples=16, width=TINY_WIDTH)
+        for t in ("high", "low")
     },
 }
 
@@ -145,6 +156,7 @@ class DecisionTraining:
     val_samples: int | None = None  # fixed seeded subsets; None: the whole split
     test_samples: int | None = None
     bf16: bool = False
+    width: int = PAPER_WIDTH  # the decision model's ResNet-18 base width (``policy.resnet18_gn``)
 
     def steps(self) -> int | None:
         """Optimiser steps of the whole run (a progress bar's total); None where it depends on the data."""
@@ -168,7 +180,9 @@ DECISION_PRESETS: dict[str, dict[str, DecisionTraining]] = {
         for t in ("high", "low")
     },
     "tiny": {
-        t: DecisionTraining(2, 8, 1e-3, samples_per_epoch=16, val_samples=16, test_samples=24)
+        t: DecisionTraining(
+            2, 8, 1e-3, samples_per_epoch=16, val_samples=16, test_samples=24, width=TINY_WIDTH
+        )
         for t in ("high", "low")
     },
 }

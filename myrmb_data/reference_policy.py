@@ -77,7 +77,7 @@ def train_reference_policy(
     val = source.references(task, range(train.n_val), seed, stream="policy-val", workers=workers).arrays
     torch.manual_seed(seed)
     order = rng(seed, "policy-batches", task).integers(0, train.n_train, train.steps * train.batch)
-    cfg = PolicyConfig.for_task(task)
+    cfg = PolicyConfig.for_task(task, train.width)
     supervised = ViewReadouts(Policy(cfg)).to(memory_format=torch.channels_last)
     opt = Optimisation(train.lr, train.weight_decay, pct_start=0.15, bf16=train.bf16)
     trainer = Trainer(supervised, opt, total_steps=train.steps, device=device)
@@ -166,7 +166,7 @@ def cache_key(
         "source": source.describe(),
         "seed": seed,
         "training": asdict(training_on(train, device)),
-        "config": PolicyConfig.for_task(task).to_dict(),
+        "config": PolicyConfig.for_task(task, train.width).to_dict(),
         "format": CHECKPOINT_FORMAT,
         "training_revision": TRAINING_REVISION,
         "toolkit": __version__,

@@ -281,6 +281,9 @@ def test_checkpoint_loads_without_pickle_and_records_what_it_saw(policy_cache):
     info = json.loads(payload["info_json"])
     assert info["data"]["stream"] == "policy" and info["data"]["n_train"] == TINY.policy_low.n_train
     assert info["training"]["steps"] == TINY.policy_low.steps and "mae" in info["metrics"]
+    # the tiny preset's judges are narrow ResNet-18s, and the checkpoint says so
+    assert info["config"]["width"] == TINY.policy_low.width == 16
+    assert payload["state_dict"]["encoder.nets.wrist45.conv1.weight"].shape == (16, 3, 7, 7)
 
 
 def test_dataset_with_two_workers(tiny_build):

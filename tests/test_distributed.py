@@ -74,7 +74,8 @@ def test_train_reference_policy_and_train_policy_under_torchrun(tiny_build, tmp_
 
     i1, i2 = (load_checkpoint(tmp_path / f"{n}.pt")[1] for n in ("one", "two"))
     # the policy trains under bf16 autocast: the halved per-process batch changes bf16 rounding (measured
-    # 3.0e-3 on the MAE and 2.3e-3 on the loss after the tiny preset's 4 AdamW steps; the loop itself
+    # 3.0e-3 on the MAE and 2.3e-3 on the loss after the tiny preset's 4 AdamW steps, on an AMX CPU with
+    # the tiny models at the paper's width; where bf16 is not native the run is fp32; the loop itself
     # is exact in fp32: test_the_loop_with_two_processes_equals_one_in_fp32)
     assert i1["metrics"]["mae"] == pytest.approx(i2["metrics"]["mae"], rel=5e-3)
     assert i1["metrics"]["final_loss"] == pytest.approx(i2["metrics"]["final_loss"], rel=5e-3)

@@ -9,7 +9,7 @@ import torch
 
 from myrmb_data import devices
 from myrmb_data.errors import MyRMBError
-from myrmb_data.iqa.learned import IQAConfig, MultiViewIQA, load_iqa, read_iqa_checkpoint
+from myrmb_data.iqa.learned import IQAConfig, MultiViewIQA, load_iqa, predict_rows, read_iqa_checkpoint
 from myrmb_data.iqa.train import best_so_far, side_files, train_iqa
 from myrmb_data.presets import IQATraining, get_iqa_preset
 
@@ -70,7 +70,7 @@ def test_interrupted_training_resumes_to_the_same_result(tiny_build, tmp_path):
     with pytest.raises(MyRMBError, match="pass --resume"):
         train_iqa(path, cfg, tr, out, seed=3)
     with pytest.raises(MyRMBError, match="different training"):
-        train_iqa(path, cfg, IQATraining(4, 8, 1e-3, 0, 24, 16), out, seed=3, resume=True)
+        train_iqa(path, cfg, IQATraining(4, 8, 1e-3, 0, 24, 16, width=tr.width), out, seed=3, resume=True)
     resumed = train_iqa(path, cfg, tr, out, seed=3, resume=True)
 
     assert resumed["best_val_loss"] == whole["best_val_loss"]
@@ -104,6 +104,14 @@ def test_wrong_checkpoints_are_refused(high_ckpt, tmp_path, tiny_build, run_cli)
     with pytest.raises(MyRMBError, match="schema version 0, this toolkit reads schema version 1"):
         load_iqa(old)
     info["schema_version"], info["config"]["task"] = 1, "low"  # high-level weights under a low config
+    payload["info_json"] = json.dumps(info)
+    torch.save(payload, old)
+    with pytest.raises(MyRMBError, match="old.pt: its weights do not fit this toolkit's IQA model"):
+        load_iqa(old)
+    # the tiny preset trains a width-16 network; its checkpoint records the width it loads with
+    assert info["config"]["width"] == get_iqa_preset("tiny", "high").width == 16
+    assert load_iqa(high_ckpt)[0].encoder.feature_dim == 128
+    info["config"]["task"], info["config"]["width"] = "high", 64  # narrow weights under the paper's width
     payload["info_json"] = json.dumps(info)
     torch.save(payload, old)
     with pytest.raises(MyRMBError, match="old.pt: its weights do not fit this toolkit's IQA model"):
@@ -145,6 +153,14 @@ def test_predictions_and_learned_method_agree(high_ckpt, tiny_build, tmp_path, r
     for k in ("plcc", "srcc", "krcc", "rmse"):
         assert a["criteria"][k] == pytest.approx(b["criteria"][k], abs=1e-6)
     assert read_iqa_checkpoint(high_ckpt)[0]["finished"] is True
+    # a row's prediction does not depend on which rows are asked for with it (kernels are chosen by the
+    # batch size, so a smaller last batch would round differently)
+    model, info, _ = load_iqa(high_ckpt)
+    cfg, rows = IQAConfig(**info["config"]), np.arange(0, 130)
+    with torch.no_grad():
+        whole = predict_rows(model, cfg, path, rows, batch=64)
+        for part in (rows[3:4], rows[70:], rows[::7]):
+            assert np.array_equal(predict_rows(model, cfg, path, part, batch=64), whole[part])
 
 
 def test_gradient_maps_show_every_view_and_type(high_ckpt, tiny_build, tmp_path, run_cli):

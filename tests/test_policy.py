@@ -139,3 +139,42 @@ def test_a_cached_judge_of_older_training_code_is_retrained_not_reused(monkeypat
     assert reference_policy.cache_key("low", source, 0, train) == key
     monkeypatch.setattr(reference_policy, "TRAINING_REVISION", reference_policy.TRAINING_REVISION - 1)
     assert reference_policy.cache_key("low", source, 0, train) != key
+
+
+def test_a_narrow_resnet_is_torchvisions_resnet18_at_the_papers_width():
+    # torchvision builds ResNet-18 at width 64 only; the narrow one the tiny presets train is assembled
+    # from its blocks. At width 64 the assembly must be torchvision's network: same parameter names and
+    # shapes, the same output for the same weights, and initialised from the same distributions.
+    import torchvision
+
+    from myrmb_data.policy import NarrowResNet18, resnet18_gn
+
+    torch.manual_seed(0)
+    ours, theirs = NarrowResNet18(64).eval(), resnet18_gn().eval()
+    assert isinstance(theirs, torchvision.models.ResNet)
+    shapes = {k: v.shape for k, v in theirs.state_dict().items()}
+    assert {k: v.shape for k, v in ours.state_dict().items()} == shapes
+    ours.load_state_dict(theirs.state_dict())
+    x = torch.randn(2, 3, 64, 64)
+    with torch.no_grad():
+        torch.testing.assert_close(ours(x), theirs(x))
+    torch.manual_seed(1)
+    fresh = NarrowResNet18(64)
+    for name in ("conv1.weight", "layer3.0.conv2.weight"):  # kaiming-normal, fan-out: std sqrt(2 / fan_out)
+        w = fresh.state_dict()[name]
+        assert abs(w.std().item() / (2 / (w.shape[0] * w.shape[2] * w.shape[3])) ** 0.5 - 1) < 0.05
+    assert torch.equal(fresh.bn1.weight, torch.ones(64)) and torch.equal(fresh.bn1.bias, torch.zeros(64))
+
+
+def test_the_width_sizes_every_view_feature_and_is_kept_by_the_config():
+    torch.manual_seed(0)
+    cfg = PolicyConfig.for_task("low", width=16)
+    supervised = ViewReadouts(Policy(cfg)).eval()
+    views, features = supervised.policy.views_and_features(_batch())
+    assert [f.shape for f in views] == [(4, 128)] * 2 and features.shape == (4, 2 * 128 + 64)
+    net = supervised.policy.encoder.nets["wrist45"]
+    assert net.layer1[0].conv1.out_channels == 16 and net.layer4[1].conv2.out_channels == 128
+    assert net.bn1.num_groups == 16 and net.layer2[0].bn1.num_groups == 32  # one group per channel below 32
+    assert PolicyConfig(**cfg.to_dict()) == cfg
+    old = {k: v for k, v in PolicyConfig.for_task("low").to_dict().items() if k != "width"}
+    assert PolicyConfig(**old).width == 64  # a checkpoint written before widths existed is the paper's

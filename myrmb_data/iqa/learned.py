@@ -27,6 +27,7 @@ from myrmb_data import __version__, checkpoints
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import file_sha256
 from myrmb_data.policy import HIDDEN, HIST_EMB, Z_DIM, MultiViewEncoder, mlp
+from myrmb_data.presets import PAPER_WIDTH
 from myrmb_data.store import SCHEMA_VERSION
 from myrmb_data.tasks import HISTORY_LEN, SKILLS, task_spec
 from myrmb_data.training import to_device
@@ -40,6 +41,7 @@ class IQAConfig:
     task: str
     model: str = "mviqa"
     multimodal: bool = False
+    width: int = PAPER_WIDTH  # mviqa's ResNet-18 base width; ``train_iqa`` takes it from the preset
 
     def __post_init__(self) -> None:
         task_spec(self.task)
@@ -69,7 +71,7 @@ class MultiViewIQA(nn.Module):
     def __init__(self, cfg: IQAConfig) -> None:
         super().__init__()
         self.cfg = cfg
-        self.encoder = MultiViewEncoder(cfg.views, "concat")
+        self.encoder = MultiViewEncoder(cfg.views, "concat", cfg.width)
         width = self.encoder.out_dim
         if cfg.multimodal:
             self.z_fc = nn.Linear(1, Z_DIM)
@@ -210,7 +212,11 @@ def predict_rows(
 ):
     """Predicted q (fp32) of the given file rows of ``cfg.task`` (and, with ``embeddings``, the
     model's quality embeddings, for the confidence framework's ``--quality-embedding``), on the
-    device the model is on."""
+    device the model is on.
+
+    Every batch the model sees has exactly ``batch`` rows (the last one padded with copies of its last
+    row): convolution kernels are chosen by the batch size and round differently (by up to 1e-6 here),
+    so a row's prediction would otherwise depend on which other rows were asked for with it."""
     from myrmb_data.dataset import MyRMBDataset
 
     ds = MyRMBDataset(dataset, cfg.task, split=None, keys=cfg.input_keys)
@@ -218,12 +224,14 @@ def predict_rows(
     device = next(model.parameters()).device
     out, embs = [], []
     for a in range(0, len(rows), batch):
-        b = to_device(to_batch([ds[int(i)] for i in rows[a : a + batch]], cfg.input_keys), device)
+        items = [ds[int(i)] for i in rows[a : a + batch]]
+        n = len(items)
+        b = to_device(to_batch(items + items[-1:] * (batch - n), cfg.input_keys), device)
         score, emb = model(b)
-        out.append(score.double().cpu().numpy())
-        embs.append(emb.float().cpu().numpy())
+        out.append(score[:n].double().cpu().numpy())
+        embs.append(emb[:n].float().cpu().numpy())
         if progress:
-            progress(len(b[cfg.input_keys[0]]))
+            progress(n)
     ds.close()
     scores = np.concatenate(out) if out else np.zeros(0)
     if embeddings:

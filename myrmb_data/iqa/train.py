@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -95,6 +96,8 @@ def train_iqa(
     """Train, keep the best-validation checkpoint at ``out``; returns its info record. Under
     ``torchrun`` the processes share each batch (see ``training``); only rank 0 writes."""
     out = Path(out)
+    if cfg.model == "mviqa":  # the preset sizes the network (``IQATraining.width``)
+        cfg = replace(cfg, width=tr.width)
     state_path, csv_path = side_files(out)
     log = log if log is not None and is_main() else (lambda s: None)
     digest = dataset_digest(dataset)
