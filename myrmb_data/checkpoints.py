@@ -70,6 +70,18 @@ def _why(exc: Exception) -> str:
     return f"{type(exc).__name__}: {msg}"
 
 
+def recorded_config(path: Path, what: str, make: Callable[[], T]) -> T:
+    """``make()`` (the model config built from a checkpoint's ``info["config"]``), turning a record this
+    toolkit cannot build (an unknown field, a wrong type or value) into the one-line refusal."""
+    try:
+        return make()
+    except (TypeError, ValueError, KeyError, MyRMBError) as exc:
+        msg = " ".join(str(exc).split())[:200]
+        raise MyRMBError(
+            f"{path}: its recorded {what} model is not one this toolkit builds ({msg})"
+        ) from None
+
+
 def load_weights(path: Path, what: str, load: Callable[[], T]) -> T:
     """``load()`` (a ``load_state_dict`` of weights read from ``path``), turning the mismatch of a file
     that passed ``read`` but was written for another architecture into the one-line refusal."""

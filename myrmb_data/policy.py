@@ -53,6 +53,9 @@ class PolicyConfig:
     history: bool  # whether the skill history is an input
     width: int = PAPER_WIDTH  # the ResNet-18s' base width (``resnet18_gn``)
 
+    def __post_init__(self) -> None:
+        check_width(self.width)
+
     @classmethod
     def for_task(cls, task: str, width: int = PAPER_WIDTH) -> PolicyConfig:
         spec = task_spec(task)
@@ -95,6 +98,12 @@ class GroupNorm(nn.GroupNorm):
         return super().forward(x)
 
 
+def check_width(width: object) -> None:
+    """A ResNet-18 base width is a whole number of channels, at least 1."""
+    if isinstance(width, bool) or not isinstance(width, int) or width < 1:
+        raise ValueError(f"width must be a whole number >= 1, got {width!r}")
+
+
 def resnet18_gn(width: int = PAPER_WIDTH) -> nn.Module:
     """ResNet-18 with GroupNorm(32) in place of BatchNorm, global average pooling, no classifier; its
     pooled feature has ``8 * width`` channels.
@@ -109,8 +118,7 @@ def resnet18_gn(width: int = PAPER_WIDTH) -> nn.Module:
         net = torchvision.models.resnet18(weights=None, norm_layer=lambda c: GroupNorm(32, c))
         net.fc = nn.Identity()
         return net
-    if width < 1:
-        raise ValueError(f"width must be >= 1, got {width}")
+    check_width(width)
     return NarrowResNet18(width)
 
 

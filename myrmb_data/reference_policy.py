@@ -141,7 +141,11 @@ def load_checkpoint(path: Path, task: str | None = None) -> tuple[Policy, dict, 
     """Load a reference policy (never unpickling arbitrary objects); returns (policy, info, sha256)."""
     path = Path(path)
     info, payload = checkpoints.read(path, CHECKPOINT_FORMAT, "reference-policy", ("state_dict",))
-    cfg = PolicyConfig(**{**info["config"], "views": tuple(info["config"]["views"])})
+    cfg = checkpoints.recorded_config(
+        path,
+        "reference-policy",
+        lambda: PolicyConfig(**{**info["config"], "views": tuple(info["config"]["views"])}),
+    )
     if task is not None and cfg.task != task:
         raise MyRMBError(f"{path}: a {cfg.task}-level policy, but a {task}-level one is needed")
     policy = Policy(cfg)

@@ -271,6 +271,25 @@ def test_given_checkpoints_are_used_and_wrong_ones_refused(tiny_build, tmp_path,
     )
     assert code == 2 and "misfit.pt: its weights do not fit this toolkit's reference-policy model" in err
     assert len(err.strip().splitlines()) == 1 and not (tmp_path / "m.h5").exists()
+    # a record of a model this toolkit cannot build: one line, before any work
+    for change, why in (
+        ({"width": 0}, "width must be a whole number >= 1, got 0"),
+        ({"width": "16"}, "width must be a whole number >= 1, got '16'"),
+        ({"colour": 1}, "unexpected keyword argument 'colour'"),
+    ):
+        payload = torch.load(low, weights_only=True)
+        info = json.loads(payload["info_json"])
+        info["config"].update(change)
+        payload["info_json"] = json.dumps(info)
+        odd = tmp_path / "odd.pt"
+        torch.save(payload, odd)
+        code, _, err = run_cli(
+            "build-dataset", "--preset", "tiny", "--out", tmp_path / "o.h5", "--policy-low", odd
+        )
+        assert code == 2 and len(err.strip().splitlines()) == 1, err
+        assert (
+            "odd.pt: its recorded reference-policy model is not one this toolkit builds" in err and why in err
+        )
 
 
 def test_checkpoint_loads_without_pickle_and_records_what_it_saw(policy_cache):

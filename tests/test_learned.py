@@ -116,6 +116,13 @@ def test_wrong_checkpoints_are_refused(high_ckpt, tmp_path, tiny_build, run_cli)
     torch.save(payload, old)
     with pytest.raises(MyRMBError, match="old.pt: its weights do not fit this toolkit's IQA model"):
         load_iqa(old)
+    for field, value, why in (("width", -1, "width must be"), ("model", "vgg", "unknown IQA model 'vgg'")):
+        info["config"][field] = value
+        payload["info_json"] = json.dumps(info)
+        torch.save(payload, old)
+        with pytest.raises(MyRMBError, match=f"old.pt: its recorded IQA model is not one .*{why}"):
+            load_iqa(old)
+        info["config"] = {"task": "high", "multimodal": True, "model": "mviqa", "width": 16}
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"not a checkpoint")
     code, _, err = run_cli("predict-iqa", junk, "--dataset", tiny_build[0], "--out", tmp_path / "p.csv")

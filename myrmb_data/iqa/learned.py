@@ -26,7 +26,7 @@ from torch import nn
 from myrmb_data import __version__, checkpoints
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import file_sha256
-from myrmb_data.policy import HIDDEN, HIST_EMB, Z_DIM, MultiViewEncoder, mlp
+from myrmb_data.policy import HIDDEN, HIST_EMB, Z_DIM, MultiViewEncoder, check_width, mlp
 from myrmb_data.presets import PAPER_WIDTH
 from myrmb_data.store import SCHEMA_VERSION
 from myrmb_data.tasks import HISTORY_LEN, SKILLS, task_spec
@@ -49,6 +49,7 @@ class IQAConfig:
             raise MyRMBError(f"unknown IQA model {self.model!r}; valid models: {', '.join(MODELS)}")
         if self.model == "clipiqa+" and self.multimodal:
             raise MyRMBError("--multimodal applies to the mviqa model only, not clipiqa+")
+        check_width(self.width)
 
     @property
     def views(self) -> tuple[str, ...]:
@@ -160,7 +161,7 @@ def load_iqa(
 ) -> tuple[nn.Module, dict, str]:
     """Load an IQA checkpoint for inference; refuses another task, model or dataset schema version."""
     info, state = read_iqa_checkpoint(path)
-    cfg = IQAConfig(**info["config"])
+    cfg = checkpoints.recorded_config(path, "IQA", lambda: IQAConfig(**info["config"]))
     if task is not None and cfg.task != task:
         raise MyRMBError(f"{path}: a {cfg.task}-level IQA model, but the {task}-level task was asked for")
     if model is not None and cfg.model != model:
