@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import platform
 import time
 from dataclasses import dataclass
@@ -20,7 +21,7 @@ import torch
 
 from myrmb_data import __version__
 from myrmb_data import distortions as D
-from myrmb_data.devices import device_name, label_kernels, resolve_precision
+from myrmb_data.devices import device_name, label_kernels, physical_memory, resolve_precision
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import atomic_target, check_writable, make_folder
 from myrmb_data.policy import Policy, decide
@@ -381,8 +382,17 @@ def write_reference_file(
     force: bool = False,
     timer: StageTimer | None = None,
 ) -> None:
-    """``myrmb references``: ``count`` clean references of ``task`` into an HDF5 references file."""
+    """``myrmb references``: ``count`` clean references of ``task`` into an HDF5 references file
+    (rendered in memory, then written: a count whose samples exceed this machine's memory is refused
+    before any work)."""
     spec = task_spec(task)
+    need = count * sum(np.dtype(f.dtype).itemsize * math.prod(f.shape) for f in spec.all_features)
+    have = physical_memory()
+    if have is not None and need > have:
+        raise MyRMBError(
+            f"--count {count}: {count:,} {task}-level references take {need / 2**30:,.1f} GiB in memory, "
+            f"more than this machine's {have / 2**30:.1f} GiB; ask for fewer"
+        )
     check_writable(out, force)
     timer = timer or StageTimer(show=False)
     with timer.stage(f"render {task}", count) as step:

@@ -30,12 +30,18 @@ def test_bad_arguments_give_one_line_and_no_file(tmp_path, run_cli):
         ("--count", "-3", "--out", tmp_path / "b.h5"),
         ("--task", "middle", "--count", "2", "--out", tmp_path / "c.h5"),
         ("--count", "2", "--out", tmp_path / "missing" / "d.h5"),
+        ("--count", "2", "--seed", "-1", "--out", tmp_path / "e.h5"),  # was a ValueError traceback
+        # 9 TiB: refused before rendering, not a numpy MemoryError traceback (or a swapping machine)
+        ("--task", "low", "--count", "100000000", "--out", tmp_path / "f.h5"),
     ]
     for args in cases:
         code, _, err = run_cli("references", *args)
         assert code == 2, args
         lines = [line for line in err.splitlines() if line.strip()]
         assert len(lines) == 1 and lines[0].startswith("myrmb: error:"), err
+    assert "100,000,000 low-level references take 9,157.1 GiB in memory, more than this machine's" in err
+    code, _, err = run_cli("preview", "--count", "65", "--out", tmp_path / "p.png")  # a sheet, not a dump
+    assert code == 2 and "less than or equal to 64" in err
     assert sorted(p.name for p in tmp_path.iterdir()) == []
 
 

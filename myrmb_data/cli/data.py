@@ -42,7 +42,7 @@ def references(
 def preview(
     task: o.Task = o.TaskOpt,
     out: Path = typer.Option(..., "--out", help="PNG file to write"),
-    count: int = typer.Option(8, "--count", min=1, help="samples to show"),
+    count: int = typer.Option(8, "--count", min=1, max=64, help="samples to show"),
     seed: int = o.SeedOpt,
     source: str = o.SourceOpt,
     trust_pickle: bool = o.TrustOpt,
@@ -239,7 +239,7 @@ def judge_agreement(
     policy_high: Path = typer.Option(None, "--policy-high", help="a second high-level judge's checkpoint"),
     policy_low: Path = typer.Option(None, "--policy-low", help="a second low-level judge's checkpoint"),
     references: int = typer.Option(200, "--references", min=3, help="references re-labelled per task"),
-    seed: int = typer.Option(0, "--seed", help="which references"),
+    seed: int = typer.Option(0, "--seed", min=0, help="which references"),
     out: Path = typer.Option(None, "--out", help="CSV task,sample_id,ed,q: the second judge's labels"),
     device: str = o.DeviceOpt,
     as_json: bool = o.JsonOpt,

@@ -36,7 +36,7 @@ IQAModel = Literal["mviqa", "clipiqa+"]  # iqa.learned.MODELS
 Variant = Literal["baseline", "quality", "confidence"]  # confidence.VARIANTS
 
 TaskOpt = typer.Option("high", "--task", help="high (skill selection) or low (routing)")
-SeedOpt = typer.Option(0, "--seed", help="dataset seed")
+SeedOpt = typer.Option(0, "--seed", min=0, help="dataset seed")
 SourceOpt = typer.Option(
     "synthetic",
     "--source",
