@@ -112,6 +112,26 @@ def test_report_refuses_what_is_not_a_result_in_one_line(tmp_path, run_cli):
         code == 0
         and "| high | psnr | 0.5000 | 0.5000 | 0.4000 | 0.2000 |" in (tmp_path / "ok.md").read_text()
     )
+    # one table compares methods scored on the same labels, each once
+    scored = {"dataset_digest": "ab" * 32, "split": "test", "include_references": False}
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    a.write_text(json.dumps([{**good, **scored}, {**good, **scored, "task": "low"}]))
+    for other, reason in (
+        ({**good, **scored}, f"a second psnr result for the high level (the first is in {a})"),
+        ({**good, **scored, "method": "ssim", "split": "val"}, "split 'val' here, 'test' there"),
+        ({**good, **scored, "method": "ssim", "dataset_digest": "cd" * 32}, "dataset_digest 'cdcd"),
+        (
+            {**good, **scored, "method": "ssim", "labels": "judge2.csv"},
+            "labels 'judge2.csv' here, None there",
+        ),
+    ):
+        b.write_text(json.dumps(other))
+        code, _, err = run_cli("report", a, b, "--out", tmp_path / "two.md")
+        assert code == 2 and reason in _one_error_line(err) and str(b) in err, (other, err)
+        assert not (tmp_path / "two.md").exists()
+    b.write_text(json.dumps({**good, **scored, "method": "ssim"}))
+    code, _, err = run_cli("report", a, b, "--out", tmp_path / "two.md")
+    assert code == 0 and (tmp_path / "two.md").read_text().count("| high |") == 2, err
 
 
 def test_existing_pictures_need_force(tmp_path, run_cli):

@@ -13,9 +13,16 @@ from myrmb_data.fileio import atomic_target, check_writable, same_file
 CRITERIA = ("plcc", "srcc", "krcc", "rmse")
 
 
+# What a result was scored against: one table compares methods on the same build, split and labels.
+SCORED_ON = ("dataset_digest", "split", "labels", "include_references")
+
+
 def load_results(paths: list[Path]) -> list[dict]:
-    """Every eval-iqa result in ``paths`` (a file holds one result or a list of them), checked."""
+    """Every eval-iqa result in ``paths`` (a file holds one result or a list of them), checked: each
+    is a result, all were scored on the same labels (``SCORED_ON``), and no method comes twice."""
     out = []
+    scored_on: tuple[Path, dict] | None = None  # the first result's file and what it was scored on
+    where: dict[tuple[str, str], Path] = {}  # (task, method) -> its file
     for p in map(Path, paths):
         try:
             data = json.loads(p.read_text())
@@ -39,6 +46,24 @@ def load_results(paths: list[Path]) -> list[dict]:
                     f"{p}: not an eval-iqa result (task must be high or low, criteria must give "
                     f"{', '.join(CRITERIA)} as numbers)"
                 )
+            on = {k: r.get(k) for k in SCORED_ON}
+            if scored_on is None:
+                scored_on = (p, on)
+            q, seen = scored_on
+            if on != seen:
+                diff = "; ".join(
+                    f"{k} {on[k]!r} here, {seen[k]!r} there" for k in SCORED_ON if on[k] != seen[k]
+                )
+                raise MyRMBError(
+                    f"{p}: scored on other labels than {q} ({diff}); a table compares methods scored on "
+                    "one build, split and labels"
+                )
+            key = (r["task"], r["method"])
+            if key in where:
+                raise MyRMBError(
+                    f"{p}: a second {key[1]} result for the {key[0]} level (the first is in {where[key]})"
+                )
+            where[key] = p
             out.append(r)
     return out
 
