@@ -80,3 +80,20 @@ def test_source_report_prints_the_diagnostics(run_cli):
     rep = json.loads(out)
     assert set(rep["high"]["skill_distribution"]) == {"route", "pickup", "perturb", "go_next"}
     assert set(rep["low"]["z_r2"]) == {"vx", "vy", "vz", "wz"}
+
+
+def test_source_report_shows_each_tasks_sampling():
+    import contextlib
+
+    from myrmb_data.sources import get_source
+    from myrmb_data.sources.report import source_report
+
+    seen = {}
+
+    @contextlib.contextmanager
+    def stage(name, total):
+        seen[name] = [total, 0]
+        yield lambda n: seen[name].__setitem__(1, seen[name][1] + n)
+
+    rep = source_report(get_source("synthetic"), 300, 0, stage=stage)
+    assert seen == {"sample high": [300, 300], "sample low": [300, 300]} and rep["high"]["n"] == 300

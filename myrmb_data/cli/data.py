@@ -85,11 +85,12 @@ def source_report(
     as_json: bool = o.JsonOpt,
 ) -> None:
     """How far the labels can be guessed without images: skill balance, majority baseline, z-only R^2."""
+    from myrmb_data.progress import StageTimer
     from myrmb_data.sources import get_source
     from myrmb_data.sources.report import format_report
     from myrmb_data.sources.report import source_report as make_report
 
-    rep = make_report(get_source(source, trust_pickle), count, seed)
+    rep = make_report(get_source(source, trust_pickle), count, seed, stage=StageTimer().stage)
     typer.echo(json.dumps(rep, indent=2) if as_json else "\n".join(format_report(rep)))
 
 

@@ -78,7 +78,7 @@ def experiment_decision(
     preset: o.TrainPreset = typer.Option(
         "cpu", "--preset", help="cpu: 36 min on 2 AMX cores, 94 min on 2 AVX2 cores"
     ),
-    seeds: int = typer.Option(3, "--seeds", min=1, help="seeds per variant"),
+    seeds: int = typer.Option(3, "--seeds", min=1, max=100, help="seeds per variant"),
     out: Path = typer.Option(Path("decision"), "--out", help="folder for the tables and the figure"),
     device: str = o.DeviceOpt,
     force: bool = o.ForceOpt,

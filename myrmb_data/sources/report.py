@@ -107,9 +107,14 @@ def format_report(rep: dict) -> list[str]:
     return lines
 
 
-def source_report(source, count: int, seed: int) -> dict:
-    """The report over ``count`` samples per task of a source (images not rendered where it can skip them)."""
+def source_report(source, count: int, seed: int, stage=None) -> dict:
+    """The report over ``count`` samples per task of a source (images not rendered where it can skip
+    them); ``stage`` (``progress.StageTimer.stage``) shows each task's sampling."""
+    from myrmb_data.progress import no_stage
+
     kw = {"render_images": False} if source.name == "synthetic" else {}
-    high = source.references("high", range(count), seed, **kw).arrays
-    low = source.references("low", range(count), seed, **kw).arrays
-    return report(high, low)
+    arrays = {}
+    for task in ("high", "low"):
+        with (stage or no_stage)(f"sample {task}", count) as step:
+            arrays[task] = source.references(task, range(count), seed, progress=step, **kw).arrays
+    return report(arrays["high"], arrays["low"])
