@@ -255,9 +255,17 @@ def test_every_heavy_command_refuses_cuda_without_a_gpu(exe, tmp_path, args):
 def test_every_heavy_command_accepts_cpu_and_auto(exe, tmp_path):
     """`--device cpu` and `auto` pass the device check: each command goes on to its next one (a missing
     input), which is a different one-line refusal. (cpu and auto alternate over the commands; both go
-    through the same `devices.resolve_device`.)"""
-    for i, args in enumerate(HEAVY_COMMANDS):
-        res = run(exe, *args, "--device", ("cpu", "auto")[i % 2], cwd=tmp_path)
+    through the same `devices.resolve_device`.) Two at a time: each is mostly a single-threaded import."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(2) as pool:
+        results = list(
+            pool.map(
+                lambda ia: run(exe, *ia[1], "--device", ("cpu", "auto")[ia[0] % 2], cwd=tmp_path),
+                enumerate(HEAVY_COMMANDS),
+            )
+        )
+    for args, res in zip(HEAVY_COMMANDS, results):
         lines = [line for line in res.stderr.splitlines() if line.strip()]
         assert res.returncode == 2 and len(lines) == 1, (args, res.stderr)
         assert "--device" not in lines[0] and "CUDA" not in lines[0], (args, lines[0])
