@@ -257,14 +257,13 @@ def test_every_heavy_command_accepts_cpu_and_auto(exe, tmp_path):
     input), which is a different one-line refusal. (cpu and auto alternate over the commands; both go
     through the same `devices.resolve_device`.) Two at a time: each is mostly a single-threaded import."""
     from concurrent.futures import ThreadPoolExecutor
+    from itertools import cycle
+
+    def refusal(args: list[str], device: str) -> subprocess.CompletedProcess:
+        return run(exe, *args, "--device", device, cwd=tmp_path)
 
     with ThreadPoolExecutor(2) as pool:
-        results = list(
-            pool.map(
-                lambda ia: run(exe, *ia[1], "--device", ("cpu", "auto")[ia[0] % 2], cwd=tmp_path),
-                enumerate(HEAVY_COMMANDS),
-            )
-        )
+        results = list(pool.map(refusal, HEAVY_COMMANDS, cycle(("cpu", "auto"))))
     for args, res in zip(HEAVY_COMMANDS, results):
         lines = [line for line in res.stderr.splitlines() if line.strip()]
         assert res.returncode == 2 and len(lines) == 1, (args, res.stderr)
