@@ -51,6 +51,16 @@ def render(text: str) -> str:
     return text
 
 
+def checkout_card() -> Path:
+    """The source checkout's card; one line where this install has none (a wheel ships no card)."""
+    if not CARD.is_file():
+        raise MyRMBError(
+            f"no DATASET_CARD.md beside this install's package ({CARD.parent}): `myrmb card` keeps a "
+            "source checkout's card in step with the code; give a card's path (`myrmb card PATH`)"
+        )
+    return CARD
+
+
 def update(path: Path = CARD, check: bool = False) -> bool:
     """Rewrite the generated blocks; with ``check``, only report whether they are current."""
     path = require_file(path)

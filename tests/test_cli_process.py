@@ -95,6 +95,35 @@ def test_methods_lists_every_method(exe):
     assert [w["file"] for w in rows["dists"]["weights"]] == ["vgg16-397923af.pth", "dists_weights.pt"]
 
 
+def test_card_keeps_a_given_card_in_step(exe, tmp_path):
+    from myrmb_data.card import CARD
+
+    card = tmp_path / "CARD.md"
+    card.write_text(CARD.read_text())
+    res = run(exe, "card", str(card), "--check")
+    assert res.returncode == 0 and res.stdout.strip() == f"{card}: up to date", res.stderr
+    drifted = CARD.read_text().replace("| agn | 1 |", "| agn | 1 (edited) |", 1)
+    assert drifted != CARD.read_text()
+    card.write_text(drifted)
+    res = run(exe, "card", str(card), "--check")
+    assert res.returncode == 2 and res.stderr.strip() == (
+        f"myrmb: error: {card}: generated blocks are out of date; run `myrmb card {card}`"
+    )
+    assert card.read_text() == drifted  # --check writes nothing
+    res = run(exe, "card", str(card))
+    assert res.returncode == 0 and card.read_text() == CARD.read_text()
+
+
+def test_card_without_a_checkout_says_so(run_cli, tmp_path, monkeypatch):
+    """A wheel installs the package without the repository's DATASET_CARD.md."""
+    import myrmb_data.card
+
+    monkeypatch.setattr(myrmb_data.card, "CARD", tmp_path / "site-packages" / "DATASET_CARD.md")
+    code, _, err = run_cli("card", "--check")
+    assert code == 2 and err.count("\n") == 1
+    assert "no DATASET_CARD.md beside this install's package" in err and "myrmb card PATH" in err
+
+
 def test_missing_extra_names_the_extra(run_cli, tiny_build, monkeypatch):
     import sys
 

@@ -224,14 +224,18 @@ def stats(
 
 
 @app.command()
-def card(check: bool = typer.Option(False, "--check", help="fail if DATASET_CARD.md is out of date")) -> None:
+def card(
+    path: Path = typer.Argument(None, help="the card (default: the source checkout's DATASET_CARD.md)"),
+    check: bool = typer.Option(False, "--check", help="fail if the card is out of date"),
+) -> None:
     """Rewrite the generated tables of DATASET_CARD.md from the code."""
-    from myrmb_data.card import CARD, update
+    from myrmb_data.card import checkout_card, update
 
-    current = update(CARD, check=check)
+    path = path or checkout_card()
+    current = update(path, check=check)
     if check and not current:
-        raise MyRMBError(f"{CARD}: generated blocks are out of date; run `myrmb card`")
-    typer.echo(f"{CARD}: {'up to date' if current else 'updated'}")
+        raise MyRMBError(f"{path}: generated blocks are out of date; run `myrmb card {path}`")
+    typer.echo(f"{path}: {'up to date' if current else 'updated'}")
 
 
 @app.command("judge-agreement")
