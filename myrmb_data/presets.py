@@ -9,6 +9,14 @@ from myrmb_data.errors import MyRMBError
 # The ResNet-18's base width of every model (``policy.resnet18_gn``): the paper's 64, whose pooled
 # feature has 8 x 64 = 512 channels.
 PAPER_WIDTH = 64
+# The default build's judges are ResNet-18s of half that width. Measured on the 2-core AVX2 CPU (fp32),
+# each a default build from an empty cache (issue 18): width 64 took 60 min, 32 took 26 min 3 s and 16
+# 12 min 22 s. At 32 the judges are as competent as at 64 (accuracy 0.984, every recall >= 0.98; MAE
+# 0.085 against the median action's 0.209) and a label means more per sample (low level: Spearman of ED
+# with the rise of the action error 0.475 against 0.380; high level: AUC for right-to-wrong 0.976
+# against 0.952). At 16 the low-level judge is worse (MAE 0.101, Spearman 0.413) and the high level's
+# worst cell costs 16 accuracy points, not 22.
+JUDGE_WIDTH = 32
 
 
 @dataclass(frozen=True)
@@ -48,11 +56,15 @@ class Preset:
     # supervised (``policy.ViewReadouts``). Measured on the 2-core CPU (world version 4): without the
     # readouts and the MLP-input LayerNorm, 600 steps taught the high level everything but Perturb
     # (recall 0.00); with them, step 200 of a 1,000-step run already had accuracy 0.89 and Perturb
-    # recall 0.91 (issue 18). Fewer steps do not keep the judges competent: 300 (world version 5, a
+    # recall 0.91 (issue 18). Fewer steps do not keep the judges competent: 300 (world version 5, width 64, a
     # default build otherwise unchanged) gave accuracy 0.822 with Perturb recall 0.26 against 0.979 and
     # 0.99 at 500, and a low-level MAE of 0.097 against 0.083.
-    policy_high: PolicyTraining = field(default_factory=lambda: PolicyTraining(6000, 400, 500, 32, 1e-3))
-    policy_low: PolicyTraining = field(default_factory=lambda: PolicyTraining(5000, 400, 500, 32, 1e-3))
+    policy_high: PolicyTraining = field(
+        default_factory=lambda: PolicyTraining(6000, 400, 500, 32, 1e-3, width=JUDGE_WIDTH)
+    )
+    policy_low: PolicyTraining = field(
+        default_factory=lambda: PolicyTraining(5000, 400, 500, 32, 1e-3, width=JUDGE_WIDTH)
+    )
     chunk: int = 16  # references processed together (memory is bounded by this, not by the dataset size)
 
     def count(self, task: str) -> int:
