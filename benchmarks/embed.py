@@ -3,7 +3,7 @@ against plain fp32 eager PyTorch (NCHW) on the same policy and images; and, with
 (SRCC) of ED computed in bf16 with ED computed in fp32 by the build's judge over a build's rows (the
 benchmark-level check is ``label_precision.py``).
 
-    python benchmarks/embed.py [--task high] [--images 384] [--dataset myrmb.h5 --rows 2600]
+    python benchmarks/embed.py [--task high] [--samples 128] [--width 32] [--dataset myrmb.h5 --rows 2600]
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from scipy import stats
 
 from myrmb_data.build import run_policy
 from myrmb_data.policy import Policy, PolicyConfig, images_to_input
+from myrmb_data.presets import JUDGE_WIDTH
 from myrmb_data.sources import get_source
 
 
@@ -59,9 +60,10 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=128)
     ap.add_argument("--dataset", default=None)
     ap.add_argument("--rows", type=int, default=2600)
+    ap.add_argument("--width", type=int, default=JUDGE_WIDTH, help="the policy's ResNet-18 base width")
     args = ap.parse_args()
     torch.manual_seed(0)
-    policy = Policy(PolicyConfig.for_task(args.task)).eval().to(memory_format=torch.channels_last)
+    policy = Policy(PolicyConfig.for_task(args.task, args.width)).eval().to(memory_format=torch.channels_last)
     batch = get_source().references(args.task, range(args.samples), 0, workers=2)
     arrays = {k: batch.arrays[k] for k in policy.input_keys}
     n_img = args.samples * len(policy.cfg.views)

@@ -1,7 +1,7 @@
 """Throughput of the one training loop (each of its three callers' models) and of label embedding, on
 one device, against plain fp32 eager PyTorch (NCHW, no autocast) on the same device, in one run.
 
-    python benchmarks/training.py [--device auto] [--batch 32] [--steps 6] [--compile]
+    python benchmarks/training.py [--device auto] [--batch 32] [--steps 6] [--width 32] [--compile]
 
 "ours" is what the toolkit runs: ``training.Trainer`` with bf16 autocast and channels-last (reference
 policies, decision models) or as the ``cpu`` IQA preset trains (bf16); labels as ``build.run_policy``
@@ -9,7 +9,8 @@ computes them (``presets.LABEL_PRECISION``, channels-last; deterministic kernels
 only where the device computes it in hardware (``devices.bf16_native``: AMX or AVX-512 BF16 CPUs, GPUs);
 on an AVX2-only CPU "ours" is fp32 channels-last, and ``--force-bf16`` times the emulated bf16 there.
 The inputs are random uint8 views of the real size, so the figures are compute only (the data pipeline
-is measured by benchmarks/read.py).
+is measured by benchmarks/read.py). The policies have the default build's judge width unless ``--width``
+says otherwise (64: the paper's).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from myrmb_data.build import run_policy
 from myrmb_data.devices import device_name, resolve_device, resolve_precision
 from myrmb_data.iqa.learned import IQAConfig, build_model
 from myrmb_data.policy import GroupNorm, Policy, PolicyConfig, ViewReadouts, readout_loss
-from myrmb_data.presets import LABEL_PRECISION
+from myrmb_data.presets import JUDGE_WIDTH, LABEL_PRECISION
 from myrmb_data.tasks import HISTORY_LEN, IMAGE_SIZE, SKILLS, task_spec
 from myrmb_data.training import Optimisation, Trainer
 
@@ -97,9 +98,9 @@ def line(what: str, ours: float, peer: float) -> str:
 
 
 def bench_task(
-    task: str, batch: int, steps: int, label_rows: int, device: str, compile_too: bool = False
+    task: str, batch: int, steps: int, label_rows: int, device: str, width: int, compile_too: bool = False
 ) -> None:
-    cfg = PolicyConfig.for_task(task)
+    cfg = PolicyConfig.for_task(task, width)
     rows = fake_rows(task, 2 * batch)
 
     def loss(out, b):
@@ -141,6 +142,7 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--steps", type=int, default=6)
     ap.add_argument("--label-rows", type=int, default=256)
+    ap.add_argument("--width", type=int, default=JUDGE_WIDTH, help="the policies' ResNet-18 base width")
     ap.add_argument("--compile", action="store_true", help="also time torch.compile of the policy")
     ap.add_argument("--force-bf16", action="store_true", help="bf16 even where the hardware emulates it")
     args = ap.parse_args()
@@ -149,8 +151,9 @@ def main() -> None:
         devices.bf16_native = lambda device: True
     print(f"device {device_name(device)}, torch {torch.__version__}, {torch.get_num_threads()} threads")
     print(f"bf16 in hardware: {devices.bf16_native(device)}{' (forced on)' if args.force_bf16 else ''}")
+    print(f"reference policies of width {args.width}")
     for task in ("high", "low"):
-        bench_task(task, args.batch, args.steps, args.label_rows, device, args.compile)
+        bench_task(task, args.batch, args.steps, args.label_rows, device, args.width, args.compile)
 
 
 if __name__ == "__main__":
