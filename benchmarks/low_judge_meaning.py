@@ -6,11 +6,14 @@ On the low-level references ``myrmb judge-agreement`` re-labels (the same seeded
 build's judge and for each ``--judge`` checkpoint: the clean MAE, the mean absolute change a distortion
 makes to the judge's action, and the Spearman of ED with the rise of the judge's action error (all
 distorted rows, and by Route step: 0-6, 7-13, 14 on) and the AUC of ED for the distortions that at
-least double the judge's error (as ``myrmb stats``), then the same for the panel of all of them (mean
+least double the judge's error (as ``myrmb stats``), and the Spearman of the judge's own action change
+(mean absolute, over the four components) with the rise: the most that any label of that judge which
+tracks how far a distortion moves its action could reach. Then the same for the panel of all of them (mean
 action; mean of the EDs, each standardised over the distorted rows). For a build of the synthetic world
 it also prints, over all its low-level references, the build's judge's clean MAE against how much of
 the target clip the wrist views show (the fraction of the clip's box corners inside each wrist view,
-averaged over the two).
+averaged over the two). ``--references`` at least the build's count takes every reference (a whole
+default build: ``--references 1000``).
 
 The per-sample measure needs a distortion to move the decision by more than the judge's clean error (the
 script prints, per level, the share of samples where it does, and the Spearman on those and on the rest);
@@ -73,8 +76,10 @@ def main() -> None:
         base = np.array([position[ref_row[int(r)]] for r in ref])  # each row's reference, in ``rows``
         step = f.column("low", "step", rows)
         judges = {"build's judge": (f.column("low", "policy_action", rows), f.column("low", "ed", rows))}
-        keys = (*(f"images/{v}" for v in task_spec("low").views), "z", "action")
-        arrays = next(f.blocks("low", keys, rows, size=len(rows)))
+        target = f.column("low", "action", rows).astype(np.float64)
+        if args.judge:  # the other judges' inputs (every view of every row: 2.5 GB for a whole build)
+            keys = (*(f"images/{v}" for v in task_spec("low").views), "z", "action")
+            arrays = next(f.blocks("low", keys, rows, size=len(rows)))
         precision, threads = str(f.attrs.get("precision", "fp32")), int(f.attrs.get("label_threads", 2))
         source = f.attrs.get("source") or {}
         synthetic = source.get("source") == "synthetic"
@@ -88,7 +93,7 @@ def main() -> None:
             action_mean(torch.from_numpy(out)).numpy(),
             np.linalg.norm(emb - emb[base], axis=1),
         )
-    target, dist = arrays["action"].astype(np.float64), level > 0
+    dist = level > 0
     if len(judges) > 1:
         actions = np.mean([a for a, _ in judges.values()], axis=0)
         eds = np.mean([e / e[dist].std() for _, e in judges.values()], axis=0)
@@ -97,8 +102,11 @@ def main() -> None:
     print(f"{args.file}: {len(chosen)} references, {int(dist.sum())} distorted samples")
     groups = [(lo, hi, dist & (step >= lo) & (step < (hi or step.max() + 1))) for lo, hi in STEP_GROUPS]
     head = " | ".join(f"steps {lo}-{hi - 1 if hi else 'end'}" for lo, hi, _ in groups)
-    print(f"| judge | clean MAE | mean action change | Spearman(ED, rise) | {head} | AUC harmful |")
-    print("| --- " * (5 + len(groups)) + "|")
+    print(
+        f"| judge | clean MAE | mean action change | Spearman(ED, rise) | {head} | AUC harmful "
+        "| Spearman(action change, rise) |"
+    )
+    print("| --- " * (6 + len(groups)) + "|")
     errors = {}  # per judge: action error, its rise over the reference's, action change
     for name, (action, ed) in judges.items():
         error = np.abs(action.astype(np.float64) - target).mean(1)
@@ -108,7 +116,8 @@ def main() -> None:
         worse = harmful(rise[dist], error[base][dist])  # as ``myrmb stats``
         print(
             f"| {name} | {error[~dist].mean():.4f} | {change[dist].mean():.4f} | "
-            f"{spearman(ed[dist], rise[dist]):.3f} | {by_step} | {auc(ed[dist], worse):.3f} |"
+            f"{spearman(ed[dist], rise[dist]):.3f} | {by_step} | {auc(ed[dist], worse):.3f} | "
+            f"{spearman(change[dist], rise[dist]):.3f} |"
         )
     # Why the per-sample figure is bounded: where a distortion moves the action by less than the judge's
     # clean error, the error is about as likely to fall as to rise (rise ~ change x the sign of the error)
