@@ -7,8 +7,8 @@ build's judge and for each ``--judge`` checkpoint: the clean MAE, the mean absol
 makes to the judge's action, and the Spearman of ED with the rise of the judge's action error (all
 distorted rows, and by Route step: 0-6, 7-13, 14 on) and the AUC of ED for the distortions that at
 least double the judge's error (as ``myrmb stats``), and the Spearman of the judge's own action change
-(mean absolute, over the four components) with the rise: the most that any label of that judge which
-tracks how far a distortion moves its action could reach. Then the same for the panel of all of them (mean
+(mean absolute, over the four components) with the rise: a yardstick for what the judge's decisions
+allow, not a bound (ED can pass it on a subset). Then the same for the panel of all of them (mean
 action; mean of the EDs, each standardised over the distorted rows). For a build of the synthetic world
 it also prints, over all its low-level references, the build's judge's clean MAE against how much of
 the target clip the wrist views show (the fraction of the clip's box corners inside each wrist view,
@@ -34,7 +34,7 @@ import torch
 
 from myrmb_data.build import run_policy
 from myrmb_data.judge import agreement_rows, auc, harmful, spearman
-from myrmb_data.policy import action_mean
+from myrmb_data.policy import PolicyConfig, action_mean
 from myrmb_data.reference_policy import load_checkpoint
 from myrmb_data.store import DatasetFile
 from myrmb_data.tasks import task_spec
@@ -78,7 +78,7 @@ def main() -> None:
         judges = {"build's judge": (f.column("low", "policy_action", rows), f.column("low", "ed", rows))}
         target = f.column("low", "action", rows).astype(np.float64)
         if args.judge:  # the other judges' inputs (every view of every row: 2.5 GB for a whole build)
-            keys = (*(f"images/{v}" for v in task_spec("low").views), "z", "action")
+            keys = PolicyConfig.for_task("low").input_keys
             arrays = next(f.blocks("low", keys, rows, size=len(rows)))
         precision, threads = str(f.attrs.get("precision", "fp32")), int(f.attrs.get("label_threads", 2))
         source = f.attrs.get("source") or {}
