@@ -21,6 +21,7 @@ from myrmb_data.iqa.learned import IQAConfig, load_iqa, predict_rows
 from myrmb_data.iqa.registry import get_method
 from myrmb_data.leaderboard import submit
 from myrmb_data.store import DatasetFile, dataset_digest
+from myrmb_data.tasks import task_spec
 
 HERE = Path(__file__).parent
 PAPERS = {
@@ -72,6 +73,12 @@ DESIGN = {
     "clipiqa+": ("CLIP ResNet-50 + learned prompts", "AAAI 2023"),
 }
 LEARNED_ARCHITECTURE = "ResNet-18 (GroupNorm) per view, features concatenated, MLP"
+
+
+def non_image(task: str) -> str:
+    """What a multi-modal model reads besides the views (the task inputs): "z", "z and skill history"."""
+    names = {"z": "z", "history": "skill history"}
+    return " and ".join(names[k] for k in task_spec(task).input_names)
 
 
 def enter(preds: Path, meta: dict, dataset: Path, board: Path) -> None:
@@ -138,7 +145,7 @@ def main(argv: list[str] | None = None) -> None:
             "higher_is_better": True,
             "dataset_digest": digest,
             "training_data": "myrmb-train",
-            "architecture": LEARNED_ARCHITECTURE + (" (+ z and skill history)" if cfg.multimodal else ""),
+            "architecture": LEARNED_ARCHITECTURE + (f" (+ {non_image(cfg.task)})" if cfg.multimodal else ""),
             "venue": "",
             "notes": f"checkpoint sha256 {sha[:16]}, best val loss {info['best_val_loss']:.5f}",
         }

@@ -180,15 +180,28 @@ class DecisionTraining:
 
 # The paper: 100 epochs; batch 128, lr 3e-4 high level; 256, 1e-3 low level (its implementation details).
 # ``cpu`` is sized so that `myrmb experiment decision --seeds 3` (3 variants + the quality-embedding run,
-# 2 tasks, 3 seeds: 24 trainings) finishes in under 60 minutes on a 2-core AMX CPU: 3 epochs of 640 samples,
-# batch 32, bf16; validation on 256 and test on 1,200 fixed samples. It cuts the paper's training by
-# about 600x, so its numbers compare the variants at an early stage of training, not at convergence.
-# (Measured: 36 min on the 2-core AMX CPU; on a 2-core AVX2-only CPU the runs train in fp32, a
-# high-level run takes 3.6-5.6 min instead of 1.6-1.8, and the experiment took 94 min.)
+# 2 tasks, 3 seeds: 24 trainings) runs in about an hour on a 2-core CPU, with decision models that learn
+# from their inputs: ResNet-18s of width 16 (``DECISION_CPU_WIDTH``), 3 epochs of 3,200 samples, batch 32
+# (300 steps), bf16 where the CPU has it; validation on 256 and test on 1,200 fixed samples. The previous
+# ``cpu`` preset (width 64, 3 epochs of 640 samples: 60 steps) learnt nothing on the low level: every
+# variant's MAE was worse than the median action's (0.214-0.220 against 0.189), so its comparison carried
+# no information. Measured on the 2-core AVX2 CPU (fp32, default build f89ba0f2): the experiment took
+# 58 min, and every run of every variant beat the input-blind predictor (accuracy 0.76-0.87 against the
+# majority skill's 0.465, MAE 0.102-0.126 against the median action's 0.189; ``experiments/decision/``).
+DECISION_CPU_WIDTH = 16
 DECISION_PRESETS: dict[str, dict[str, DecisionTraining]] = {
     "paper": {"high": DecisionTraining(100, 128, 3e-4), "low": DecisionTraining(100, 256, 1e-3)},
     "cpu": {
-        t: DecisionTraining(3, 32, 1e-3, samples_per_epoch=640, val_samples=256, test_samples=1200, bf16=True)
+        t: DecisionTraining(
+            3,
+            32,
+            1e-3,
+            samples_per_epoch=3200,
+            val_samples=256,
+            test_samples=1200,
+            bf16=True,
+            width=DECISION_CPU_WIDTH,
+        )
         for t in ("high", "low")
     },
     "tiny": {

@@ -253,4 +253,17 @@ def test_baselines_submit_enters_a_learned_model(high_ckpt, tiny_build, tmp_path
     (rec,) = lb.load_submissions(board)
     assert rec["meta"]["method"].startswith("MyRMB multi-view IQA (multi-modal), ")
     assert rec["meta"]["task"] == "high" and rec["result"]["n"] == 2 * 25
+    assert rec["meta"]["architecture"].endswith(" MLP (+ z and skill history)")
     assert lb.check(board, path) == []
+
+
+def test_baselines_submit_names_what_a_low_level_multimodal_model_reads():
+    """The low-level task has no skill history: its multi-modal entry says it reads z only."""
+    import importlib.util
+    from pathlib import Path
+
+    script = Path(__file__).parents[1] / "baselines" / "submit.py"
+    spec = importlib.util.spec_from_file_location("baselines_submit", script)
+    submit = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(submit)
+    assert (submit.non_image("high"), submit.non_image("low")) == ("z and skill history", "z")

@@ -75,9 +75,7 @@ def train_policy_cmd(
 def experiment_decision(
     dataset: Path = o.DatasetOpt,
     iqa: list[Path] = typer.Option(..., "--iqa", help="IQA checkpoint, once per task to run"),
-    preset: o.TrainPreset = typer.Option(
-        "cpu", "--preset", help="cpu: 36 min on 2 AMX cores, 94 min on 2 AVX2 cores"
-    ),
+    preset: o.TrainPreset = typer.Option("cpu", "--preset", help="cpu: 58 min on 2 AVX2 cores (fp32)"),
     seeds: int = typer.Option(3, "--seeds", min=1, max=100, help="seeds per variant"),
     out: Path = typer.Option(Path("decision"), "--out", help="folder for the tables and the figure"),
     device: str = o.DeviceOpt,
