@@ -15,7 +15,7 @@ Each finished run is also kept in ``.decision.progress.json`` there, with what t
 (dataset digest, IQA checkpoints, preset, seeds, device): a killed experiment continues with ``resume``,
 which trains only the runs it had not finished (each run is seeded by itself, so the tables are those an
 uninterrupted experiment writes). The file is removed once the tables are written; ``experiment.json``
-then records the same setup with the training preset, where the runs trained (device, precision,
+then records the same setup with the training preset, where the runs trained (device, precision, CPU threads,
 processes), the toolkit and library versions, and the summary.
 """
 
@@ -254,7 +254,7 @@ def run_experiment(
         "preset": preset,
         "training": {t: get_decision_preset(preset, t).to_dict() for t in tasks},
         "seeds": seeds,
-        # every distinct (device, precision, processes) the runs trained on, resumed ones included
+        # every distinct (device, precision, processes, CPU threads) the runs trained on, resumed ones too
         "trained_on": [
             json.loads(k)
             for k in sorted({json.dumps(r["trained_on"], sort_keys=True) for r in done if "trained_on" in r})

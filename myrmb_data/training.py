@@ -181,12 +181,17 @@ class Trainer:
 
     def runs_on(self) -> dict:
         """Where and how this loop computes, for a checkpoint's record: the preset asks for bf16, the
-        device decides (fp32 on a CPU without bf16 hardware)."""
-        return {
+        device decides (fp32 on a CPU without bf16 hardware). On a CPU the intra-op thread count is
+        recorded too: it changes the reduction order, and with it the trained weights (a decision
+        model of the ``cpu`` preset, seed 0, reached accuracy 0.765 on one thread and 0.849 on two)."""
+        where = {
             "device": str(self.device),
             "precision": "bf16" if self.cfg.bf16 else "fp32",
             "processes": self.size,
         }
+        if self.device.type == "cpu":
+            where["threads"] = torch.get_num_threads()
+        return where
 
     def forward(self, batch: Batch) -> torch.Tensor:
         """The head output of the model on ``batch`` (already on the device), under autocast."""

@@ -51,7 +51,12 @@ def test_interrupted_training_resumes_to_the_same_result(tiny_build, tmp_path):
     whole = train_iqa(path, cfg, tr, tmp_path / "whole.pt", seed=3)
     # the record says what computed it: the preset asks for bf16, this CPU decides
     precision = "bf16" if tr.bf16 and devices.bf16_native("cpu") else "fp32"
-    assert whole["trained_on"] == {"device": "cpu", "precision": precision, "processes": 1}
+    assert whole["trained_on"] == {
+        "device": "cpu",
+        "precision": precision,
+        "processes": 1,
+        "threads": torch.get_num_threads(),
+    }
 
     class Killed(Exception):
         pass
