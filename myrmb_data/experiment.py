@@ -15,8 +15,8 @@ Each finished run is also kept in ``.decision.progress.json`` there, with what t
 (dataset digest, IQA checkpoints, preset, seeds, device): a killed experiment continues with ``resume``,
 which trains only the runs it had not finished (each run is seeded by itself, so the tables are those an
 uninterrupted experiment writes). The file is removed once the tables are written; ``experiment.json``
-then records the same setup with the training preset, where the runs trained (device, precision, CPU threads,
-processes), the toolkit and library versions, and the summary.
+then records the same setup with the training preset, where the runs trained (device, precision,
+processes, CPU threads), the toolkit and library versions, and the summary.
 """
 
 from __future__ import annotations
