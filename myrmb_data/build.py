@@ -297,6 +297,7 @@ def build_attrs(cfg: BuildConfig, source: ReferenceSource, loaded: dict[str, Loa
                 "metrics": p.info["metrics"],
                 "training": p.info["training"],
                 "data": p.info["data"],
+                **({"trained_on": p.info["trained_on"]} if "trained_on" in p.info else {}),
             }
             for t, p in loaded.items()
         },

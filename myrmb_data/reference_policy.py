@@ -108,6 +108,7 @@ def train_reference_policy(
             "n_val": train.n_val,
         },
         "metrics": metrics,
+        "trained_on": trainer.runs_on(),
     }
     return policy, info
 
@@ -165,6 +166,8 @@ def cache_dir() -> Path:
 def cache_key(
     task: str, source: ReferenceSource, seed: int, train: PolicyTraining, *, device: str = "cpu"
 ) -> str:
+    """The cache name of the judge this configuration trains. On a CPU it includes torch's thread
+    count, which changes the reduction order and with it the trained weights (``Trainer.runs_on``)."""
     desc = {
         "task": task,
         "source": source.describe(),
@@ -175,4 +178,6 @@ def cache_key(
         "training_revision": TRAINING_REVISION,
         "toolkit": __version__,
     }
+    if torch.device(device).type == "cpu":
+        desc["threads"] = torch.get_num_threads()
     return hashlib.sha256(json.dumps(desc, sort_keys=True).encode()).hexdigest()[:16]

@@ -300,6 +300,8 @@ def test_checkpoint_loads_without_pickle_and_records_what_it_saw(policy_cache):
     info = json.loads(payload["info_json"])
     assert info["data"]["stream"] == "policy" and info["data"]["n_train"] == TINY.policy_low.n_train
     assert info["training"]["steps"] == TINY.policy_low.steps and "mae" in info["metrics"]
+    where = info["trained_on"]  # its thread count is also in the cache key (test_policy.py)
+    assert where["device"] == "cpu" and where["processes"] == 1 and where["threads"] >= 1
     # the tiny preset's judges are narrow ResNet-18s, and the checkpoint says so
     assert info["config"]["width"] == TINY.policy_low.width == 16
     assert payload["state_dict"]["encoder.nets.wrist45.conv1.weight"].shape == (16, 3, 7, 7)
@@ -447,6 +449,7 @@ def test_the_dataset_reader_agrees_with_h5py(tiny_build, tmp_path):
         g = raw["low"]
         assert f.digest == raw.attrs["content_digest"] and f.tasks == ("high", "low")
         assert f.attrs["label_device"].startswith("cpu (")  # the device that computed the labels
+        assert f.attrs["policies"]["low"]["trained_on"]["device"] == "cpu"  # and that trained the judge
         split = g["split"][()].astype(str)
         level = g["level"][()]
         expected = np.flatnonzero((split == "val") & (level > 0))
