@@ -166,8 +166,10 @@ def cache_dir() -> Path:
 def cache_key(
     task: str, source: ReferenceSource, seed: int, train: PolicyTraining, *, device: str = "cpu"
 ) -> str:
-    """The cache name of the judge this configuration trains. On a CPU it includes torch's thread
-    count, which changes the reduction order and with it the trained weights (``Trainer.runs_on``)."""
+    """The cache name of the judge this configuration trains. It leaves out the CPU thread count,
+    though that changes the trained weights (``Trainer.runs_on``), so that ``--shard`` builds run on
+    other thread counts label with the one judge their shared cache holds; the checkpoint's
+    ``trained_on`` (copied into the file's ``policies``) says which thread count trained it."""
     desc = {
         "task": task,
         "source": source.describe(),
@@ -178,6 +180,4 @@ def cache_key(
         "training_revision": TRAINING_REVISION,
         "toolkit": __version__,
     }
-    if torch.device(device).type == "cpu":
-        desc["threads"] = torch.get_num_threads()
     return hashlib.sha256(json.dumps(desc, sort_keys=True).encode()).hexdigest()[:16]

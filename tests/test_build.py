@@ -300,7 +300,9 @@ def test_checkpoint_loads_without_pickle_and_records_what_it_saw(policy_cache):
     info = json.loads(payload["info_json"])
     assert info["data"]["stream"] == "policy" and info["data"]["n_train"] == TINY.policy_low.n_train
     assert info["training"]["steps"] == TINY.policy_low.steps and "mae" in info["metrics"]
-    where = info["trained_on"]  # its thread count is also in the cache key (test_policy.py)
+    # where it was trained; the thread count changes the weights, though not the cache key: shards
+    # built on one thread (test_shards.py) label with the judge a two-thread build cached
+    where = info["trained_on"]
     assert where["device"] == "cpu" and where["processes"] == 1 and where["threads"] >= 1
     # the tiny preset's judges are narrow ResNet-18s, and the checkpoint says so
     assert info["config"]["width"] == TINY.policy_low.width == 16

@@ -141,26 +141,6 @@ def test_a_cached_judge_of_older_training_code_is_retrained_not_reused(monkeypat
     assert reference_policy.cache_key("low", source, 0, train) != key
 
 
-def test_a_cached_judge_trained_on_another_cpu_thread_count_is_retrained_not_reused():
-    # the thread count changes a trained model's weights (``Trainer.runs_on``), so a judge trained on
-    # two threads is not the one a fresh build on one thread would train; on a GPU it does not matter
-    from myrmb_data import reference_policy
-    from myrmb_data.presets import get_preset
-    from myrmb_data.sources import get_source
-
-    train, source = get_preset("tiny").policy("low"), get_source("synthetic")
-    old = torch.get_num_threads()
-    try:
-        torch.set_num_threads(1)
-        one = reference_policy.cache_key("low", source, 0, train)
-        one_gpu = reference_policy.cache_key("low", source, 0, train, device="cuda")
-        torch.set_num_threads(2)
-        assert reference_policy.cache_key("low", source, 0, train) != one
-        assert reference_policy.cache_key("low", source, 0, train, device="cuda") == one_gpu
-    finally:
-        torch.set_num_threads(old)
-
-
 def test_a_narrow_resnet_is_torchvisions_resnet18_at_the_papers_width():
     # torchvision builds ResNet-18 at width 64 only; the narrow one the tiny presets train is assembled
     # from its blocks. At width 64 the assembly must be torchvision's network: same parameter names and
