@@ -16,7 +16,8 @@ averaged over the two). ``--references`` at least the build's count takes every 
 default build: ``--references 1000``).
 
 The per-sample measure needs a distortion to move the decision by more than the judge's clean error (the
-script prints, per level, the share of samples where it does, and the Spearman on those and on the rest);
+script prints, per level, the share of samples where it does and the Spearman of ED with the rise, and
+the Spearman on the samples moved by more than the clean error and on the rest);
 a judge of lower error that is also moved less gains nothing (the card's "The judge, and what a label
 means" gives the numbers of the default build). A judge with more data or steps than the default is
 trained with ``train_and_save(..., dataclasses.replace(get_preset("paper").policy("low"), n_train=...,
@@ -125,10 +126,13 @@ def main() -> None:
     error, rise, change = errors["build's judge"]
     moved = dist & (change > error[base])
     print("the build's judge, by level: share of distorted samples whose action change exceeds the")
-    print("reference's clean error / share whose error rises")
+    print("reference's clean error / share whose error rises / Spearman(ED, rise)")
     for lv in sorted(set(level[dist].tolist())):
         m = level == lv
-        print(f"  level {lv}: {np.mean(moved[m]):.3f} / {np.mean(rise[m] > 0):.3f}")
+        rho = spearman(ed[m], rise[m])
+        print(f"  level {lv}: {np.mean(moved[m]):.3f} / {np.mean(rise[m] > 0):.3f} / {rho:.3f}")
+    m = dist & (level >= 2)
+    print(f"  levels 2 on: Spearman(ED, rise) {spearman(ed[m], rise[m]):.3f}")
     print(
         f"Spearman(ED, rise) on the {int(moved.sum())} samples moved by more than the clean error: "
         f"{spearman(ed[moved], rise[moved]):.3f}; on the other {int((dist & ~moved).sum())}: "

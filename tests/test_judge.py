@@ -6,6 +6,8 @@ import itertools
 import json
 import shutil
 import subprocess
+import sys
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -172,3 +174,29 @@ def test_a_second_judge_labels_as_the_build_did(tiny_build, tmp_path):
     # bf16 rounds per batch, and the build batched its rows otherwise: measured 0.25% at most here, where
     # re-labelling in fp32 moves ED by up to 46%
     np.testing.assert_allclose(labels.ed, [ed[s] for s in labels.sample_id], rtol=0.01, atol=1e-4)
+
+
+def test_the_low_judge_meaning_script_measures_as_stats_does(tiny_build):
+    # benchmarks/low_judge_meaning.py gives the card's per-level and panel figures: for the build's
+    # judge, its Spearman(ED, rise) over every distorted sample and per level is ``myrmb stats``'s
+    path, _ = tiny_build
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "low_judge_meaning.py"
+    r = subprocess.run(
+        [sys.executable, str(script), str(path), "--references", "10"],  # every low-level reference
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    whole = float(next(x for x in lines if x.startswith("| build's judge |")).split("|")[4])
+    assert whole == pytest.approx(judge_report(path)["low"]["meaning"]["spearman_ed_error_rise"], abs=2e-3)
+    with h5py.File(path, "r") as f:
+        lo = f["low"]
+        ed, level, ref, mae = lo["ed"][()], lo["level"][()], lo["ref_id"][()], lo["policy_mae"][()]
+    base = {r: mae[(ref == r) & (level == 0)][0] for r in np.unique(ref)}
+    rise = mae - np.array([base[r] for r in ref])
+    for lv in range(1, 6):
+        printed = float(next(x for x in lines if x.startswith(f"  level {lv}:")).split("/")[-1])
+        m = level == lv
+        assert printed == pytest.approx(sps.spearmanr(ed[m], rise[m]).statistic, abs=2e-3)
