@@ -25,6 +25,23 @@ def run_cli(capsys):
 
 
 @pytest.fixture(scope="session")
+def baselines_script():
+    """``baselines_script("paired")``: that script of baselines/ as a module, to run its functions
+    in-process."""
+    import importlib.util
+    from pathlib import Path
+
+    def load(name: str):
+        path = Path(__file__).parents[1] / "baselines" / f"{name}.py"
+        spec = importlib.util.spec_from_file_location(f"baselines_{name}", path)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        return module
+
+    return load
+
+
+@pytest.fixture(scope="session")
 def policy_cache(tmp_path_factory):
     """A private reference-policy cache for the whole session."""
     import os

@@ -399,18 +399,7 @@ def test_board_json_validates_and_round_trips_into_render(subs, tmp_path, run_cl
         lb.read_board_json(js)
 
 
-def _script(name: str):
-    """A script of baselines/ as a module (its functions run in-process)."""
-    import importlib.util
-
-    path = Path(__file__).parents[1] / "baselines" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(f"baselines_{name}", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_baselines_paired_compares_entries_on_the_same_rows(tiny_build, tmp_path, capsys):
+def test_baselines_paired_compares_entries_on_the_same_rows(tiny_build, tmp_path, capsys, baselines_script):
     """`baselines/paired.py` (the card's paired bootstraps): its point differences are the board's own
     SRCCs subtracted (GMSD is lower-is-better, PSNR higher), labels restrict the rows (``--rows-of``:
     the same rows, the build's q), bad input is one line and exit 2."""
@@ -419,10 +408,10 @@ def test_baselines_paired_compares_entries_on_the_same_rows(tiny_build, tmp_path
 
     path, _ = tiny_build
     board = tmp_path / "board"
-    _script("submit").main([str(path), "--methods", "psnr", "gmsd", "--board", str(board)])
+    baselines_script("submit").main([str(path), "--methods", "psnr", "gmsd", "--board", str(board)])
     recs = [r for r in lb.load_submissions(board) if r["meta"]["task"] == "low"]
     srcc = {r["meta"]["method"]: r["result"]["criteria"]["srcc"] for r in recs}
-    paired = _script("paired").paired
+    paired = baselines_script("paired").paired
     common = [str(path), "--task", "low", "--board", str(board), "--draws", "50", "--entry", "psnr"]
 
     capsys.readouterr()

@@ -262,13 +262,7 @@ def test_baselines_submit_enters_a_learned_model(high_ckpt, tiny_build, tmp_path
     assert lb.check(board, path) == []
 
 
-def test_baselines_submit_names_what_a_low_level_multimodal_model_reads():
+def test_baselines_submit_names_what_a_low_level_multimodal_model_reads(baselines_script):
     """The low-level task has no skill history: its multi-modal entry says it reads z only."""
-    import importlib.util
-    from pathlib import Path
-
-    script = Path(__file__).parents[1] / "baselines" / "submit.py"
-    spec = importlib.util.spec_from_file_location("baselines_submit", script)
-    submit = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(submit)
+    submit = baselines_script("submit")
     assert (submit.non_image("high"), submit.non_image("low")) == ("z and skill history", "z")
