@@ -15,12 +15,20 @@ import pandas as pd
 import pytest
 from scipy import stats as sps
 
-from myrmb_data.judge import auc, judge_report
+from myrmb_data.judge import auc, judge_report, meaning
+from myrmb_data.store import DatasetFile
 
 
 def _brute_auc(score, positive):
     pairs = list(itertools.product(score[positive], score[~positive]))
     return np.mean([1.0 if p > n else 0.5 if p == n else 0.0 for p, n in pairs])
+
+
+def _error_rise(mae, ref, level):
+    """Per row, the rise of the action error over its reference's, and that reference's error."""
+    base = {r: mae[(ref == r) & (level == 0)][0] for r in np.unique(ref)}
+    clean = np.array([base[r] for r in ref])
+    return mae - clean, clean
 
 
 def test_auc_counts_ordered_pairs_with_ties_as_halves():
@@ -69,14 +77,12 @@ def test_judge_report_against_the_file_read_directly(tiny_build, tmp_path):
     m = rep["low"]["meaning"]
     with h5py.File(path, "r") as f:
         ed, ref = f["low/ed"][()], f["low/ref_id"][()]
-    base = {r: mae[(ref == r) & (llv == 0)][0] for r in np.unique(ref)}
-    rise = mae - np.array([base[r] for r in ref])
+    rise, clean = _error_rise(mae, ref, llv)
     dist = llv > 0
     assert m["spearman_ed_error_rise"] == pytest.approx(sps.spearmanr(ed[dist], rise[dist]).statistic)
     assert m["spearman_psnr_error_rise"] == pytest.approx(
         sps.spearmanr(-psnr["low"][dist], rise[dist]).statistic
     )
-    clean = np.array([base[r] for r in ref])
     harmful = rise[dist] > clean[dist]  # the distortion at least doubled the action error
     assert m["harmful"] == harmful.sum() and 0 < harmful.sum() < dist.sum()
     assert m["auc_ed_harmful"] == pytest.approx(_brute_auc(ed[dist], harmful))
@@ -190,12 +196,13 @@ def test_the_low_judge_meaning_script_measures_as_stats_does(tiny_build):
     assert r.returncode == 0, r.stderr
     lines = r.stdout.splitlines()
     whole = float(next(x for x in lines if x.startswith("| build's judge |")).split("|")[4])
-    assert whole == pytest.approx(judge_report(path)["low"]["meaning"]["spearman_ed_error_rise"], abs=2e-3)
+    with DatasetFile(path, complete=True) as f:  # stats' own function; PSNR plays no part in this figure
+        stats = meaning(f, "low", np.zeros(f.count("low")))["spearman_ed_error_rise"]
+    assert whole == pytest.approx(stats, abs=2e-3)
     with h5py.File(path, "r") as f:
         lo = f["low"]
         ed, level, ref, mae = lo["ed"][()], lo["level"][()], lo["ref_id"][()], lo["policy_mae"][()]
-    base = {r: mae[(ref == r) & (level == 0)][0] for r in np.unique(ref)}
-    rise = mae - np.array([base[r] for r in ref])
+    rise, _ = _error_rise(mae, ref, level)
     for lv in range(1, 6):
         printed = float(next(x for x in lines if x.startswith(f"  level {lv}:")).split("/")[-1])
         m = level == lv
