@@ -19,7 +19,11 @@ from __future__ import annotations
 
 import importlib
 
+from myrmb_data import kernels as _kernels
+
 __version__ = "0.2.0"
+
+_kernels.pin()  # before torch starts: the same kernels, and so the same dataset, on every x86-64 CPU
 
 _EXPORTS = {
     "create_dataset": "myrmb_data.build",

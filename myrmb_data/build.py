@@ -12,20 +12,20 @@ import json
 import math
 import platform
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cv2
 import numpy as np
 import torch
 
-from myrmb_data import __version__
+from myrmb_data import __version__, kernels
 from myrmb_data import distortions as D
 from myrmb_data.devices import device_name, label_kernels, physical_memory, resolve_precision
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import atomic_target, check_writable, make_folder
 from myrmb_data.policy import Policy, decide
-from myrmb_data.presets import LABEL_PRECISION, Preset
+from myrmb_data.presets import LABEL_PRECISION, PolicyTraining, Preset
 from myrmb_data.progress import StageTimer
 from myrmb_data.reference_policy import (
     cache_dir,
@@ -65,7 +65,8 @@ class BuildConfig:
     source: str
     preset: Preset
     seed: int = 0
-    precision: str = LABEL_PRECISION  # of the label embeddings; ``auto`` is resolved for ``device``
+    # of the judges' training and the label embeddings; ``auto`` is resolved for ``device``
+    precision: str = LABEL_PRECISION
     compression: str = DEFAULT_COMPRESSION  # of the images in the file
     label_threads: int = 2  # torch threads of the label embeddings (their last bits depend on it)
     trust_pickle: bool = False  # allow sources whose files are pickles (luo-raw)
@@ -117,7 +118,7 @@ def resolve_policy(
     if given is not None:
         policy, info, sha = load_checkpoint(given, task)
         return LoadedPolicy(policy, info, sha, str(given))
-    train = cfg.preset.policy(task)
+    train = judge_training(cfg, task)
     path = cache_dir() / f"{task}-{cache_key(task, source, cfg.seed, train, device=cfg.device)}.pt"
     if path.exists():
         try:
@@ -141,6 +142,12 @@ def resolve_policy(
     save_checkpoint(path, policy, info)
     policy, info, sha = load_checkpoint(path, task)
     return LoadedPolicy(policy, info, sha, str(path))
+
+
+def judge_training(cfg: BuildConfig, task: str) -> PolicyTraining:
+    """The preset's training of ``task``'s judge at the build's precision (bf16 only when asked for)."""
+    train = cfg.preset.policy(task)
+    return replace(train, bf16=train.bf16 or cfg.precision == "bf16")
 
 
 @contextlib.contextmanager
@@ -291,6 +298,7 @@ def build_attrs(cfg: BuildConfig, source: ReferenceSource, loaded: dict[str, Loa
         "jpeg_encoder": D.jpeg_encoder(),
         "versions": versions(),
         "label_device": device_name(cfg.device),
+        "kernels": kernels.settings(),
         "policies": {
             t: {
                 "sha256": p.sha256,
@@ -324,6 +332,7 @@ def build_dataset(
     out = Path(out)
     policies = policies or {}
     check_writable(out, force, policies.values())
+    kernels.require_pinned()
     timer = timer or StageTimer()
     source = get_source(cfg.source, cfg.trust_pickle)
     loaded = {t: resolve_policy(t, cfg, source, policies.get(t), timer, workers, log) for t in TASKS}

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import pickle
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import TypeVar
@@ -40,7 +41,9 @@ def read(path: Path, fmt: str, what: str, keys: tuple[str, ...] = ()) -> tuple[d
     the one-line refusal (e.g. "IQA" -> "not a MyRMB IQA checkpoint")."""
     path = require_file(path, "checkpoint")
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():  # torch warns about a foreign pickle's protocol before refusing it
+            warnings.simplefilter("ignore")
+            payload = torch.load(path, map_location="cpu", weights_only=True)
         if not isinstance(payload, dict) or "info_json" not in payload:
             raise KeyError("info_json")
         info = json.loads(payload["info_json"])

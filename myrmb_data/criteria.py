@@ -54,6 +54,24 @@ def criteria(pred: np.ndarray, q: np.ndarray, fit: str = "none") -> dict[str, fl
     }
 
 
+NORMALISATIONS = ("paper", "minmax")
+
+
+def normalise(scores: np.ndarray, higher_is_better: bool, unit_scale: bool, mode: str = "paper"):
+    """(prediction on the labels' scale, what was applied: "none" or "minmax").
+
+    ``paper`` (the default): scores already on the labels' [0, 1] scale with higher = better quality
+    (``unit_scale``; the paper's SSIM, CLIP-IQA+ and learned q-hat) are used as they are, every other
+    method's are min-max normalised over the evaluated samples and flipped if lower is better (the paper's
+    equations for PSNR, LPIPS and DISTS). ``minmax`` min-max normalises every method. The correlations do
+    not depend on it; RMSE does."""
+    if mode not in NORMALISATIONS:
+        raise MyRMBError(f"unknown normalisation {mode!r}; valid: {', '.join(NORMALISATIONS)}")
+    if mode == "paper" and unit_scale and higher_is_better:
+        return np.asarray(scores, np.float64), "none"
+    return minmax(scores, higher_is_better), "minmax"
+
+
 def minmax(scores: np.ndarray, higher_is_better: bool) -> np.ndarray:
     """The paper's normalisation: min-max to [0, 1] over the evaluated samples, flipped if lower is better."""
     s = np.asarray(scores, np.float64)

@@ -30,7 +30,7 @@ import pandas as pd
 from myrmb_data import __version__
 from myrmb_data.confidence import VARIANTS, DecisionConfig, IQAFeatures, constant_baseline, train_decision
 from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import atomic_target, check_folder
+from myrmb_data.fileio import atomic_target, check_folder, read_json
 from myrmb_data.presets import get_decision_preset
 from myrmb_data.store import dataset_digest
 from myrmb_data.tasks import TASKS
@@ -66,7 +66,10 @@ def _finished_runs(out: Path, setup: dict, resume: bool, force: bool) -> dict[st
             raise MyRMBError(f"{out}: no interrupted experiment to resume (no {PROGRESS})")
         return {}
     try:
-        saved = json.loads(path.read_text())
+        saved = read_json(path, "progress file of an interrupted experiment")
+    except MyRMBError as exc:
+        raise MyRMBError(f"{exc}; pass --force to start over") from None
+    try:
         runs = {r["id"]: r for r in saved["runs"]}
         if not isinstance(saved["setup"], dict) or not all(
             isinstance(r["record"], dict)
@@ -203,7 +206,7 @@ def run_experiment(
     summary = {}
 
     def cell(sel: pd.DataFrame, m: str) -> str:
-        return f"{sel[m].mean():.4f} ± {sel[m].std(ddof=1) if len(sel) > 1 else 0.0:.4f}"
+        return f"{sel[m].mean():.4f} ± {sel[m].std(ddof=1):.4f}" if len(sel) > 1 else f"{sel[m].mean():.4f}"
 
     # the floor every variant must clear: the input-blind predictor on the same test subset
     table = [{"variant": "constant predictor (majority skill / median action)"}]
@@ -223,10 +226,12 @@ def run_experiment(
             row[f"{t} {METRIC[t]}"] = cell(sel, METRIC[t])
             summary.setdefault(t, {})[v] = {
                 "mean": float(sel[METRIC[t]].mean()),
-                "std": float(sel[METRIC[t]].std(ddof=1)),
+                # one seed has no spread: JSON's null, as the tables' "± 0.0000" is no measurement of it
+                "std": float(sel[METRIC[t]].std(ddof=1)) if len(sel) > 1 else None,
             }
         table.append(row)
-    head = f"Test subset, mean ± std over {seeds} seeds (accuracy: higher is better; MAE: lower is better)."
+    over = f"mean ± std over {seeds} seeds" if seeds > 1 else "one seed, so no spread"
+    head = f"Test subset, {over} (accuracy: higher is better; MAE: lower is better)."
     floor = (
         " The constant predictor is fitted on the train split without looking at any input; a variant "
         "that does not beat it has learnt nothing from the images."

@@ -16,12 +16,9 @@ record the source build's content digest in ``DIR/export.json``.
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import json
-import os
 import shutil
-import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -30,7 +27,7 @@ import numpy as np
 
 from myrmb_data import __version__
 from myrmb_data.errors import MyRMBError, require_extra
-from myrmb_data.fileio import TEMP_SUFFIX, check_writable, remove_stale_temps, temp_beside
+from myrmb_data.fileio import atomic_folder
 from myrmb_data.progress import no_stage
 from myrmb_data.store import INDEX_COLUMNS, SPLITS, DatasetFile, fields
 from myrmb_data.tasks import TASKS, task_spec
@@ -50,32 +47,6 @@ def png_bytes(rgb: np.ndarray) -> bytes:
 
 def column(path: str) -> str:
     return path.replace("/", ".")
-
-
-@contextlib.contextmanager
-def _folder_target(out: Path, force: bool, source: Path) -> Iterator[Path]:
-    """A temporary folder beside ``out`` that becomes ``out`` when the block completes."""
-    out = Path(out)
-    if Path(source).resolve().is_relative_to(out.resolve()):
-        raise MyRMBError(f"{out}: is or holds the dataset being exported; export elsewhere")
-    check_writable(out, force, [source], folder=True)
-    remove_stale_temps(out)
-    parent = out.parent if str(out.parent) else Path(".")
-    tmp = temp_beside(out, folder=True)
-    try:
-        yield tmp
-        if out.exists():  # --force: the old export stays whole until the new one is complete
-            stem = f".{out.name}.{os.getpid()}.old."
-            old = Path(tempfile.mkdtemp(prefix=stem, suffix=TEMP_SUFFIX, dir=parent))
-            old.rmdir()
-            os.rename(out, old)
-            os.rename(tmp, out)
-            shutil.rmtree(old)
-        else:
-            os.rename(tmp, out)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp)
 
 
 def _record(out: Path, fmt: str, source: Path, f: DatasetFile, counts: dict) -> None:
@@ -100,7 +71,7 @@ def export(path: Path, fmt: str, out: Path, *, force: bool = False, progress=Non
         total = sum(f.count(t) for t in f.tasks)
         with (
             (stage or no_stage)(f"export {fmt}", total) as step,
-            _folder_target(out, force, path) as tmp,
+            atomic_folder(out, force, [path]) as tmp,
         ):
             counts = (export_hf if fmt == "hf" else export_iqa_folder)(f, tmp, progress or step)
             _record(tmp, fmt, path, f, counts)

@@ -14,6 +14,7 @@ import contextlib
 import errno
 import glob
 import hashlib
+import json
 import os
 import resource
 import shutil
@@ -37,15 +38,45 @@ def file_sha256(path: Path) -> str:
 
 
 def require_file(path: Path, what: str = "file") -> Path:
-    """``path`` as a Path, refused in one line unless it names a readable file (``what`` names the kind)."""
+    """``path`` as a Path, refused in one line unless it names a readable regular file (``what`` names
+    the kind): a FIFO or a device, which would block or never end, is refused before it is opened."""
     path = Path(path)
     if path.is_dir():
         raise MyRMBError(f"{path}: a folder, not a {what}")
+    if path.exists() and not path.is_file():
+        raise MyRMBError(f"{path}: not a regular file (a FIFO, socket or device), not a {what}")
     if not path.is_file():
         raise MyRMBError(f"{path}: no such {what}")
     if not os.access(path, os.R_OK):
         raise MyRMBError(f"{path}: not readable (permission denied)")
     return path
+
+
+MAX_JSON_BYTES = 64 << 20
+
+
+def _no_constants(name: str) -> float:
+    raise ValueError(f"{name} is not a number JSON allows")
+
+
+def read_json(path: Path, what: str = "JSON file", max_bytes: int = MAX_JSON_BYTES, constants: bool = True):
+    """The parsed contents of a JSON file, or one MyRMBError naming it: not a readable regular file,
+    larger than ``max_bytes``, not UTF-8, not JSON, nested deeper than Python's parser goes, or (without
+    ``constants``) holding NaN or Infinity."""
+    path = require_file(path, what)
+    if path.stat().st_size > max_bytes:
+        raise MyRMBError(f"{path}: larger than {max_bytes >> 20} MiB, not a {what}")
+    try:
+        text = path.read_bytes().decode("utf-8")
+        return json.loads(text, **({} if constants else {"parse_constant": _no_constants}))
+    except OSError as exc:
+        raise MyRMBError(f"{path}: not readable ({exc.strerror})") from None
+    except UnicodeDecodeError:
+        raise MyRMBError(f"{path}: not UTF-8 text, not a {what}") from None
+    except RecursionError:
+        raise MyRMBError(f"{path}: JSON nested too deeply, not a {what}") from None
+    except ValueError as exc:  # json.JSONDecodeError, or a NaN / Infinity refused
+        raise MyRMBError(f"{path}: not valid JSON, not a {what} ({exc})") from None
 
 
 def require_folder(path: Path, what: str = "folder") -> Path:
@@ -72,6 +103,10 @@ def check_writable(
     """Refuse an existing target without ``force``, a target that is one of ``inputs``, a target whose
     folder cannot be written, and (even with ``force``) a file where a folder goes or the reverse."""
     target = Path(target)
+    if target.is_symlink():  # publishing would replace the link, or (dangling) write where it points
+        raise MyRMBError(
+            f"{target}: is a symbolic link (to {os.readlink(target)}); give the path to write itself"
+        )
     for src in inputs:
         if src is not None and same_file(target, src):
             raise MyRMBError(f"{target}: is also an input of this command ({src}); write elsewhere")
@@ -97,6 +132,45 @@ def make_folder(folder: Path) -> Path:
     except OSError as exc:
         raise MyRMBError(f"{folder}: cannot be created ({exc.strerror})") from None
     return folder
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+@contextlib.contextmanager
+def atomic_folder(out: Path, force: bool = False, inputs: Iterable[Path | None] = ()) -> Iterator[Path]:
+    """The folder counterpart of ``atomic_target``: yield a fresh temporary folder beside ``out`` that
+    becomes ``out`` when the block completes (with ``force`` the old folder stays whole until then). The
+    folder gets the usual permissions (0777 less the umask), not mkdtemp's 0700; on any error nothing
+    of it is left."""
+    out = Path(out)
+    inputs = [Path(p) for p in inputs if p is not None]
+    for src in inputs:
+        if src.resolve().is_relative_to(out.resolve()):
+            raise MyRMBError(f"{out}: is or holds {src}, an input of this command; write elsewhere")
+    check_writable(out, force, inputs, folder=True)
+    remove_stale_temps(out)
+    parent = out.parent if str(out.parent) else Path(".")
+    tmp = temp_beside(out, folder=True)
+    os.chmod(tmp, 0o777 & ~_umask())
+    old = None
+    try:
+        yield tmp
+        if out.exists():
+            old = Path(
+                tempfile.mkdtemp(prefix=f".{out.name}.{os.getpid()}.old.", suffix=TEMP_SUFFIX, dir=parent)
+            )
+            old.rmdir()
+            os.rename(out, old)
+        os.rename(tmp, out)
+        _fsync_dir(parent)
+    finally:
+        for leftover in (tmp, old):
+            if leftover is not None and leftover.exists():
+                shutil.rmtree(leftover)
 
 
 def check_folder(
@@ -213,9 +287,7 @@ def atomic_target(
     folder = target.parent if str(target.parent) else Path(".")
     remove_stale_temps(target)
     tmp = temp_beside(target)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; a published file gets the usual permissions
+    os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; a published file gets the usual permissions
     try:
         yield tmp
         with open(tmp, "rb+") as fh:

@@ -159,8 +159,19 @@ def judge_report(path: Path, psnr: dict[str, np.ndarray] | None = None) -> dict:
     return report
 
 
+SAME_HARM = "the harm is the same in every cell"
+
+
+def num(v: float | None, spec: str = ".3f", why: str = "") -> str:
+    """A figure as ``myrmb stats`` prints it: ``undefined`` (and why) where it has no value, never nan."""
+    if v is None or not np.isfinite(v):
+        return f"undefined ({why})" if why else "undefined"
+    return format(v, spec)
+
+
 def format_judge(report: dict) -> list[str]:
-    """The judge report as the lines ``myrmb stats`` prints."""
+    """The judge report as the lines ``myrmb stats`` prints; a figure a small or constant build does not
+    define (an AUC with no flips, a correlation with a constant) says so instead of printing nan."""
     lines = []
     for task, r in report.items():
         c, m = r["competence"], r["meaning"]
@@ -170,26 +181,32 @@ def format_judge(report: dict) -> list[str]:
                 f"{task} judge: clean accuracy {c['accuracy']:.3f} (recall {recall}); "
                 f"majority skill ({c['majority_skill']}) {c['majority_accuracy']:.3f}"
             )
+            none = "no flips" if not m["right_to_wrong"] else "every decision flips"
             lines.append(
                 f"  per sample: AUC for right -> wrong ({m['right_to_wrong']} flips): "
-                f"ED {m['auc_ed']:.3f}, PSNR {m['auc_psnr']:.3f}"
+                f"ED {num(m['auc_ed'], why=none)}, PSNR {num(m['auc_psnr'], why=none)}"
             )
         else:
             lines.append(
                 f"{task} judge: clean MAE {c['mae']:.4f}; median action {c['median_action_mae']:.4f}; "
                 f"z only {c['z_only_mae']:.4f}"
             )
+            flat = "a constant"
             lines.append(
                 f"  per sample: Spearman with the rise of the action error: ED "
-                f"{m['spearman_ed_error_rise']:.3f}, PSNR {m['spearman_psnr_error_rise']:.3f}"
+                f"{num(m['spearman_ed_error_rise'], why=flat)}, "
+                f"PSNR {num(m['spearman_psnr_error_rise'], why=flat)}"
             )
+            none = "no harmful samples" if not m["harmful"] else "every sample harmful"
             lines.append(
                 f"  per sample: AUC for harmful distortions (the action error at least doubles; "
-                f"{m['harmful']} samples): ED {m['auc_ed_harmful']:.3f}, PSNR {m['auc_psnr_harmful']:.3f}"
+                f"{m['harmful']} samples): ED {num(m['auc_ed_harmful'], why=none)}, "
+                f"PSNR {num(m['auc_psnr_harmful'], why=none)}"
             )
         w = m["worst_cell"]
         lines.append(
-            f"  per cell: Spearman(mean ED, harm) {m['cells_spearman_ed_harm']:.3f}; worst cell {w['cell']}: "
+            f"  per cell: Spearman(mean ED, harm) {num(m['cells_spearman_ed_harm'], why=SAME_HARM)}; "
+            f"worst cell {w['cell']}: "
             f"harm {w['harm']:.4f} ({100 * (w['relative'] or 0):.0f}% of the reference's)"
         )
     return lines

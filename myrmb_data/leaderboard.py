@@ -13,11 +13,15 @@ Nothing from a submission is executed or unpickled: the CSV is parsed by pandas 
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import html
 import json
 import os
 import re
 import shutil
+import unicodedata
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -26,7 +30,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from myrmb_data import __version__
 from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import atomic_target, file_sha256, make_folder, require_file
+from myrmb_data.fileio import atomic_target, file_sha256, make_folder, read_json, require_file
 from myrmb_data.iqa.evaluate import MAX_PREDICTIONS_BYTES, evaluate
 from myrmb_data.store import DatasetFile, dataset_digest
 from myrmb_data.tasks import TASKS, task_spec
@@ -35,6 +39,7 @@ BOARD_SPLIT = "test"
 MAX_META_BYTES = 64 << 10
 N_BOOT = 1000
 CRITERIA = ("srcc", "plcc", "krcc", "rmse")
+LOWER_IS_BETTER = ("RMSE",)  # the board's columns where a smaller number ranks higher
 SUBMISSION_FORMAT = "myrmb-submission/1"
 _UNSAFE = re.compile(r"[/\\\x00-\x1f\x7f]|\.\.")
 # A link is http(s) with none of ()[]|<>"' or whitespace, so it can neither close nor open markdown or HTML.
@@ -68,6 +73,17 @@ class SubmissionMeta(BaseModel):
     )
     venue: str = Field("", max_length=120, description="where the method was published, or empty")
     notes: str = Field("", max_length=500)
+
+    @field_validator("method", "authors", "paper", "code", "architecture", "venue", "notes", mode="before")
+    @classmethod
+    def _visible(cls, v):
+        for text in v if isinstance(v, list) else [v]:
+            hidden = hidden_characters(text) if isinstance(text, str) else []
+            if hidden:
+                raise ValueError(
+                    f"must not contain invisible or bidi control characters ({', '.join(hidden[:3])})"
+                )
+        return v
 
     @field_validator("method")
     @classmethod
@@ -110,6 +126,9 @@ class StoredResult(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     n: int = Field(ge=3)
+    # how the scores met the labels' scale for RMSE (``criteria.normalise``); absent from records scored
+    # before it was recorded, when every method was min-max normalised
+    normalisation: dict[Literal["mode", "applied"], str] | None = None
     criteria: dict[Literal["plcc", "srcc", "krcc", "rmse"], Finite]
     intervals: dict[Literal["plcc", "srcc", "krcc", "rmse"], Interval] = {}
     per_type: dict[str, dict[str, Finite]]
@@ -130,6 +149,17 @@ class StoredSubmission(BaseModel):
     predictions: str = Field(pattern=r"^[a-z0-9][a-z0-9-]*\.csv$")
     predictions_sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
     toolkit_version: str
+
+
+# Unicode categories no board field may hold: controls (C0 and C1), format characters (bidi overrides,
+# zero-width spaces and joiners, the BOM), private use, surrogates, unassigned code points, and line and
+# paragraph separators. Each can make one entry's text look like another's, or reorder a rendered row.
+_INVISIBLE = frozenset({"Cc", "Cf", "Co", "Cs", "Cn", "Zl", "Zp"})
+
+
+def hidden_characters(text: str) -> list[str]:
+    """The code points of ``text`` (as U+XXXX) that render invisibly or reorder text (``_INVISIBLE``)."""
+    return [f"U+{ord(c):04X}" for c in text if unicodedata.category(c) in _INVISIBLE]
 
 
 def slugify(name: str) -> str:
@@ -212,14 +242,31 @@ def score(preds: Path, meta: SubmissionMeta, dataset: Path) -> dict:
 
 def _stable(result: dict) -> dict:
     """The numbers a rescore must reproduce exactly (timing and host fields left out)."""
-    keep = ("n", "criteria", "intervals", "per_type", "split", "fit", "higher_is_better", "dataset_digest")
-    return json.loads(json.dumps({k: result[k] for k in keep}))
+    keep = (
+        "n",
+        "normalisation",
+        "criteria",
+        "intervals",
+        "per_type",
+        "split",
+        "fit",
+        "higher_is_better",
+        "dataset_digest",
+    )
+    return json.loads(json.dumps({k: result[k] for k in keep if k in result}))
 
 
 def _check_board(board: Path, slug: str, meta: SubmissionMeta, replace: bool) -> None:
     """Before any scoring: the board's records are valid, its folders writable, and the slug is free (or,
     with ``replace``, held by the same method name)."""
     recs = load_submissions(board)
+    held = board_build(recs)
+    if held is not None and held != meta.dataset_digest:
+        raise MyRMBError(
+            f"{board}: the board holds build {held[:16]}..., this submission was scored on "
+            f"{meta.dataset_digest[:16]}...; a board holds one build (`myrmb leaderboard rebase` moves a "
+            "board to another build by rescoring every entry)"
+        )
     folder = board / "submissions"
     for target in (
         folder / f"{slug}.json",
@@ -256,12 +303,32 @@ def metadata_template(dataset: Path, task: str) -> dict:
     }
 
 
+@contextlib.contextmanager
+def board_lock(board: Path) -> Iterator[None]:
+    """Hold the board while a command reads and writes it, so that two submissions at once are one
+    after the other (the second sees the first; without ``--replace`` it is refused) and none is lost.
+    The lock is ``flock`` on the board's parent folder, which exists before the board does."""
+    parent = Path(board).absolute().parent
+    if not parent.is_dir():
+        raise MyRMBError(f"{board}: folder {parent} does not exist")
+    fd = os.open(parent, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # closing releases the lock
+
+
 def submit(preds: Path, meta_path: Path, dataset: Path, board: Path, replace: bool = False) -> Path:
     """Validate, score and store a submission; returns the stored JSON's path. Re-renders the board.
 
-    Everything that can refuse it (the metadata, the board, the predictions, the scores) is checked
-    before the first file is written."""
-    preds, board = Path(preds), Path(board)
+    Everything that can refuse it (the metadata, the board and its build, the predictions, the scores)
+    is checked before the first file is written, with the board locked (``board_lock``)."""
+    with board_lock(board):
+        return _submit(Path(preds), meta_path, dataset, Path(board), replace)
+
+
+def _submit(preds: Path, meta_path: Path, dataset: Path, board: Path, replace: bool) -> Path:
     meta = parse_meta(meta_path)
     slug = f"{slugify(meta.method)}-{meta.task}"
     _check_board(board, slug, meta, replace)
@@ -292,12 +359,8 @@ def submit(preds: Path, meta_path: Path, dataset: Path, board: Path, replace: bo
     StoredSubmission.model_validate(record)  # what render and check will read back
     with atomic_target(target, force=True) as tmp:
         tmp.write_text(json.dumps(record, indent=1, sort_keys=True, allow_nan=False) + "\n")
-    render(board)
+    _render(board)
     return target
-
-
-def _no_constants(name: str) -> float:
-    raise ValueError(f"{name} is not a number JSON allows")
 
 
 def require_board(board: Path) -> Path:
@@ -309,25 +372,71 @@ def require_board(board: Path) -> Path:
     return board
 
 
-def load_submissions(board: Path) -> list[dict]:
-    """Every stored record of the board, each re-validated (a hand edit is caught here, not rendered)."""
+def board_build(recs: list[dict]) -> str | None:
+    """The one build (content digest) a board's records were scored on; None for an empty board."""
+    digests = sorted({r["meta"]["dataset_digest"] for r in recs})
+    return digests[0] if digests else None
+
+
+def _one_build(board: Path, recs: list[dict]) -> None:
+    by_build: dict[str, list[str]] = {}
+    for r in recs:
+        by_build.setdefault(r["meta"]["dataset_digest"], []).append(r["_path"].name)
+    if len(by_build) > 1:
+        found = "; ".join(f"{d[:16]}...: {len(n)} ({_few(n)})" for d, n in sorted(by_build.items()))
+        raise MyRMBError(
+            f"{board}: the entries were scored on {len(by_build)} builds ({found}); a board holds one "
+            "build: `myrmb leaderboard rebase --dataset BUILD` rescores every entry on one"
+        )
+
+
+def load_submissions(board: Path, one_build: bool = True) -> list[dict]:
+    """Every stored record of the board, each re-validated (a hand edit is caught here, not rendered);
+    ``one_build`` refuses a board whose entries were scored on different builds."""
     out = []
     for p in sorted((Path(board) / "submissions").glob("*.json")):
+        rec = read_json(p, "submission record", MAX_META_BYTES * 16, constants=False)
         try:
-            rec = json.loads(p.read_bytes().decode("utf-8"), parse_constant=_no_constants)
             StoredSubmission.model_validate(rec)
-        except OSError as exc:  # a folder, an unreadable file
-            raise MyRMBError(f"{p}: not a readable submission record ({exc.strerror})") from None
-        except (ValueError, UnicodeDecodeError, RecursionError) as exc:  # JSON and pydantic errors
-            if isinstance(exc, ValidationError):
-                err = exc.errors()[0]
-                exc = f"field {'.'.join(map(str, err['loc']))!r}: {err['msg']}"
-            raise MyRMBError(f"{p}: not a valid submission record ({str(exc)[:200]})") from None
+        except ValidationError as exc:
+            err = exc.errors()[0]
+            why = f"field {'.'.join(map(str, err['loc']))!r}: {err['msg']}"
+            raise MyRMBError(f"{p}: not a valid submission record ({why[:200]})") from None
         if rec["format"] != SUBMISSION_FORMAT:
             raise MyRMBError(f"{p}: format {rec['format']!r}, expected {SUBMISSION_FORMAT!r}")
         rec["_path"] = p
         out.append(rec)
+    if one_build:
+        _one_build(Path(board), out)
     return out
+
+
+def rebase(board: Path, dataset: Path) -> list[tuple[str, dict, dict]]:
+    """Move the board to the build ``dataset``: every entry's stored predictions are rescored on it and
+    its record rewritten with the new digest and result. Returns (slug, old criteria, new criteria) per
+    entry. Every entry is rescored before the first record is written, so a refusal changes nothing; a
+    run killed while writing leaves a board of two builds, which every command refuses and a rerun
+    finishes."""
+    with board_lock(board):
+        recs = load_submissions(require_board(board), one_build=False)
+        digest = dataset_digest(dataset)
+        fresh = []
+        for rec in recs:
+            p = rec["_path"]
+            preds = p.with_name(rec["predictions"])
+            if not preds.is_file() or file_sha256(preds) != rec["predictions_sha256"]:
+                raise MyRMBError(f"{p}: predictions file {preds.name} is missing or changed; nothing rebased")
+            meta = SubmissionMeta.model_validate({**rec["meta"], "dataset_digest": digest})
+            check_ids_belong(preds, dataset, meta.task)
+            fresh.append((rec, meta, _stable(score(preds, meta, dataset))))
+        for rec, meta, result in fresh:
+            record = {k: rec[k] for k in ("format", "predictions", "predictions_sha256")}
+            record.update(meta=meta.model_dump(), result=result, toolkit_version=__version__)
+            StoredSubmission.model_validate(record)
+            with atomic_target(rec["_path"], force=True) as tmp:
+                tmp.write_text(json.dumps(record, indent=1, sort_keys=True, allow_nan=False) + "\n")
+        _render(board)
+    return [(rec["_path"].stem, rec["result"]["criteria"], result["criteria"]) for rec, _, result in fresh]
 
 
 def check(board: Path, dataset: Path) -> list[str]:
@@ -438,7 +547,10 @@ small {{ color: #666; }}
 <script>
 function sortTable(th) {{
   const table = th.closest("table"), body = table.tBodies[0], col = th.cellIndex;
-  const desc = th.getAttribute("aria-sort") !== "descending";
+  // the first click on a column sorts it best first (RMSE: lowest first), the next reverses it
+  const first = th.dataset.better === "low" ? "ascending" : "descending";
+  const now = th.getAttribute("aria-sort");
+  const desc = now ? now !== "descending" : first === "descending";
   for (const h of table.tHead.rows[0].cells) h.removeAttribute("aria-sort");
   th.setAttribute("aria-sort", desc ? "descending" : "ascending");
   const key = td => td.dataset.v !== undefined ? parseFloat(td.dataset.v) : td.textContent.toLowerCase();
@@ -465,7 +577,8 @@ def render_html(recs: list[dict]) -> str:
             parts.append("<p>No submissions yet.</p>")
             continue
         head = "".join(
-            f"<th{' aria-sort=descending' if h == 'SRCC' else ''}>{h}</th>"
+            f"<th{' aria-sort=descending' if h == 'SRCC' else ''}"
+            f"{' data-better=low' if h in LOWER_IS_BETTER else ''}>{h}</th>"
             for h in ("method", "type", "trained on", "SRCC", "PLCC", "KRCC", "RMSE", "n", "authors")
         )
         body = []
@@ -542,11 +655,10 @@ def board_json(recs: list[dict]) -> dict:
 
 def read_board_json(path: Path) -> list[dict]:
     """The records of a ``leaderboard.json``, in the shape ``render_markdown`` / ``render_html`` take."""
-    path = Path(path)
+    obj = read_json(path, "leaderboard JSON", constants=False)
     try:
-        obj = json.loads(path.read_bytes().decode("utf-8"), parse_constant=_no_constants)
         Board.model_validate(obj)
-    except (OSError, ValueError, UnicodeDecodeError) as exc:
+    except ValidationError as exc:
         raise MyRMBError(
             f"{path}: not a valid leaderboard JSON ({' '.join(str(exc).split())[:200]})"
         ) from None
@@ -563,6 +675,11 @@ def read_board_json(path: Path) -> list[dict]:
 def render(board: Path) -> tuple[Path, Path, Path]:
     """Write ``README.md``, ``index.html`` and ``leaderboard.json`` of the board from its stored
     submissions."""
+    with board_lock(board):
+        return _render(board)
+
+
+def _render(board: Path) -> tuple[Path, Path, Path]:
     board = require_board(board)
     recs = load_submissions(board)
     md, page, js = board / "README.md", board / "index.html", board / "leaderboard.json"

@@ -29,19 +29,18 @@ class PolicyTraining:
     batch: int
     lr: float
     weight_decay: float = 1e-4
-    # bf16 autocast for training speed where the device computes bf16 in hardware (``devices.bf16_native``;
-    # fp32 elsewhere, where emulated bf16 is slower); the labels' precision is ``LABEL_PRECISION``
-    bf16: bool = True
+    # bf16 autocast: an explicit opt-in (``build-dataset --precision bf16``), since a judge trained in bf16
+    # is another judge; fp32 by default, so that the default build is the same on every CPU.
+    bf16: bool = False
     width: int = PAPER_WIDTH  # the ResNet-18s' base width (``policy.resnet18_gn``)
 
 
-# The label embeddings' precision by default: ``auto`` is bf16 where the device computes bf16 in hardware
-# (``devices.resolve_precision``), fp32 elsewhere. bf16 autocast halves the labelling time on a CPU with
-# AMX (default build 418 + 229 s against 820 + 453 s in fp32) and changes no benchmark conclusion: against
-# labels of the same judges in bf16 rather than fp32, every baseline's and the learned IQA model's test
-# SRCC and PLCC moved by at most 0.0006 (issue 18's bound: 0.005; ``benchmarks/label_precision.py``). On an
-# AVX2-only CPU emulated bf16 is slower than fp32, so there the default is fp32.
-LABEL_PRECISION = "auto"
+# The precision of the judges' training and the label embeddings by default. fp32 gives the same dataset on
+# every CPU (with ``kernels.pin``); ``bf16`` (or ``auto``: bf16 where the CPU or GPU computes it in
+# hardware) is an opt-in for speed, recorded in the file: on a CPU with AMX it halved the labelling time
+# (418 + 229 s against 820 + 453 s) and moved no baseline's test SRCC or PLCC by more than 0.0006
+# (``benchmarks/label_precision.py``), but its judges and labels are another dataset's.
+LABEL_PRECISION = "fp32"
 
 
 @dataclass(frozen=True)

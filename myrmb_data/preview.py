@@ -24,10 +24,15 @@ def _caption(tile: np.ndarray, text: str) -> np.ndarray:
 def sample_label(batch: ReferenceBatch, i: int) -> str:
     a = batch.arrays
     if batch.spec.label == "skill":
-        hist = "".join(str(int(t)) for t in a["history"][i])
-        return f"#{i} {SKILLS[int(a['skill'][i])]} z={a['z'][i]:.3f} h={hist}"
+        return f"#{i} {SKILLS[int(a['skill'][i])]} z={a['z'][i]:.3f} after {history_text(a['history'][i])}"
     act = " ".join(f"{v:+.2f}" for v in a["action"][i])
     return f"#{i} z={a['z'][i]:.3f} a=[{act}]"
+
+
+def history_text(history: np.ndarray) -> str:
+    """The skill history as words, oldest first, padding left out: ``route > pickup``, or ``no skill yet``."""
+    names = [SKILLS[int(t) - 1] for t in history if int(t) > 0]  # token k + 1 is skill k; 0 pads
+    return " > ".join(names) if names else "no skill yet"
 
 
 def contact_sheet(batch: ReferenceBatch, rows: list[int], scale: int = 2) -> np.ndarray:
@@ -63,12 +68,15 @@ def _param_text(params: dict[str, float]) -> str:
 
 
 def distortion_sheet(image: np.ndarray, seed: int, key: tuple, scale: int = 2) -> np.ndarray:
-    """Rows: distortion types; columns: levels 1..5; each tile captioned with the parameters it used."""
+    """Rows: distortion types; columns: the clean image, then levels 1..5, each tile captioned with the
+    parameters it used."""
     from myrmb_data.distortions import DISTORTIONS, distort
 
+    clean = cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+    clean = _caption(_caption(clean, "clean reference"), "level 0")
     rows = []
     for name, spec in DISTORTIONS.items():
-        tiles = []
+        tiles = [clean]  # the same clean tile opens every row, to compare each level against
         for level in range(1, len(spec.levels) + 1):
             res = distort(image[None], name, level, seed=seed, keys=[key])
             params = {k: float(v[0]) for k, v in res.params.items()}

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from myrmb_data import __version__, checkpoints, devices
+from myrmb_data import __version__, checkpoints, devices, kernels
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import check_writable, file_sha256
 from myrmb_data.policy import Policy, PolicyConfig, ViewReadouts, decide, decision_score, readout_loss
@@ -180,4 +180,6 @@ def cache_key(
         "training_revision": TRAINING_REVISION,
         "toolkit": __version__,
     }
+    if kernels.tag() is not None:  # judges trained on a CPU's own kernels are not the pinned ones
+        desc["kernels"] = kernels.tag()
     return hashlib.sha256(json.dumps(desc, sort_keys=True).encode()).hexdigest()[:16]

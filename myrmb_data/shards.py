@@ -15,7 +15,7 @@ from pathlib import Path
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import atomic_target, check_writable
 from myrmb_data.progress import StageTimer
-from myrmb_data.store import KIND_SHARD, DatasetFile, DatasetWriter
+from myrmb_data.store import KIND_SHARD, DatasetFile, DatasetWriter, attrs_digest, verify_content
 from myrmb_data.tasks import TASKS
 
 # Attributes every shard of one build must agree on (versions are recorded, not compared: a lab's
@@ -42,10 +42,16 @@ def shard_config(attrs: dict) -> dict:
     return {k: attrs.get(k) for k in CONFIG_KEYS}
 
 
-def read_shard(path: Path) -> dict:
-    """The attributes of a complete shard file, or one MyRMBError naming it."""
+def read_shard(path: Path, verify: bool = False) -> dict:
+    """The attributes of a complete shard file, or one MyRMBError naming it; with ``verify`` its
+    content and attributes are checked against the digests it records (what ``merge`` copies)."""
     with DatasetFile(path, kind=KIND_SHARD) as f:
         attrs = f.attrs
+        if verify and attrs.get("complete"):
+            h5 = f.handle
+            if h5.attrs.get("attrs_digest") != attrs_digest(h5):
+                raise MyRMBError(f"{path}: the attributes do not match their digest (changed or damaged)")
+            verify_content(path, h5)
     if not attrs.get("complete"):
         raise MyRMBError(f"{path}: incomplete shard file (its build did not finish); rebuild this shard")
     if not isinstance(attrs.get("shard"), dict):
@@ -57,7 +63,7 @@ def check_shards(paths: list[Path]) -> list[tuple[Path, dict]]:
     """The shards ordered by index, after checking configuration, seeds and coverage."""
     if not paths:
         raise MyRMBError("merge needs at least one shard file")
-    shards = [(Path(p), read_shard(Path(p))) for p in paths]
+    shards = [(Path(p), read_shard(Path(p), verify=True)) for p in paths]
     first_path, first = shards[0]
     count = first["shard"]["count"]
     seen: dict[int, Path] = {}

@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 
 from myrmb_data.fileio import atomic_target, check_folder, make_folder
-from myrmb_data.judge import format_judge, judge_report, spearman
+from myrmb_data.judge import SAME_HARM, format_judge, judge_report, num, spearman
 from myrmb_data.store import DatasetFile
 from myrmb_data.tasks import TASKS, task_spec
 
@@ -158,7 +158,10 @@ def format_info(path: Path, rep: dict) -> list[str]:
             f"{task}: {t['samples']} samples ({t['references']} references); splits "
             + ", ".join(f"{k} {v}" for k, v in t["splits"].items())
         )
-        lines.append("  " + ", ".join(f"{k} {v}" for k, v in t["types"].items()))
+        lines.append("  types: " + ", ".join(f"{k} {v}" for k, v in t["types"].items()))
+        lines.append(
+            "  levels: " + ", ".join(f"{k} {v}" for k, v in t["levels"].items()) + " (0: references)"
+        )
         lines.append(f"  policy sha256 {t['policy_sha256']}, held-out {t['policy_metrics']}")
     return lines
 
@@ -170,7 +173,8 @@ def format_checks(report: dict) -> list[str]:
         mono = ", ".join(f"{k} {'yes' if v else 'NO'}" for k, v in r["ed_rises_with_level"].items())
         lines.append(
             f"{task}: reference {r['metric']} {r['reference']:.4f}; Spearman(mean ED, "
-            f"{TASKS[task].harm_label}) over the 25 cells = {r['spearman_ed_vs_harm']:.3f}; "
+            f"{TASKS[task].harm_label}) over the 25 cells = "
+            f"{num(r['spearman_ed_vs_harm'], why=SAME_HARM)}; "
             f"ED rises with level: {mono}"
         )
     return lines + format_judge(report["judge"])

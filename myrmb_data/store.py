@@ -136,13 +136,8 @@ def fields(task: str, params: tuple[str, ...] = DEFAULT_PARAMS) -> list[tuple[st
 def file_params(f: h5py.File) -> tuple[str, ...]:
     """The distortion parameters a file records: from its ``distortion_params`` attribute (type ->
     names), or the built-ins' for files written before it existed."""
-    raw = f.attrs.get("distortion_params")
-    if raw is None:
-        return DEFAULT_PARAMS
-    table = json.loads(raw) if isinstance(raw, (str, bytes)) else raw
-    if not isinstance(table, dict) or not all(isinstance(v, list) for v in table.values()):
-        raise MyRMBError(f"{f.filename}: malformed distortion_params attribute")
-    return params_of(table)
+    table = attr(f, "distortion_params")
+    return DEFAULT_PARAMS if table is None else params_of(table)
 
 
 def params_of(table: dict[str, list[str]]) -> tuple[str, ...]:
@@ -196,17 +191,20 @@ def write_references(path: Path, batch: ReferenceBatch, attrs: dict, force: bool
                 _create(g, key, batch.provenance[key])
 
 
-def open_file(path: Path, kind: str) -> h5py.File:
-    """Open a MyRMB file for reading, checking its kind and schema version; errors are one line."""
+def open_file(path: Path, kind: str | tuple[str, ...]) -> h5py.File:
+    """Open a MyRMB file for reading, checking its kind (one, or any of several) and schema version,
+    its storage (``check_storage``) and its attributes (``read_attrs``); errors are one line."""
     path = require_file(path)
+    kinds = (kind,) if isinstance(kind, str) else kind
     try:
         f = h5py.File(path, "r")
     except OSError as exc:
         raise MyRMBError(f"{path}: not a readable HDF5 file ({exc})") from None
     found = f.attrs.get("kind")
-    if not isinstance(found, str) or found != kind:
+    if not isinstance(found, str) or found not in kinds:
         f.close()
-        raise MyRMBError(f"{path}: not a MyRMB {kind.split('-')[1]} file (kind={found!r})")
+        wanted = " or ".join(k.split("-")[1] for k in kinds)
+        raise MyRMBError(f"{path}: not a MyRMB {wanted} file (kind={found!r})")
     raw = f.attrs.get("schema_version", -1)
     try:
         version = int(raw)
@@ -218,7 +216,37 @@ def open_file(path: Path, kind: str) -> h5py.File:
         raise MyRMBError(
             f"{path}: schema version {version}, but this toolkit reads schema version {SCHEMA_VERSION}"
         )
+    try:
+        check_storage(path, f)
+        read_attrs(f)
+    except BaseException:
+        f.close()
+        raise
     return f
+
+
+def check_storage(path: Path, f: h5py.File) -> None:
+    """Refuse every way an HDF5 file can make its reader read outside it: soft and external links,
+    datasets whose raw storage is an external file, and virtual datasets. MyRMB never writes any of
+    them, so each is a foreign or tampered file (an image field pointing at /etc/passwd would be
+    exported as pixels)."""
+    found: list[str] = []
+
+    def visit(name: str, link) -> None:
+        if isinstance(link, h5py.ExternalLink):
+            found.append(f"{name} is an external link to {link.filename}:{link.path}")
+        elif isinstance(link, h5py.SoftLink):
+            found.append(f"{name} is a soft link to {link.path}")
+        else:
+            obj = f.get(name)
+            if isinstance(obj, h5py.Dataset) and obj.is_virtual:
+                found.append(f"{name} is a virtual dataset")
+            elif isinstance(obj, h5py.Dataset) and obj.external:
+                found.append(f"{name} stores its data in external file {obj.external[0][0]!r}")
+
+    f.visititems_links(visit)
+    if found:
+        raise MyRMBError(f"{path}: refused, {found[0]} (MyRMB files keep all their data inside)")
 
 
 def dataset_digest(path: Path) -> str:
@@ -309,8 +337,15 @@ class DatasetFile:
             raise MyRMBError(
                 f"{self.path}: {task}/{what} cannot be read, the file is damaged ({reason})"
             ) from None
+        except UnicodeDecodeError:
+            raise MyRMBError(f"{self.path}: {task}/{what} holds bytes that are not ASCII text") from None
 
     # -- the file as a whole
+    @property
+    def handle(self) -> h5py.File:
+        """The open h5py file (for the digests' checks; readers use the methods below)."""
+        return self._open()
+
     @property
     def attrs(self) -> dict:
         return read_attrs(self._open())
@@ -441,7 +476,10 @@ class DatasetFile:
     @staticmethod
     def _image(ds: h5py.Dataset, codec: str | None, row: int) -> np.ndarray:
         if codec is not None:  # one row per chunk: read the chunk's bytes, skipping h5py's selection path
-            mask, raw = ds.id.read_direct_chunk((row,) + (0,) * (ds.ndim - 1))
+            try:
+                mask, raw = ds.id.read_direct_chunk((row,) + (0,) * (ds.ndim - 1))
+            except RuntimeError as exc:  # h5py's word for a chunk that was never written
+                raise OSError(f"the chunk of row {row} was never written ({exc})") from None
             if mask == 0:
                 data = raw if codec == "none" else zlib.decompress(raw)
                 # bytearray: a writable buffer, so torch.from_numpy needs no warning (one 49 KB copy)
@@ -627,16 +665,75 @@ def attrs_digest(f: h5py.File) -> str:
     return h.hexdigest()
 
 
-def read_attrs(f: h5py.File) -> dict:
-    out = {}
-    for k, v in f.attrs.items():
-        if isinstance(v, bytes):
+def _is_int(v) -> bool:
+    return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
+
+
+def _object_of(kind: type):
+    return lambda v: isinstance(v, dict) and all(isinstance(x, kind) for x in v.values())
+
+
+# The attributes readers rely on: what each must be once read (JSON ones parsed). Any other attribute is
+# returned as stored; one of these of another type is refused when the file is opened, in one line.
+ATTRIBUTES: dict[str, tuple[str, object]] = {
+    "preset": ("a JSON object", _object_of(object)),
+    "policies": ("a JSON object of objects", _object_of(dict)),
+    "distortion_params": ("a JSON object of lists", _object_of(list)),
+    "distortion_table": ("a JSON object of lists", _object_of(list)),
+    "versions": ("a JSON object", _object_of(object)),
+    "counts": ("a JSON object of integers", lambda v: isinstance(v, dict) and all(map(_is_int, v.values()))),
+    "references": (
+        "a JSON object of integers",
+        lambda v: isinstance(v, dict) and all(map(_is_int, v.values())),
+    ),
+    "shard": ("a JSON object", _object_of(object)),
+    "kernels": ("a JSON object", _object_of(object)),
+    "ed_range": ("a JSON object of lists", _object_of(list)),
+    "merged_from": ("a JSON list", lambda v: isinstance(v, list)),
+    "seed": ("an integer", _is_int),
+    "label_threads": ("an integer", _is_int),
+    "precision": ("a string", lambda v: isinstance(v, str)),
+    "content_digest": ("a string", lambda v: isinstance(v, str)),
+}
+MAX_ATTR_BYTES = 4 << 20
+
+
+def _attr_value(name: str, key: str, v):
+    """One stored attribute as a reader sees it: bytes decoded, JSON parsed, numpy scalars unwrapped;
+    one of ``ATTRIBUTES`` checked against what it must be."""
+    if isinstance(v, bytes):
+        try:
             v = v.decode()
-        if isinstance(v, str) and v[:1] in "{[":
-            with contextlib.suppress(json.JSONDecodeError):
-                v = json.loads(v)
-        out[k] = v.item() if isinstance(v, np.generic) else v
-    return out
+        except UnicodeDecodeError:
+            raise MyRMBError(f"{name}: attribute {key!r} is not UTF-8 text") from None
+    if isinstance(v, str) and len(v) > MAX_ATTR_BYTES:
+        raise MyRMBError(f"{name}: attribute {key!r} is larger than {MAX_ATTR_BYTES >> 20} MiB")
+    if isinstance(v, str) and (
+        v[:1] in "{[" or (key in ATTRIBUTES and ATTRIBUTES[key][0].startswith("a JSON"))
+    ):
+        try:
+            v = json.loads(v)
+        except json.JSONDecodeError as exc:
+            if key in ATTRIBUTES:
+                raise MyRMBError(f"{name}: attribute {key!r} is not valid JSON ({exc.msg})") from None
+        except RecursionError:
+            raise MyRMBError(f"{name}: attribute {key!r} is JSON nested too deeply") from None
+    v = v.item() if isinstance(v, np.generic) else v
+    if key in ATTRIBUTES:
+        what, ok = ATTRIBUTES[key]
+        if not ok(v):
+            raise MyRMBError(f"{name}: attribute {key!r} must be {what}, got {type(v).__name__}")
+    return v
+
+
+def attr(f: h5py.File, key: str, default=None):
+    """One attribute of ``f`` read and checked like ``read_attrs``; ``default`` where it is absent."""
+    return _attr_value(f.filename, key, f.attrs[key]) if key in f.attrs else default
+
+
+def read_attrs(f: h5py.File) -> dict:
+    """Every attribute of ``f``, read and checked (``_attr_value``); a malformed one is one MyRMBError."""
+    return {k: _attr_value(f.filename, k, v) for k, v in f.attrs.items()}
 
 
 def decode(a: np.ndarray) -> np.ndarray:
@@ -645,7 +742,16 @@ def decode(a: np.ndarray) -> np.ndarray:
 
 
 # Errors h5py and numpy raise on a damaged file; validate turns each into one line.
-_READ_ERRORS = (OSError, KeyError, ValueError, TypeError, RuntimeError, IndexError, AttributeError)
+_READ_ERRORS = (
+    OSError,
+    KeyError,
+    ValueError,
+    TypeError,
+    RuntimeError,
+    IndexError,
+    AttributeError,
+    RecursionError,
+)
 ATTRS_DIGEST_SINCE = (0, 2)  # files of toolkit 0.2.0 and later carry ``attrs_digest``
 
 
@@ -656,14 +762,56 @@ def _toolkit(attrs: dict) -> tuple[int, ...]:
         return (0,)
 
 
-def validate(path: Path, stage=None) -> dict:
-    """Check a dataset file against the schema; raise MyRMBError with a one-line reason, else a summary.
+# Builds this project publishes, by content digest: a digest stored in a file vouches only that the file
+# is whole (whoever edits it can recompute it); one of these, a build manifest or ``--expect`` vouches
+# that it is the build the user means.
+PUBLISHED_DIGESTS = {
+    "f89ba0f266513716d70708f85eaafc1d456418ad64bda43af1f1ecbd41d2038f": "the published default build "
+    "(myrmb build-dataset, seed 0)",
+}
+
+
+def trusted_digest(path: Path, digest: str, expect: str | None = None) -> str | None:
+    """What vouches for a file whose content hashes to ``digest``: ``expect`` (a digest the user
+    trusts, whole or its first 16+ hex digits), else the build manifest beside it (``<file>.build.json``),
+    else the published builds. Returns what vouched, None where nothing does; a mismatch is refused."""
+    if expect is not None:
+        want = expect.strip().lower()
+        if len(want) < 16 or any(c not in "0123456789abcdef" for c in want):
+            raise MyRMBError(
+                f"--expect {expect!r}: give the content digest, at least its first 16 hex digits"
+            )
+        if not digest.startswith(want):
+            raise MyRMBError(f"{path}: content digest {digest[:16]}..., not the expected {want[:16]}...")
+        return f"the expected digest {want[:16]}..."
+    manifest = Path(f"{path}.build.json")
+    if manifest.is_file():
+        from myrmb_data.fileio import read_json
+
+        recorded = read_json(manifest, "build manifest")
+        recorded = recorded.get("content_digest") if isinstance(recorded, dict) else None
+        if recorded != digest:
+            raise MyRMBError(
+                f"{path}: content digest {digest[:16]}..., but its build manifest {manifest.name} records "
+                f"{str(recorded)[:16]}...: the file was changed after its build (or the manifest is "
+                "another build's)"
+            )
+        return f"its build manifest {manifest.name}"
+    return PUBLISHED_DIGESTS.get(digest)
+
+
+def validate(path: Path, stage=None, expect: str | None = None) -> dict:
+    """Check a dataset (or shard) file against the schema and its recorded digests; raise MyRMBError
+    with a one-line reason, else a summary, whose ``trusted`` says what vouches for the content
+    (``trusted_digest``; None: nothing beyond the file itself).
 
     ``stage`` (``progress.StageTimer.stage``) shows the digest, the long part, as a progress bar. A file
     too damaged to read is one line too, never a traceback.
     """
     try:
-        return _validate(Path(path), stage)
+        summary = _validate(Path(path), stage)
+        summary["trusted"] = trusted_digest(Path(path), summary["content_digest"], expect)
+        return summary
     except MyRMBError:
         raise
     except _READ_ERRORS as exc:
@@ -672,7 +820,8 @@ def validate(path: Path, stage=None) -> dict:
 
 
 def _validate(path: Path, stage) -> dict:
-    with open_file(path, KIND_DATASET) as f:
+    with open_file(path, (KIND_DATASET, KIND_SHARD)) as f:
+        shard = f.attrs["kind"] == KIND_SHARD  # raw ED, q not yet normalised
         attrs = read_attrs(f)
         complete = f.attrs.get("complete")
         if not isinstance(complete, (bool, np.bool_)) or not complete:
@@ -697,20 +846,29 @@ def _validate(path: Path, stage) -> dict:
                     bad = _count_nonfinite(g[p])
                     if bad:
                         raise MyRMBError(f"{path}: {task}/{p} has {bad} NaN or infinite values")
-            check_rows(path, task, {c: g[c][()] for c in ROW_COLUMNS}, distortion_names(f), normalised=True)
+            cols = {c: g[c][()] for c in ROW_COLUMNS}
+            check_rows(path, task, cols, distortion_names(f), normalised=not shard)
             summary["tasks"][task] = len(g["level"])
-        if stage is None:
-            digest = content_digest(f)
-        else:
-            with stage("content digest (MiB)", content_mib(f)) as step:
-                digest = content_digest(f, progress=step)
-        if attrs["content_digest"] != digest:
-            raise MyRMBError(
-                f"{path}: content digest {digest[:12]} does not match the recorded "
-                f"{attrs['content_digest'][:12]} (the file was changed or damaged)"
-            )
-        summary["content_digest"] = digest
+        summary["kind"] = "shard" if shard else "dataset"
+        summary["content_digest"] = verify_content(path, f, stage)
     return summary
+
+
+def verify_content(path: Path, f: h5py.File, stage=None) -> str:
+    """The content digest of ``f`` recomputed and compared with the one it records (a flipped bit, an
+    edit that did not recompute it); returns it."""
+    if stage is None:
+        digest = content_digest(f)
+    else:
+        with stage(f"content digest {Path(path).name} (MiB)", content_mib(f)) as step:
+            digest = content_digest(f, progress=step)
+    recorded = f.attrs.get("content_digest")
+    if recorded != digest:
+        raise MyRMBError(
+            f"{path}: content digest {digest[:12]} does not match the recorded "
+            f"{str(recorded)[:12]} (the file was changed or damaged)"
+        )
+    return digest
 
 
 def _count_nonfinite(ds: h5py.Dataset) -> int:
@@ -742,8 +900,7 @@ def check_layout(path: Path, f: h5py.File) -> None:
 
 def distortion_names(f: h5py.File) -> set[str]:
     """The distortion names a file's rows may carry: its recorded types' and the references'."""
-    raw = f.attrs.get("distortion_params")
-    types = json.loads(raw) if isinstance(raw, (str, bytes)) else (raw or {t: () for t in BUILTIN_TYPES})
+    types = attr(f, "distortion_params") or {t: () for t in BUILTIN_TYPES}
     return {DISTORTION_NONE, *map(str, types)}
 
 

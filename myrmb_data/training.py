@@ -191,6 +191,7 @@ class Trainer:
         }
         if self.device.type == "cpu":
             where["threads"] = torch.get_num_threads()
+            where["kernels"] = torch.backends.cpu.get_cpu_capability()  # ``kernels.pin``
         return where
 
     def forward(self, batch: Batch) -> torch.Tensor:
@@ -309,10 +310,14 @@ class Trainer:
         load_model: Callable[[nn.Module, dict], None] | None = None,
     ) -> int:
         """Continue from a resume state written by ``save_state``; returns the epochs already done.
-        The state's records under the keys of ``expect`` must equal it (same config, same data)."""
+        The state's records under the keys of ``expect`` must hold it (same config, same data); for a
+        record that is a dict, only the entries ``expect`` names are compared."""
         info, saved = checkpoints.read(path, fmt, what, ("model", "optimizer", "scheduler"))
         for key, value in expect.items():
-            if info.get(key) != value:
+            stored = info.get(key)
+            if isinstance(value, dict) and isinstance(stored, dict):
+                stored = {k: stored.get(k) for k in value}
+            if stored != value:
                 raise MyRMBError(
                     f"{path}: the interrupted run had a different {key}; pass --force to start over"
                 )

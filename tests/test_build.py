@@ -11,7 +11,6 @@ from torch.utils.data import DataLoader
 from myrmb_data import build as B
 from myrmb_data.build import BuildConfig, assign_splits, build_dataset, run_policy
 from myrmb_data.dataset import MyRMBDataset
-from myrmb_data.devices import resolve_precision
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import file_sha256
 from myrmb_data.presets import get_preset
@@ -90,11 +89,11 @@ def test_ed_is_the_distance_between_frozen_policy_embeddings(tiny_build):
             arrays = {k: g[k][rows] for k in policy.input_keys}
             stored = g["ed"][rows]
             precision = f.attrs["precision"]
-        assert precision == resolve_precision("auto", "cpu")  # the default: bf16 where the CPU has it
-        _, emb = run_policy(policy, arrays, precision)
+        assert precision == "fp32"  # the default on every machine: the same dataset everywhere
+        _, emb = run_policy(policy, arrays, precision, threads=2)
         ed = np.linalg.norm(emb - emb[0], axis=1)
-        # bf16 rounds per batch and the build batched other rows beside these (fp32 here: up to 15% off)
-        np.testing.assert_allclose(ed[1:], stored[1:], rtol=0.01, atol=1e-4)
+        # the build batched other rows beside these: fp32 sums in another order, last bits only
+        np.testing.assert_allclose(ed[1:], stored[1:], rtol=1e-4, atol=1e-6)
 
 
 def test_policy_outputs_are_stored_consistently(tiny_build):
@@ -304,6 +303,7 @@ def test_checkpoint_loads_without_pickle_and_records_what_it_saw(policy_cache):
     # built on one thread (test_shards.py) label with the judge a two-thread build cached
     where = info["trained_on"]
     assert where["device"] == "cpu" and where["processes"] == 1 and where["threads"] >= 1
+    assert where["precision"] == "fp32" and where["kernels"] == torch.backends.cpu.get_cpu_capability()
     # the tiny preset's judges are narrow ResNet-18s, and the checkpoint says so
     assert info["config"]["width"] == TINY.policy_low.width == 16
     assert payload["state_dict"]["encoder.nets.wrist45.conv1.weight"].shape == (16, 3, 7, 7)

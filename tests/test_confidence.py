@@ -195,7 +195,10 @@ def test_train_policy_and_the_decision_experiment(tiny_build, iqa_ckpts, tmp_pat
     meta = json.loads((d / "experiment.json").read_text())
     assert meta["runs_resumed"] == 4 and meta["dataset_digest"] == dataset_digest(path)
     threads = torch.get_num_threads()
-    assert meta["trained_on"] == [{"device": "cpu", "precision": "fp32", "processes": 1, "threads": threads}]
+    kernels = torch.backends.cpu.get_cpu_capability()
+    assert meta["trained_on"] == [
+        {"device": "cpu", "precision": "fp32", "processes": 1, "threads": threads, "kernels": kernels}
+    ]
     assert meta["training"]["low"] == get_decision_preset("tiny", "low").to_dict()
     assert meta["toolkit_version"] == myrmb_data.__version__ and meta["libraries"] == library_versions()
     assert meta["libraries"]["torch"] == torch.__version__.split("+")[0]

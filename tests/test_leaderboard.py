@@ -282,11 +282,13 @@ def test_html_board_sorts_in_a_headless_browser(subs, tmp_path):
         by = lambda k, rev: [n for n, _ in sorted(recs.items(), key=lambda x: x[1][k], reverse=rev)]  # noqa: E731
         assert names() == by("srcc", True)  # as rendered: ranked by SRCC
         headers = {h.text.strip(" ▲▼"): h for h in table.find_elements(By.TAG_NAME, "th")}
+        headers["RMSE"].click()  # the first click sorts best first: for RMSE, the lowest
+        assert names() == by("rmse", False)
+        assert headers["RMSE"].get_attribute("aria-sort") == "ascending"
         headers["RMSE"].click()
         assert names() == by("rmse", True)
-        assert headers["RMSE"].get_attribute("aria-sort") == "descending"
-        headers["RMSE"].click()
-        assert names() == by("rmse", False)
+        headers["KRCC"].click()  # a correlation: the highest first
+        assert names() == by("krcc", True)
         headers["method"].click()
         assert names() == sorted(recs, reverse=True)
     finally:

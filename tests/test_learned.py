@@ -56,6 +56,7 @@ def test_interrupted_training_resumes_to_the_same_result(tiny_build, tmp_path):
         "precision": precision,
         "processes": 1,
         "threads": torch.get_num_threads(),
+        "kernels": torch.backends.cpu.get_cpu_capability(),
     }
 
     class Killed(Exception):
@@ -76,7 +77,9 @@ def test_interrupted_training_resumes_to_the_same_result(tiny_build, tmp_path):
         train_iqa(path, cfg, tr, out, seed=3)
     with pytest.raises(MyRMBError, match="different training"):
         train_iqa(path, cfg, IQATraining(4, 8, 1e-3, 0, 24, 16, width=tr.width), out, seed=3, resume=True)
-    resumed = train_iqa(path, cfg, tr, out, seed=3, resume=True)
+    link = tmp_path / "same-build.h5"  # the same build by another path: the digest says it is the same
+    link.symlink_to(path)
+    resumed = train_iqa(link, cfg, tr, out, seed=3, resume=True)
 
     assert resumed["best_val_loss"] == whole["best_val_loss"]
     assert [h["val_loss"] for h in resumed["history"]] == [h["val_loss"] for h in whole["history"]]

@@ -125,13 +125,14 @@ def test_commands_are_thin():
 
 
 def test_cli_choices_match_their_owners():
-    from myrmb_data import build, confidence, devices, exports
+    from myrmb_data import build, confidence, criteria, devices, exports
     from myrmb_data.cli import options
     from myrmb_data.iqa import learned
     from myrmb_data.presets import DECISION_PRESETS, IQA_PRESETS
 
     pairs = [
         (options.Precision, devices.PRECISIONS),
+        (options.Normalisation, criteria.NORMALISATIONS),
         (options.Executor, build.EXECUTORS),
         (options.IQAModel, learned.MODELS),
         (options.Variant, confidence.VARIANTS),

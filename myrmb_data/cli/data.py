@@ -104,7 +104,10 @@ def build_dataset_cmd(
     policy_high: Path = typer.Option(None, "--policy-high", help="high-level reference policy checkpoint"),
     policy_low: Path = typer.Option(None, "--policy-low", help="low-level reference policy checkpoint"),
     precision: o.Precision = typer.Option(
-        LABEL_PRECISION, "--precision", help="label embedding precision; auto: bf16 where the hardware has it"
+        LABEL_PRECISION,
+        "--precision",
+        help="of the judges' training and the labels: fp32 (the same dataset on every CPU), bf16, or auto "
+        "(bf16 where the hardware has it); bf16 and auto build another dataset",
     ),
     compression: o.Compression = typer.Option("none", "--compression", help="image compression"),
     label_threads: int = typer.Option(2, "--label-threads", help="torch threads of the label embeddings"),
@@ -178,16 +181,45 @@ def info(file: Path = o.FileArg, as_json: bool = o.JsonOpt) -> None:
 
 
 @app.command()
-def validate(file: Path = o.FileArg) -> None:
-    """Check schema, counts, ranges, NaN, split disjointness and the content digest."""
+def validate(
+    file: Path = o.FileArg,
+    expect: str = typer.Option(
+        None, "--expect", help="the content digest you trust (whole, or its first 16+ hex digits)"
+    ),
+) -> None:
+    """Check schema, counts, ranges, NaN, split disjointness and the content digest, of a build or a
+    shard; then say what vouches for the digest: --expect, the build manifest, or a published build."""
     from myrmb_data.progress import StageTimer
     from myrmb_data.store import validate as check
 
-    rep = check(file, stage=StageTimer().stage)
+    rep = check(file, stage=StageTimer().stage, expect=expect)
     typer.echo(
-        f"{file}: valid ({', '.join(f'{k} {v}' for k, v in rep['tasks'].items())} rows; "
+        f"{file}: valid {rep['kind']} ({', '.join(f'{k} {v}' for k, v in rep['tasks'].items())} rows; "
         f"digest {rep['content_digest'][:16]})"
     )
+    typer.echo(
+        f"  matches {rep['trusted']}"
+        if rep["trusted"]
+        else "  nothing vouches for this digest beyond the file itself (whoever edits a file can recompute "
+        "its digests): compare it with one you trust, --expect DIGEST"
+    )
+
+
+@app.command("compare")
+def compare_cmd(
+    a: Path = typer.Argument(..., help="a MyRMB dataset file (e.g. the published build)"),
+    b: Path = typer.Argument(..., help="another (e.g. your rebuild)"),
+    as_json: bool = o.JsonOpt,
+) -> None:
+    """Compare two builds: same samples, byte-identical fields, and how close the labels are (largest
+    absolute and relative ED and q difference, per-sample Spearman). Exit 1 when the contents differ."""
+    from myrmb_data.compare import compare, format_compare
+    from myrmb_data.progress import StageTimer
+
+    rep = compare(a, b, stage=StageTimer().stage)
+    typer.echo(json.dumps(rep, indent=2) if as_json else "\n".join(format_compare(rep)))
+    if not rep["identical"]:
+        raise typer.Exit(1)
 
 
 @app.command("export")

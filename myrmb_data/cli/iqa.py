@@ -24,6 +24,12 @@ def eval_iqa(
     net: str = typer.Option("alex", "--net", help="LPIPS backbone: alex, vgg or squeeze"),
     view_pool: str = typer.Option("mean", "--view-pool", help="pool the views' scores: mean or min"),
     fit: str = typer.Option("none", "--fit", help="none or logistic4 (before PLCC and RMSE)"),
+    normalisation: o.Normalisation = typer.Option(
+        "paper",
+        "--normalise",
+        help="scores onto the labels' scale for RMSE: paper (min-max only where a method's scores are not "
+        "already in [0, 1], higher better) or minmax (every method)",
+    ),
     n_boot: int = typer.Option(
         1000, "--bootstrap", min=0, max=100_000, help="bootstrap resamples over references (0: none)"
     ),
@@ -58,6 +64,7 @@ def eval_iqa(
         fit=fit,
         n_boot=n_boot,
         higher_is_better=not lower_is_better,
+        normalisation=normalisation,
         labels=labels,
         out=out,
         force=force,

@@ -53,6 +53,23 @@ def board_check(
     typer.echo(f"{board}: all {len(load_submissions(board))} submissions rescore identically on {dataset}")
 
 
+@board_app.command("rebase")
+def board_rebase(
+    dataset: Path = typer.Option(..., "--dataset", help="the build to move the board to"),
+    board: Path = o.BoardOpt,
+) -> None:
+    """Move the board to another build: rescore every entry's stored predictions on it and rewrite the
+    records and pages (a board holds one build; `submit` refuses an entry scored on another)."""
+    from myrmb_data.leaderboard import rebase
+
+    for slug, old, new in rebase(board, dataset):
+        typer.echo(
+            f"{slug}: SRCC {old['srcc']:.4f} -> {new['srcc']:.4f}, "
+            f"RMSE {old['rmse']:.4f} -> {new['rmse']:.4f}"
+        )
+    typer.echo(f"{board}: every entry rescored on {dataset}")
+
+
 @board_app.command("template")
 def board_template(
     dataset: Path = typer.Option(Path("myrmb.h5"), "--dataset", help="the build you scored"),

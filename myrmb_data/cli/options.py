@@ -31,6 +31,7 @@ TrainPreset = Literal[tuple(IQA_PRESETS)]  # type: ignore[valid-type]
 Compression = Literal[tuple(COMPRESSIONS)]  # type: ignore[valid-type]
 ExportFormat = Literal[FORMATS]  # type: ignore[valid-type]
 Precision = Literal["auto", "fp32", "bf16"]  # devices.PRECISIONS
+Normalisation = Literal["paper", "minmax"]  # criteria.NORMALISATIONS
 Executor = Literal["local", "dask"]  # build.EXECUTORS
 IQAModel = Literal["mviqa", "clipiqa+"]  # iqa.learned.MODELS
 Variant = Literal["baseline", "quality", "confidence"]  # confidence.VARIANTS

@@ -3,8 +3,10 @@
 1. Scores: a full-reference method compares each view with the same view of its reference; a
    no-reference method scores each view; a sample's score is the mean (or, with ``view_pool="min"``, the
    worst) over its views, on the method's own scale.
-2. Normalisation exactly as the paper: min-max over the evaluated samples, flipped for lower-is-better
-   methods. References are left out by default; with ``include_references`` a reference scores against
+2. Normalisation as the paper's (``criteria.normalise``): scores already on the labels' [0, 1] scale
+   (SSIM, CLIP-IQA+, the learned q-hat) as they are; every other method min-max over the evaluated
+   samples, flipped for lower-is-better methods (``--normalise minmax`` rescales every method).
+   References are left out by default; with ``include_references`` a reference scores against
    itself, and an infinite PSNR (identical images) is set to the largest finite PSNR evaluated, so that
    references tie with the best distorted sample instead of stretching the scale.
 3. Criteria (``myrmb_data.criteria``) against the stored ``q``, per task, per distortion type, with 95%
@@ -26,7 +28,7 @@ import pandas as pd
 import torch
 
 from myrmb_data import __version__
-from myrmb_data.criteria import FITS, bootstrap, criteria, minmax
+from myrmb_data.criteria import FITS, NORMALISATIONS, bootstrap, criteria, normalise
 from myrmb_data.errors import MyRMBError, require_extra
 from myrmb_data.fileio import atomic_target, check_writable, require_file
 from myrmb_data.iqa.registry import MethodOptions, get_method
@@ -69,9 +71,15 @@ def relabel(rows: Rows, path: Path, task: str) -> Rows:
     path = require_file(path)
     try:
         df = pd.read_csv(path, dtype={"task": str, "sample_id": str}, keep_default_na=False)
-        q = dict(zip(df.loc[df["task"] == task, "sample_id"], pd.to_numeric(df.loc[df["task"] == task, "q"])))
+        mine = df.loc[df["task"] == task]
+        q = dict(zip(mine["sample_id"], pd.to_numeric(mine["q"])))
     except (KeyError, ValueError, pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
         raise MyRMBError(f"{path}: not a labels CSV with columns task,sample_id,q ({exc})") from None
+    dup = mine["sample_id"][mine["sample_id"].duplicated(keep=False)].unique()
+    if len(dup):  # which of two labels is the sample's? neither: the file is refused
+        raise MyRMBError(
+            f"{path}: {len(dup)} {task}-level sample ids appear more than once (first: {', '.join(dup[:5])})"
+        )
     values = np.array(list(q.values()), np.float64)
     if not np.all(np.isfinite(values)) or np.any((values < 0) | (values > 1)):
         raise MyRMBError(f"{path}: q must be finite and within [0, 1]")
@@ -160,7 +168,9 @@ def read_predictions(path: Path, rows: Rows, others: Collection[str] = ()) -> np
         items = list(items)
         return ", ".join(map(str, items[:5])) + (" ..." if len(items) > 5 else "")
 
-    bad = ~np.isfinite(scores)
+    wanted = set(rows.sample_id)
+    scored = np.array([i in wanted for i in ids], bool)  # rows not asked for are ignored, scores and all
+    bad = ~np.isfinite(scores) & scored
     if bad.any():
         raise MyRMBError(f"{path}: {bad.sum()} non-numeric or non-finite scores (first: {few(ids[bad])})")
     dup = pd.Series(ids).duplicated(keep=False).to_numpy()
@@ -168,7 +178,6 @@ def read_predictions(path: Path, rows: Rows, others: Collection[str] = ()) -> np
         raise MyRMBError(
             f"{path}: {len(set(ids[dup]))} duplicated sample ids (first: {few(dict.fromkeys(ids[dup]))})"
         )
-    wanted = set(rows.sample_id)
     unknown = [i for i in ids if i not in wanted and i not in others]
     if unknown:
         where = "in this dataset" if others else "for this task and split"
@@ -204,10 +213,20 @@ def check_scores(raw: np.ndarray, name: str) -> None:
 
 
 def score_report(
-    raw: np.ndarray, higher_is_better: bool, rows: Rows, fit: str, n_boot: int, seed: int = 0, progress=None
+    raw: np.ndarray,
+    higher_is_better: bool,
+    rows: Rows,
+    fit: str,
+    n_boot: int,
+    seed: int = 0,
+    progress=None,
+    *,
+    unit_scale: bool = False,
+    normalisation: str = "paper",
 ) -> dict:
-    pred = minmax(raw, higher_is_better)
+    pred, applied = normalise(raw, higher_is_better, unit_scale, normalisation)
     out = {
+        "normalisation": {"mode": normalisation, "applied": applied},
         "n": int(len(pred)),
         "references": int(len(np.unique(rows.ref_id))),
         "criteria": criteria(pred, rows.q, fit),
@@ -241,6 +260,7 @@ def evaluate(
     labels: Path | None = None,
     any_rows: bool = False,
     stage=None,
+    normalisation: str = "paper",
 ) -> dict:
     """One task's result: the method's (or the predictions') criteria against q, with metadata.
 
@@ -250,6 +270,10 @@ def evaluate(
     ``labels`` (a ``task,sample_id,q`` CSV, e.g. a second judge's from ``myrmb judge-agreement
     --out``) replaces the stored q and restricts the rows to those it labels. ``stage``
     (``progress.StageTimer.stage``) shows the scoring and the bootstrap as progress bars.
+
+    ``normalisation`` (``criteria.normalise``) puts the scores on the labels' scale for RMSE: ``paper``
+    keeps a method's scores where the registry says they already are (``Method.unit_scale``) and a
+    predictions file's where every score lies in [0, 1] with higher better; ``minmax`` rescales all.
     """
     if (method is None) == (predictions is None):
         raise MyRMBError("give exactly one of --method and --predictions")
@@ -257,6 +281,8 @@ def evaluate(
         raise MyRMBError(f"unknown fit {fit!r}; valid: {', '.join(FITS)}")
     if view_pool not in VIEW_POOLS:
         raise MyRMBError(f"unknown view pool {view_pool!r}; valid: {', '.join(VIEW_POOLS)}")
+    if normalisation not in NORMALISATIONS:
+        raise MyRMBError(f"unknown normalisation {normalisation!r}; valid: {', '.join(NORMALISATIONS)}")
     opts = opts or MethodOptions()
     stage = stage or no_stage
     task = task_spec(task).name
@@ -273,7 +299,7 @@ def evaluate(
             units = len(rows.index) if spec.scope == "sample" else len(np.unique(rows.ref_id))
             with stage(f"{method} {task}", units) as step:
                 raw = method_scores(f, task, rows, method, opts, view_pool, step)
-            hib, name = spec.higher_is_better, method
+            hib, name, unit = spec.higher_is_better, method, spec.unit_scale
             if spec.scope == "sample" and opts.checkpoint is not None:
                 name = f"{method}:{Path(opts.checkpoint).name}"
         else:
@@ -282,9 +308,12 @@ def evaluate(
             raw = read_predictions(predictions, everything, others)
             raw = raw[np.isin(everything.index, rows.index)]
             hib, name = higher_is_better, Path(predictions).name
+            unit = bool(np.all((raw >= 0) & (raw <= 1)))  # on the labels' scale already (q-hat)
     check_scores(raw, name)
     with stage(f"bootstrap {task}", n_boot) as step:
-        report = score_report(raw, hib, rows, fit, n_boot, progress=step)
+        report = score_report(
+            raw, hib, rows, fit, n_boot, progress=step, unit_scale=unit, normalisation=normalisation
+        )
     bad = [k for k, v in report["criteria"].items() if not np.isfinite(v)]
     if bad:
         raise MyRMBError(f"{name}: {', '.join(bad)} not finite on these scores; nothing to report")
@@ -308,14 +337,30 @@ def evaluate(
     }
 
 
+def predicted_tasks(dataset: Path, predictions: Path) -> list[str]:
+    """The tasks of the dataset that a predictions file scores any sample of (``predict-iqa`` writes one
+    task's), so that ``--task both`` scores just those; every task where the file names none."""
+    path = require_file(predictions)
+    try:
+        ids = set(pd.read_csv(path, usecols=["sample_id"], dtype=str, keep_default_na=False)["sample_id"])
+    except (ValueError, pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError):
+        return list(TASKS)  # read_predictions says what is wrong with the file
+    with DatasetFile(dataset, complete=True) as f:
+        found = [t for t in f.tasks if not ids.isdisjoint(f.index(t)["sample_id"])]
+    return found or list(TASKS)
+
+
 def tasks_to_score(
-    task: str, method: str | None, checkpoints: dict[str, Path]
+    task: str, method: str | None, checkpoints: dict[str, Path], predicted: list[str] | None = None
 ) -> list[tuple[str, Path | None]]:
     """(task, checkpoint) pairs that ``eval-iqa --task`` asks for, checked before any work: the method
-    and fit exist, and a learned method has a checkpoint per task (``both``: the tasks it has one for)."""
+    and fit exist, and a learned method has a checkpoint per task (``both``: the tasks it has one for;
+    with a predictions file, ``predicted``: the tasks it scores)."""
     if method is not None:
         get_method(method)
     tasks = list(TASKS) if task == "both" else [task_spec(task).name]
+    if task == "both" and predicted is not None:
+        tasks = [t for t in tasks if t in predicted]
     if method == "learned":
         tasks = [t for t in tasks if t in checkpoints] if task == "both" else tasks
         missing = [t for t in tasks if t not in checkpoints]
@@ -352,6 +397,7 @@ class EvalRequest:
     fit: str = "none"
     n_boot: int = 1000
     higher_is_better: bool = True
+    normalisation: str = "paper"  # criteria.normalise: how scores meet the labels' scale for RMSE
     labels: Path | None = None  # a task,sample_id,q CSV to score against instead of the stored q
     out: Path | None = None  # the result JSON
     force: bool = False
@@ -375,7 +421,8 @@ def run_eval(req: EvalRequest, stage=None) -> list[dict]:
     inputs = [req.dataset, req.predictions, req.labels, *req.checkpoints]
     if req.out is not None:
         check_writable(req.out, req.force, inputs)
-    plan = tasks_to_score(req.task, req.method, checkpoints_by_task(req.checkpoints))
+    predicted = predicted_tasks(req.dataset, req.predictions) if req.predictions is not None else None
+    plan = tasks_to_score(req.task, req.method, checkpoints_by_task(req.checkpoints), predicted)
     results = [
         evaluate(
             req.dataset,
@@ -389,6 +436,7 @@ def run_eval(req: EvalRequest, stage=None) -> list[dict]:
             fit=req.fit,
             n_boot=req.n_boot,
             higher_is_better=req.higher_is_better,
+            normalisation=req.normalisation,
             labels=req.labels,
             any_rows=True,
             stage=stage,

@@ -9,6 +9,10 @@ naming it and pyiqa's cache folder, as the built-in methods do (no fallback, no 
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
+from pathlib import Path
+
 import numpy as np
 import torch
 
@@ -16,6 +20,39 @@ from myrmb_data.errors import MyRMBError, require_extra
 
 PREFIX = "pyiqa:"
 BATCH = 32
+# pyiqa 0.1.16's metrics that load no weight file: each was created with every download refused
+# (``no_downloads``), as ``tests/test_iqa_external.py`` does again for each; the other metrics need a
+# file that pyiqa or torchvision downloads on first use.
+WEIGHT_FREE = frozenset(
+    {"ssim", "ssimc", "psnr", "psnry", "fsim", "ms_ssim", "vif", "gmsd", "nlpd", "vsi", "cw_ssim", "mad"}
+    | {"piqe", "entropy"}
+)
+
+
+class DownloadRefused(Exception):
+    """A weight file pyiqa (or torchvision inside it) would have downloaded: ``url`` into ``path``."""
+
+    def __init__(self, url: str, path: str) -> None:
+        super().__init__(url)
+        self.url, self.path = url, Path(path)
+
+
+@contextlib.contextmanager
+def no_downloads() -> Iterator[None]:
+    """Refuse every download torch.hub and pyiqa would start while the block runs (the toolkit downloads
+    no weights), so that a missing file is named exactly, wherever its library keeps it."""
+    import torch.hub
+    from pyiqa.utils import download_util
+
+    def refuse(url, dst, *args, **kwargs):
+        raise DownloadRefused(url, dst)
+
+    saved = torch.hub.download_url_to_file, download_util.download_url_to_file
+    torch.hub.download_url_to_file = download_util.download_url_to_file = refuse
+    try:
+        yield
+    finally:
+        torch.hub.download_url_to_file, download_util.download_url_to_file = saved
 
 
 def _pyiqa():
@@ -65,20 +102,35 @@ class PyiqaScorer:
         from pyiqa.utils.download_util import DEFAULT_CACHE_DIR
 
         try:
-            self.metric = pyiqa.create_metric(metric, device=torch.device(device))
-        except Exception as exc:  # a download that the closed network refused, or a missing file
+            with no_downloads():
+                self.metric = pyiqa.create_metric(metric, device=torch.device(device))
+        except DownloadRefused as exc:
+            raise MyRMBError(
+                f"pyiqa metric {metric!r} needs {exc.path.name} in {exc.path.parent} (published at "
+                f"{exc.url}); the toolkit downloads no weights: fetch it where you have a network and put "
+                "it there"
+            ) from None
+        except Exception as exc:  # another hub's refused download, a missing module or file
             msg = " ".join(str(exc).split())[:200]
             raise MyRMBError(
-                f"pyiqa metric {metric!r} could not be created ({type(exc).__name__}: {msg}); its weights "
-                f"are downloaded by pyiqa on first use: fetch them where you have a network into "
-                f"{DEFAULT_CACHE_DIR}"
+                f"pyiqa metric {metric!r} could not be created ({type(exc).__name__}: {msg}); a metric's "
+                f"weights are fetched by pyiqa on first use, into {DEFAULT_CACHE_DIR} or "
+                "$TORCH_HOME/hub/checkpoints: fetch them where you have a network"
             ) from None
+        self.name = metric
         self.lower_better = bool(self.metric.lower_better)
         self.device = device
 
     @torch.inference_mode()
     def _run(self, *images: torch.Tensor) -> np.ndarray:
-        return self.metric(*images).detach().reshape(-1).double().cpu().numpy()
+        try:
+            return self.metric(*images).detach().reshape(-1).double().cpu().numpy()
+        except (RuntimeError, ValueError, IndexError) as exc:  # e.g. ms_ssim's five scales on 128 px
+            h, w = images[0].shape[-2:]
+            msg = " ".join(str(exc).split())[:160]
+            raise MyRMBError(
+                f"pyiqa metric {self.name!r} cannot score {h}x{w} views ({type(exc).__name__}: {msg})"
+            ) from None
 
     def score_group(self, ref: np.ndarray, dist: np.ndarray) -> np.ndarray:
         out = []

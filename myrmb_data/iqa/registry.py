@@ -50,6 +50,9 @@ class Method:
     description: str = ""
     scope: str = "view"  # "view": scored per view and pooled; "sample": a SampleScorer sees whole samples
     requires: tuple[str, str] | None = None  # (module, extra) of an optional dependency it imports
+    # scores already on the labels' [0, 1] scale, higher = better: RMSE takes them as they are
+    # (``criteria.normalise``; the paper's SSIM, CLIP-IQA+ and q-hat), where others are min-max normalised
+    unit_scale: bool = False
 
 
 METHODS: dict[str, Method] = {}
@@ -77,6 +80,9 @@ def describe_methods(weights_dir: Path | None = None) -> list[dict]:
     for m in [*METHODS.values(), *_pyiqa_methods()]:
         keys = m.weights(MethodOptions(weights_dir=weights_dir))
         missing_extra = m.requires is not None and importlib.util.find_spec(m.requires[0]) is None
+        via_pyiqa = m.name.startswith("pyiqa:")
+        # a pyiqa metric is ready where it loads no weight file (pyiqa would download the others)
+        weight_free = not via_pyiqa or m.name[len("pyiqa:") :] in _pyiqa_weight_free()
         rows.append(
             {
                 "name": m.name,
@@ -87,8 +93,8 @@ def describe_methods(weights_dir: Path | None = None) -> list[dict]:
                 "extra": m.requires[1] if m.requires else None,
                 "extra_installed": not missing_extra,
                 "weights": [files[k] for k in keys],
-                "weights_fetched_by": "pyiqa" if m.name.startswith("pyiqa:") else None,
-                "ready": not missing_extra and all(files[k]["state"] in USABLE for k in keys),
+                "weights_fetched_by": "pyiqa" if via_pyiqa and not weight_free else None,
+                "ready": not missing_extra and weight_free and all(files[k]["state"] in USABLE for k in keys),
             }
         )
     if importlib.util.find_spec("pyiqa") is None:  # one row saying how to get pyiqa's metrics
@@ -107,6 +113,12 @@ def describe_methods(weights_dir: Path | None = None) -> list[dict]:
             }
         )
     return rows
+
+
+def _pyiqa_weight_free() -> frozenset[str]:
+    from myrmb_data.iqa.external import WEIGHT_FREE
+
+    return WEIGHT_FREE
 
 
 def _pyiqa_methods() -> list[Method]:
@@ -168,12 +180,14 @@ def _lpips_weights(opts: MethodOptions) -> tuple[str, ...]:
     return (LPIPS_BACKBONES[opts.net][0],)
 
 
-# piq's weight-free full-reference metrics (extra baselines): name -> (piq function, higher is better)
+# piq's weight-free full-reference metrics (extra baselines): name -> (piq function, higher is better,
+# scores in [0, 1]: FSIM and HaarPSI are similarities bounded by 1; VIF exceeds 1 on contrast gains and
+# GMSD is a deviation, lower is better)
 PIQ_FR = {
-    "gmsd": ("gmsd", False),
-    "vif": ("vif_p", True),
-    "fsim": ("fsim", True),
-    "haarpsi": ("haarpsi", True),
+    "gmsd": ("gmsd", False, False),
+    "vif": ("vif_p", True, False),
+    "fsim": ("fsim", True, True),
+    "haarpsi": ("haarpsi", True, True),
 }
 
 
@@ -197,6 +211,7 @@ def _register_builtins() -> None:
             True,
             lambda o: _Classic(_classic().ssim),
             description="SSIM, 11x11 Gaussian (sigma 1.5), per RGB channel, valid region",
+            unit_scale=True,
         )
     )
     register_method(
@@ -228,6 +243,7 @@ def _register_builtins() -> None:
             lambda o: ("clip_rn50", "clipiqa_plus_prompts"),
             "CLIP-IQA+ (RN50, pyiqa's prompts)",
             requires=("open_clip", "clip"),
+            unit_scale=True,
         )
     )
     register_method(
@@ -238,9 +254,10 @@ def _register_builtins() -> None:
             lambda o: _learned().LearnedScorer(o.checkpoint, o.weights_dir, o.device),
             description="a model trained by `myrmb train-iqa` (mviqa or fine-tuned clipiqa+), --checkpoint",
             scope="sample",
+            unit_scale=True,
         )
     )
-    for name, (fn, hib) in PIQ_FR.items():
+    for name, (fn, hib, unit) in PIQ_FR.items():
         register_method(
             Method(
                 name,
@@ -248,6 +265,7 @@ def _register_builtins() -> None:
                 hib,
                 lambda o, n=name: _deep().PiqScorer(n, o.device),
                 description=f"piq.{fn} (extra baseline)",
+                unit_scale=unit,
             )
         )
 
@@ -264,7 +282,7 @@ def method_line(m: dict) -> str:
     if not m["extra_installed"]:
         state = f"needs pip install 'myrmb[{m['extra']}]'"
     elif m["weights_fetched_by"]:
-        state = f"weights (if any) fetched by {m['weights_fetched_by']}"
+        state = f"needs weights that {m['weights_fetched_by']} downloads on first use (none here)"
     elif not m["weights"]:
         state = "no weights needed"
     else:

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import pandas as pd
 
 from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import atomic_target, check_writable, same_file
+from myrmb_data.fileio import atomic_target, check_writable, read_json, same_file
 
 CRITERIA = ("plcc", "srcc", "krcc", "rmse")
 
@@ -24,10 +23,7 @@ def load_results(paths: list[Path]) -> list[dict]:
     scored_on: tuple[Path, dict] | None = None  # the first result's file and what it was scored on
     where: dict[tuple[str, str], Path] = {}  # (task, method) -> its file
     for p in map(Path, paths):
-        try:
-            data = json.loads(p.read_text())
-        except (OSError, ValueError) as exc:  # ValueError: bad JSON or not UTF-8 text
-            raise MyRMBError(f"{p}: not a readable result file ({exc})") from None
+        data = read_json(p, "eval-iqa result file")
         results = data if isinstance(data, list) else [data]
         if not results:
             raise MyRMBError(f"{p}: holds no eval-iqa result (an empty list)")

@@ -109,6 +109,9 @@ def train_iqa(
             "or --force to start over"
         )
     check_writable(out, force, inputs=[dataset])
+    if not resume:  # a new run replaces its log and best checkpoint: not another run's without --force
+        for side in (csv_path, best_so_far(out)):
+            check_writable(side, force, inputs=[dataset])
 
     keys = cfg.input_keys + ("q",)
     train_ds = MyRMBDataset(dataset, cfg.task, "train", keys=keys)
@@ -134,7 +137,9 @@ def train_iqa(
     info = {**new_info(cfg, {"preset": preset, **tr.to_dict()}, data), "trained_on": trainer.runs_on()}
     start_epoch = 0
     if resume:
-        expect = {k: info[k] for k in ("config", "training", "data")}
+        # the data by its digest, not by the path it was given as (relative, absolute, a link)
+        expect = {"config": info["config"], "training": info["training"]}
+        expect["data"] = {k: v for k, v in info["data"].items() if k != "dataset"}
         start_epoch = trainer.load_state(
             state_path, RESUME_FORMAT, "IQA resume-state", expect, load_trainable
         )

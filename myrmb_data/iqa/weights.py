@@ -23,7 +23,7 @@ from pathlib import Path
 import torch
 
 from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import atomic_target, file_sha256, make_folder, require_file
+from myrmb_data.fileio import atomic_target, file_sha256, make_folder, read_json, require_file
 
 
 @dataclass(frozen=True)
@@ -119,8 +119,8 @@ def _pins(folder: Path) -> dict[str, str]:
     if not path.is_file():
         return {}
     try:
-        pins = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError):
+        pins = read_json(path, "checksum record")
+    except MyRMBError:
         raise MyRMBError(f"{path}: damaged checksum record; re-import the weight files") from None
     if not isinstance(pins, dict):
         raise MyRMBError(f"{path}: damaged checksum record; re-import the weight files")

@@ -33,7 +33,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import require_folder
+from myrmb_data.fileio import require_file, require_folder
 from myrmb_data.sources.base import ReferenceBatch
 from myrmb_data.sources.real import FramePlan, check_array, check_images
 from myrmb_data.tasks import HISTORY_LEN, SKILLS
@@ -78,6 +78,7 @@ def _get(d: dict, key: str, origin: str):
 def load_pickled_dict(path: Path, trust_pickle: bool) -> dict:
     if not trust_pickle:
         raise MyRMBError(f"{path}: refusing to load: {PICKLE_WHY}")
+    require_file(path, ".npy file")  # a FIFO or device would block the reader forever
     try:
         obj = np.load(path, allow_pickle=True)
         obj = obj.item() if isinstance(obj, np.ndarray) and obj.dtype == object and obj.ndim == 0 else obj

@@ -20,6 +20,7 @@ import crc32c
 import numpy as np
 
 from myrmb_data.errors import MyRMBError
+from myrmb_data.fileio import require_file
 
 _MASK_DELTA = 0xA282EAD8
 
@@ -35,7 +36,7 @@ def masked_crc(data: bytes) -> int:
 
 def iter_records(path: Path) -> Iterator[tuple[int, bytes]]:
     """(byte offset, payload) of every record of ``path``, CRCs verified."""
-    path = Path(path)
+    path = require_file(path, "TFRecord file")  # a FIFO named like a shard would block the reader
     with open(path, "rb") as fh:
         size = os.fstat(fh.fileno()).st_size
         offset = 0

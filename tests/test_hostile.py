@@ -1,0 +1,424 @@
+"""Hostile inputs and faults, run through the installed ``myrmb`` as a user runs it (issue 41's sweep).
+
+Every case is either refused (exit 2, one line naming the file and the problem, nothing written) or,
+where the input is legitimate, done. The files are a copy of the session's tiny build, edited the way
+a foreign tool or an attacker would edit it.
+"""
+
+import json
+import os
+import shutil
+import signal
+import stat
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pandas as pd
+import pytest
+from installed import MYRMB, myrmb, ok, refused
+
+from myrmb_data.iqa.evaluate import per_sample_scores
+from myrmb_data.store import attrs_digest, content_digest
+
+
+@pytest.fixture()
+def copy(tiny_build, tmp_path):
+    """A private copy of the tiny build (and nothing else in its folder)."""
+    out = tmp_path / "t.h5"
+    shutil.copyfile(tiny_build[0], out)
+    return out
+
+
+def redigest(path: Path) -> None:
+    """Recompute both digests, as an editor who knows the format would."""
+    with h5py.File(path, "r+") as f:
+        f.attrs["content_digest"] = content_digest(f)
+        f.attrs["attrs_digest"] = attrs_digest(f)
+
+
+# --- data from outside the file ----------------------------------------------------------------------
+
+
+def _external_storage(path: Path, tmp: Path) -> None:
+    secret = tmp / "secret.bin"
+    secret.write_bytes(b"root:x:0:0:root:/root:/bin/bash\n" * 400_000)
+    with h5py.File(path, "r+") as f:
+        ds = f["high/images/side"]
+        shape, dtype = ds.shape, ds.dtype
+        del f["high/images/side"]
+        f["high"].create_dataset("images/side", shape, dtype, external=[(str(secret), 0, h5py.h5f.UNLIMITED)])
+
+
+def _external_link(path: Path, tmp: Path) -> None:
+    other = tmp / "other.h5"
+    shutil.copyfile(path, other)
+    with h5py.File(path, "r+") as f:
+        del f["low"]
+        f["low"] = h5py.ExternalLink(str(other), "/low")
+
+
+def _soft_link(path: Path, tmp: Path) -> None:
+    with h5py.File(path, "r+") as f:
+        del f["high/ed"]
+        f["high/ed"] = h5py.SoftLink("/high/q")
+
+
+def _virtual(path: Path, tmp: Path) -> None:
+    with h5py.File(path, "r+") as f:
+        q = f["high/q"]
+        layout = h5py.VirtualLayout(q.shape, q.dtype)
+        layout[:] = h5py.VirtualSource(q)
+        del f["high/ed"]
+        f.create_virtual_dataset("high/ed", layout)
+
+
+@pytest.mark.parametrize(
+    "edit, needle",
+    [
+        (_external_storage, "stores its data in external file"),
+        (_external_link, "is an external link to"),
+        (_soft_link, "is a soft link to /high/q"),
+        (_virtual, "is a virtual dataset"),
+    ],
+    ids=["external-storage", "external-link", "soft-link", "virtual-dataset"],
+)
+def test_data_from_outside_the_file_is_refused_by_every_reader(copy, tmp_path, edit, needle):
+    edit(copy, tmp_path)
+    redigest(copy)
+    for args in (
+        ["validate", copy],
+        ["info", copy],
+        ["eval-iqa", "--method", "psnr", "--dataset", copy, "--task", "low", "--bootstrap", "0"],
+        ["export", copy, "--format", "iqa-folder", "--out", tmp_path / "exp"],
+    ):
+        refused(myrmb(*args), str(copy), needle)
+    assert not (tmp_path / "exp").exists() and not list(tmp_path.glob(".exp*"))
+
+
+# --- tampering --------------------------------------------------------------------------------------
+
+
+def test_an_edit_that_recomputes_the_digests_is_caught_by_a_trusted_digest(copy, tiny_build, tmp_path):
+    shutil.copyfile(Path(f"{tiny_build[0]}.build.json"), Path(f"{copy}.build.json"))
+    good = json.loads(Path(f"{copy}.build.json").read_text())["content_digest"]
+    out = ok(myrmb("validate", copy))
+    assert "matches its build manifest t.h5.build.json" in out
+    with h5py.File(copy, "r+") as f:
+        q = f["high/q"][()]
+        f["high/q"][: len(q)] = q[::-1]  # every value plausible, the labels scrambled
+    redigest(copy)
+    refused(myrmb("validate", copy), "its build manifest t.h5.build.json records", good[:16])
+    Path(f"{copy}.build.json").unlink()
+    refused(myrmb("validate", copy, "--expect", good[:16]), f"not the expected {good[:16]}")
+    out = ok(myrmb("validate", copy))  # nothing vouches: said so, not called the build it claims
+    assert "nothing vouches for this digest" in out and "--expect" in out
+
+
+def test_shards_carry_and_check_their_own_digest(tiny_build, tmp_path, policy_cache):
+    shards = [tmp_path / f"s{i}.h5" for i in (1, 2)]
+    for i, s in enumerate(shards, 1):
+        ok(myrmb("build-dataset", "--preset", "tiny", "--shard", f"{i}/2", "--out", s))
+    out = ok(myrmb("validate", shards[0]))
+    assert "valid shard" in out
+    with h5py.File(shards[1], "r+") as f:  # one flipped bit in an image chunk, digests left alone
+        ds = f["high/images/side"]
+        _, raw = ds.id.read_direct_chunk((3, 0, 0, 0))
+        raw = bytearray(raw)
+        raw[100] ^= 1
+        ds.id.write_direct_chunk((3, 0, 0, 0), bytes(raw))
+    refused(myrmb("validate", shards[1]), str(shards[1]), "does not match the recorded")
+    refused(
+        myrmb("merge", *shards, "--out", tmp_path / "m.h5"), str(shards[1]), "does not match the recorded"
+    )
+    assert not (tmp_path / "m.h5").exists()
+
+
+# --- attributes and strings a reader must not crash on -----------------------------------------------
+
+
+def _attr(key: str, value: str):
+    def edit(path: Path, tmp: Path) -> None:
+        with h5py.File(path, "r+") as f:
+            f.attrs[key] = value
+
+    return edit
+
+
+def _non_ascii_id(path: Path, tmp: Path) -> None:
+    with h5py.File(path, "r+") as f:
+        ids = f["high/sample_id"]
+        ids[5] = b"high-\xff\xfe-agn-1"
+
+
+@pytest.mark.parametrize(
+    "edit, command, needle",
+    [
+        (_non_ascii_id, "info", "not ASCII text"),
+        (_non_ascii_id, "eval-iqa", "not ASCII text"),
+        (_attr("distortion_params", "{not json"), "info", "attribute 'distortion_params' is not valid JSON"),
+        (_attr("preset", json.dumps("tiny")), "info", "attribute 'preset' must be a JSON object, got str"),
+        (_attr("policies", json.dumps({"high": "x"})), "stats", "attribute 'policies' must be"),
+        (_attr("versions", "[" * 100_000 + "]" * 100_000), "info", "nested too deeply"),
+        (_attr("label_threads", "two"), "eval-iqa", "attribute 'label_threads' must be an integer"),
+    ],
+    ids=["id-info", "id-eval", "params-json", "preset-type", "policies-type", "deep-json", "threads-type"],
+)
+def test_malformed_attributes_and_strings_are_one_line(copy, tmp_path, edit, command, needle):
+    edit(copy, tmp_path)
+    redigest(copy)
+    args = {
+        "info": ["info", copy],
+        "stats": ["stats", copy, "--out", tmp_path / "st"],
+        "eval-iqa": ["eval-iqa", "--method", "psnr", "--dataset", copy, "--bootstrap", "0"],
+    }[command]
+    refused(myrmb(*args), str(copy), needle)
+    assert not (tmp_path / "st").exists()
+
+
+def test_an_image_chunk_never_written_is_one_line(copy, tmp_path):
+    from myrmb_data.dataset import MyRMBDataset
+    from myrmb_data.errors import MyRMBError
+
+    with h5py.File(copy, "r+") as f:
+        g = f["low"]
+        old = g["images/wrist45"]
+        data, chunks = old[()], old.chunks
+        del g["images/wrist45"]
+        new = g.create_dataset("images/wrist45", data.shape, data.dtype, chunks=chunks)
+        for row in range(len(data)):
+            if row != 7:  # row 7 is never written
+                new[row] = data[row]
+    ds = MyRMBDataset(copy, "low", split=None)
+    with pytest.raises(MyRMBError, match=r"low/images/wrist45 row 7 cannot be read.*never written"):
+        ds[7]
+    assert ds[8]["images/wrist45"].shape == (128, 128, 3)
+
+
+# --- CSV and JSON inputs -----------------------------------------------------------------------------
+
+
+def test_labels_with_conflicting_duplicates_are_refused(tiny_build, tmp_path):
+    path = tiny_build[0]
+    scores = per_sample_scores(path, "high", "psnr")
+    labels = pd.DataFrame({"task": "high", "sample_id": scores["sample_id"], "q": 0.5})
+    dup = pd.concat([labels, labels.iloc[:2].assign(q=0.9)])
+    dup.to_csv(tmp_path / "dup.csv", index=False)
+    args = ["eval-iqa", "--method", "psnr", "--dataset", path, "--task", "high", "--labels"]
+    refused(myrmb(*args, tmp_path / "dup.csv"), "2 high-level sample ids appear more than once")
+
+
+def test_predictions_nan_only_in_rows_not_asked_for_are_ignored(tiny_build, tmp_path):
+    path = tiny_build[0]
+    frames = [per_sample_scores(path, t, "psnr", split=None) for t in ("high", "low")]
+    every = pd.concat(frames, ignore_index=True)
+    every.loc[every["sample_id"] == frames[1]["sample_id"].iloc[0], "score"] = np.nan  # a low-level row
+    every.to_csv(tmp_path / "all.csv", index=False)
+    out = ok(myrmb("eval-iqa", "--predictions", tmp_path / "all.csv", "--dataset", path, "--task", "high"))
+    assert out.startswith("all.csv high (test")
+
+
+def test_predictions_of_one_task_score_that_task_only(tiny_build, tmp_path):
+    path = tiny_build[0]
+    per_sample_scores(path, "low", "psnr").to_csv(tmp_path / "low.csv", index=False)
+    res = myrmb("eval-iqa", "--predictions", tmp_path / "low.csv", "--dataset", path, "--json")
+    result = json.loads(ok(res))
+    assert isinstance(result, dict) and result["task"] == "low"  # one result: the file's task
+
+
+def test_a_deeply_nested_result_file_is_refused_by_report(tmp_path):
+    deep = tmp_path / "deep.json"
+    deep.write_text("[" * 200_000 + "]" * 200_000)
+    refused(myrmb("report", deep, "--out", tmp_path / "t.md"), str(deep), "nested too deeply")
+    assert not (tmp_path / "t.md").exists()
+
+
+def test_a_pickle_posing_as_a_checkpoint_runs_nothing(tiny_build, tmp_path):
+    import pickle
+
+    marker = tmp_path / "pwned"
+
+    class Evil:
+        def __reduce__(self):
+            return (os.system, (f"touch {marker}",))
+
+    ckpt = tmp_path / "m.pt"
+    ckpt.write_bytes(pickle.dumps({"info_json": Evil()}))
+    refused(myrmb("predict-iqa", ckpt, "--dataset", tiny_build[0], "--out", tmp_path / "p.csv"), str(ckpt))
+    assert not marker.exists() and not (tmp_path / "p.csv").exists()
+
+
+# --- special files where files are expected ----------------------------------------------------------
+
+
+def test_fifos_and_devices_are_refused_without_blocking(tmp_path):
+    fifo = tmp_path / "d.h5"
+    os.mkfifo(fifo)
+    refused(myrmb("info", fifo, timeout=60), str(fifo), "not a regular file")
+    refused(myrmb("info", "/dev/zero", timeout=60), "/dev/zero", "not a regular file")
+    raw = tmp_path / "luo" / "routing"
+    raw.mkdir(parents=True)
+    os.mkfifo(raw / "traj.npy")
+    res = myrmb("preview", "--task", "low", "--source", f"luo-raw:{tmp_path / 'luo'}", "--trust-pickle",
+                "--out", tmp_path / "p.png", timeout=60)  # fmt: skip
+    refused(res, "traj.npy", "not a regular file")
+
+
+# --- outputs ---------------------------------------------------------------------------------------
+
+
+def test_outputs_that_are_links_are_refused(tiny_build, tmp_path):
+    path = tiny_build[0]
+    dangling = tmp_path / "out.h5"
+    dangling.symlink_to(tmp_path / "nowhere" / "x.h5")
+    refused(myrmb("merge", path, "--out", dangling), "is a symbolic link", "nowhere")
+    real = tmp_path / "real"
+    real.mkdir()
+    (real / "keep.txt").write_text("mine")
+    link = tmp_path / "exp"
+    link.symlink_to(real)
+    refused(myrmb("export", path, "--format", "iqa-folder", "--out", link, "--force"), "is a symbolic link")
+    assert (real / "keep.txt").read_text() == "mine" and link.is_symlink()
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".partial")]
+
+
+def test_export_folders_follow_the_umask(tiny_build, tmp_path):
+    out = tmp_path / "exp"
+    ok(myrmb("export", tiny_build[0], "--format", "iqa-folder", "--out", out))
+    umask = os.umask(0)
+    os.umask(umask)
+    assert stat.S_IMODE(out.stat().st_mode) == 0o777 & ~umask
+
+
+def test_export_killed_then_rerun(tiny_build, tmp_path):
+    out = tmp_path / "exp"
+    proc = subprocess.Popen(
+        [MYRMB, "export", str(tiny_build[0]), "--format", "iqa-folder", "--out", str(out)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    deadline = time.time() + 60
+    while time.time() < deadline and not any(p.name.endswith(".partial") for p in tmp_path.iterdir()):
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert not out.exists()  # a killed export leaves nothing under the final name
+    ok(myrmb("export", tiny_build[0], "--format", "iqa-folder", "--out", out))
+    assert (out / "meta_info.csv").is_file()
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".partial")]  # the dead one's removed
+
+
+def test_train_iqa_does_not_replace_another_runs_log_or_best_checkpoint(tiny_build, tmp_path):
+    out = tmp_path / "m.pt"
+    for side in ("m.log.csv", "m.best.pt"):
+        (tmp_path / side).write_text("someone's")
+        res = myrmb(
+            "train-iqa", "--task", "low", "--preset", "tiny", "--dataset", tiny_build[0], "--out", out
+        )
+        refused(res, side, "already exists (pass --force")
+        assert (tmp_path / side).read_text() == "someone's"
+        (tmp_path / side).unlink()
+    assert not out.exists()
+
+
+# --- the board -----------------------------------------------------------------------------------------
+
+
+def _meta(tmp: Path, digest: str, method: str = "PSNR", **over) -> Path:
+    meta = {
+        "method": method,
+        "authors": ["A. Tester"],
+        "task": "high",
+        "reference": "full",
+        "higher_is_better": True,
+        "dataset_digest": digest,
+        "training_data": "none",
+        "architecture": "hand-crafted",
+        **over,
+    }
+    path = tmp / f"meta-{len(list(tmp.glob('meta-*')))}.json"
+    path.write_text(json.dumps(meta))
+    return path
+
+
+@pytest.fixture(scope="module")
+def psnr_high(tiny_build, tmp_path_factory):
+    """PSNR's scores of the tiny build's high-level test split: a valid predictions file."""
+    preds = tmp_path_factory.mktemp("psnr") / "psnr.csv"
+    per_sample_scores(tiny_build[0], "high", "psnr").to_csv(preds, index=False)
+    return preds
+
+
+@pytest.fixture(scope="module")
+def seven(tmp_path_factory, policy_cache):
+    """A second tiny build (seed 7): another build, with other labels for the same sample ids."""
+    out = tmp_path_factory.mktemp("seven") / "seven.h5"
+    ok(myrmb("build-dataset", "--preset", "tiny", "--seed", "7", "--out", out))
+    return out
+
+
+def test_a_board_holds_one_build(tiny_build, seven, psnr_high, tmp_path):
+    path, summary = tiny_build
+    digest = summary["content_digest"]
+    other = json.loads(Path(f"{seven}.build.json").read_text())["content_digest"]
+    board = tmp_path / "board"
+    preds = psnr_high
+    ok(myrmb("submit", preds, "--meta", _meta(tmp_path, digest), "--dataset", path, "--board", board))
+    preds7 = tmp_path / "psnr7.csv"
+    per_sample_scores(seven, "high", "psnr").to_csv(preds7, index=False)
+    res = myrmb(
+        "submit", preds7, "--meta", _meta(tmp_path, other, "P7"), "--dataset", seven, "--board", board
+    )
+    refused(res, f"holds build {digest[:16]}", other[:16], "leaderboard rebase")
+    assert len(list((board / "submissions").glob("*.json"))) == 1
+    # a board mixed by hand is refused by every reader, and rebase moves it to one build
+    rec = json.loads((board / "submissions" / "psnr-high.json").read_text())
+    rec["meta"]["dataset_digest"] = other
+    (board / "submissions" / "p7-high.json").write_text(json.dumps(rec))
+    shutil.copyfile(board / "submissions" / "psnr-high.csv", board / "submissions" / "p7-high.csv")
+    refused(myrmb("leaderboard", "render", "--board", board), "scored on 2 builds")
+    refused(myrmb("leaderboard", "check", "--board", board, "--dataset", path), "scored on 2 builds")
+    out = ok(myrmb("leaderboard", "rebase", "--board", board, "--dataset", path))
+    assert "psnr-high: SRCC" in out and "p7-high: SRCC" in out
+    ok(myrmb("leaderboard", "check", "--board", board, "--dataset", path))
+    page = (board / "README.md").read_text()
+    assert page.count("Dataset content digest") == 1 and other not in page
+
+
+def test_two_submissions_at_once_are_one_after_the_other(tiny_build, psnr_high, tmp_path):
+    path, summary = tiny_build
+    preds = psnr_high
+    metas = [_meta(tmp_path, summary["content_digest"]) for _ in range(2)]
+    board = tmp_path / "board"
+    results = [None, None]
+
+    def go(i):
+        results[i] = myrmb("submit", preds, "--meta", metas[i], "--dataset", path, "--board", board)
+
+    threads = [threading.Thread(target=go, args=(i,)) for i in (0, 1)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    codes = sorted(r.returncode for r in results)
+    assert codes == [0, 2], [(r.returncode, r.stderr) for r in results]
+    refused(next(r for r in results if r.returncode == 2), "exists (pass --replace)")
+
+
+@pytest.mark.parametrize(
+    "name", ["GMSD\u202e)tset(", "G\u200bMSD", "GMSD\u0085", "GM\u2066SD", "\ufeffGMSD", "GM\u2028SD"]
+)
+def test_board_names_that_could_pass_for_another_are_refused(tiny_build, psnr_high, tmp_path, name):
+    path, summary = tiny_build
+    preds = psnr_high
+    meta = _meta(tmp_path, summary["content_digest"], name)
+    res = myrmb("submit", preds, "--meta", meta, "--dataset", path, "--board", tmp_path / "b")
+    hidden = next(c for c in name if not c.isalnum() and c not in ")(")
+    refused(res, "field 'method'", "invisible or bidi control characters", f"U+{ord(hidden):04X}")
+    assert not (tmp_path / "b").exists()
+    authors = _meta(tmp_path, summary["content_digest"], "ok", authors=[f"A{name}"])
+    res = myrmb("submit", preds, "--meta", authors, "--dataset", path, "--board", tmp_path / "b")
+    refused(res, "field 'authors'")

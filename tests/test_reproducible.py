@@ -1,0 +1,104 @@
+"""The same dataset on every machine: fp32 by default, pinned CPU kernels recorded in the file, and
+``myrmb compare`` to check one build against another."""
+
+import json
+
+import h5py
+import numpy as np
+import pytest
+import torch
+from installed import myrmb, ok, refused
+
+from myrmb_data import devices, kernels
+from myrmb_data.build import BuildConfig, judge_training
+from myrmb_data.compare import compare, label_agreement
+from myrmb_data.presets import get_preset
+from myrmb_data.reference_policy import cache_key, training_on
+from myrmb_data.sources import get_source
+
+
+def test_the_default_build_is_fp32_even_where_the_cpu_has_bf16(monkeypatch):
+    monkeypatch.setattr(devices, "bf16_native", lambda device: True)  # an AMX / AVX-512 BF16 CPU
+    cfg = BuildConfig("synthetic", get_preset("paper"))
+    assert cfg.precision == "fp32"
+    for task in ("high", "low"):
+        assert training_on(judge_training(cfg, task), "cpu").bf16 is False
+    opt_in = BuildConfig("synthetic", get_preset("paper"), precision="bf16")
+    assert training_on(judge_training(opt_in, "high"), "cpu").bf16 is True  # recorded, and cached apart
+    src = get_source("synthetic")
+    keys = {cache_key("high", src, 0, training_on(judge_training(c, "high"), "cpu")) for c in (cfg, opt_in)}
+    assert len(keys) == 2
+
+
+def test_the_file_records_the_kernels_that_computed_it(tiny_build):
+    with h5py.File(tiny_build[0]) as f:
+        rec = json.loads(f.attrs["kernels"])
+        policies = json.loads(f.attrs["policies"])
+        assert f.attrs["precision"] == "fp32"
+    assert rec["aten_cpu_capability"] == torch.backends.cpu.get_cpu_capability()
+    assert rec["mode"] == "pinned" and rec["cpu_flags"] == list(kernels.cpu_flags())
+    if "avx2" in kernels.cpu_flags():  # the pinning applies on every x86-64 CPU with AVX2
+        assert rec["aten_cpu_capability"] == "AVX2" and rec["variables"] == kernels.PINNED
+    for task in ("high", "low"):
+        assert policies[task]["trained_on"]["kernels"] == rec["aten_cpu_capability"]
+        assert policies[task]["trained_on"]["precision"] == "fp32"
+
+
+def test_a_build_on_other_kernels_is_refused_unless_asked_for(tmp_path):
+    if "avx2" not in kernels.cpu_flags():
+        pytest.skip("the kernels are pinned only on x86-64 CPUs with AVX2")
+    env = {"ATEN_CPU_CAPABILITY": "default", "MYRMB_CACHE": str(tmp_path / "cache")}
+    res = myrmb("build-dataset", "--preset", "tiny", "--out", tmp_path / "t.h5", env=env)
+    refused(res, "not the pinned AVX2 ones", "ATEN_CPU_CAPABILITY='default'", "MYRMB_KERNELS=native")
+    assert not (tmp_path / "t.h5").exists() and not (tmp_path / "cache").exists()
+
+
+def test_native_kernels_are_recorded_and_their_judges_cached_apart(tiny_build, tmp_path, policy_cache):
+    # this process pinned its own kernels, and a child inherits the variables: a user's shell has none
+    env = {"MYRMB_KERNELS": "native", "MYRMB_CACHE": str(policy_cache), **dict.fromkeys(kernels.PINNED)}
+    out = tmp_path / "native.h5"
+    ok(myrmb("build-dataset", "--preset", "tiny", "--out", out, env=env))
+    with h5py.File(out) as f:
+        rec = json.loads(f.attrs["kernels"])
+    assert rec["mode"] == "native" and rec["variables"] == dict.fromkeys(kernels.PINNED)
+    cached = sorted(p.name for p in policy_cache.glob("policies/*.pt"))
+    rep = compare(tiny_build[0], out)
+    if rec["aten_cpu_capability"] != "AVX2":  # another CPU's kernels: other judges, in their own entries
+        assert len(cached) >= 4
+    for task in ("high", "low"):
+        assert rep["tasks"][task]["same_samples"]
+        assert "images/side" not in rep["tasks"][task]["different_fields"]  # images do not use torch
+
+
+def test_compare_reports_identical_fields_and_label_closeness(tiny_build, tmp_path):
+    path = tiny_build[0]
+    rep = json.loads(ok(myrmb("compare", path, path, "--json")))
+    assert rep["identical"] and rep["tasks"]["high"]["different_fields"] == []
+    same = rep["tasks"]["low"]["labels"]["ed"]
+    assert same["max_abs_diff"] == same["max_rel_diff"] == 0 and same["spearman"] == pytest.approx(1.0)
+    other = tmp_path / "b.h5"
+    other.write_bytes(path.read_bytes())
+    with h5py.File(other, "r+") as f:
+        ed = f["low/ed"][()]
+        bump = np.where(f["low/level"][()] > 0, ed * (1 + 1e-3), ed)
+        f["low/ed"][()] = bump.astype(np.float32)
+        f.attrs["content_digest"] = "0" * 64  # whatever: compare reads the values, not the claims
+    res = myrmb("compare", path, other)
+    assert res.returncode == 1 and "the contents differ" in res.stdout
+    assert "low: 260 rows; 19 fields byte-identical, 1 differ (ed)" in res.stdout
+    rep = compare(path, other)
+    m = rep["tasks"]["low"]["labels"]["ed"]
+    assert m["max_rel_diff"] == pytest.approx(1e-3, rel=1e-3) and m["spearman"] == pytest.approx(1.0)
+    assert rep["tasks"]["high"]["different_fields"] == []
+
+
+def test_label_agreement_against_scipy():
+    from scipy import stats
+
+    g = np.random.default_rng(0)
+    a = g.random(50)
+    b = a + g.normal(0, 0.1, 50)
+    m = label_agreement(a, b)
+    assert m["spearman"] == pytest.approx(stats.spearmanr(a, b).statistic)
+    assert m["max_abs_diff"] == pytest.approx(np.abs(a - b).max())
+    assert label_agreement(np.ones(3), np.ones(3))["spearman"] is None
