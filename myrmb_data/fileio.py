@@ -65,18 +65,18 @@ def read_json(path: Path, what: str = "JSON file", max_bytes: int = MAX_JSON_BYT
     ``constants``) holding NaN or Infinity."""
     path = require_file(path, what)
     if path.stat().st_size > max_bytes:
-        raise MyRMBError(f"{path}: larger than {max_bytes >> 20} MiB, not a {what}")
+        raise MyRMBError(f"{path}: not a valid {what} (larger than {max_bytes >> 20} MiB)")
     try:
         text = path.read_bytes().decode("utf-8")
         return json.loads(text, **({} if constants else {"parse_constant": _no_constants}))
     except OSError as exc:
-        raise MyRMBError(f"{path}: not readable ({exc.strerror})") from None
+        raise MyRMBError(f"{path}: not a readable {what} ({exc.strerror})") from None
     except UnicodeDecodeError:
-        raise MyRMBError(f"{path}: not UTF-8 text, not a {what}") from None
+        raise MyRMBError(f"{path}: not a valid {what} (not UTF-8 text)") from None
     except RecursionError:
-        raise MyRMBError(f"{path}: JSON nested too deeply, not a {what}") from None
+        raise MyRMBError(f"{path}: not a valid {what} (JSON nested too deeply)") from None
     except ValueError as exc:  # json.JSONDecodeError, or a NaN / Infinity refused
-        raise MyRMBError(f"{path}: not valid JSON, not a {what} ({exc})") from None
+        raise MyRMBError(f"{path}: not a valid {what} (not JSON: {exc})") from None
 
 
 def require_folder(path: Path, what: str = "folder") -> Path:
@@ -120,6 +120,21 @@ def check_writable(
         raise MyRMBError(f"{target}: folder {parent} does not exist")
     if not os.access(parent, os.W_OK):
         raise MyRMBError(f"{target}: folder {parent} is not writable")
+    _probe(target, parent)
+
+
+def _probe(target: Path, parent: Path) -> None:
+    """Create and remove a temporary file in ``parent``, so that a folder no file can be made in (a
+    read-only mount, /proc; ``os.access`` says yes to root everywhere) is refused before any work, not
+    when the output is published."""
+    try:
+        fd, name = tempfile.mkstemp(
+            prefix=f".{target.name}.{os.getpid()}.probe.", suffix=TEMP_SUFFIX, dir=parent
+        )
+    except OSError as exc:
+        raise MyRMBError(f"{target}: cannot be written in {parent} ({exc.strerror})") from None
+    os.close(fd)
+    os.unlink(name)
 
 
 def make_folder(folder: Path) -> Path:

@@ -1,13 +1,16 @@
-"""The CPU kernels torch computes with, pinned so that a build gives the same bytes on every x86-64 CPU.
+"""The CPU kernels a build computes with, pinned so that a build gives the same bytes on every x86-64 CPU.
 
-ATen, oneDNN and MKL pick their kernels by the CPU they find: on a CPU with AVX-512 a convolution sums
-in another order than on an AVX2-only one, so a judge trained there has other weights and the dataset
-other labels. ``pin`` caps all three at AVX2, which every x86-64 CPU of the last decade has, before
-torch starts (``import myrmb_data`` calls it): ATen's CPU capability (``ATEN_CPU_CAPABILITY``), oneDNN's
-highest instruction set (``ONEDNN_MAX_CPU_ISA``) and MKL's conditional numerical reproducibility
-(``MKL_CBWR``). A variable the user set is left as it is; ``MYRMB_KERNELS=native`` leaves all three
-unset (each library's fastest kernels; the build then records it, and its judges are cached apart).
-The pinning's cost on a given CPU is printed by ``benchmarks/kernels.py``.
+The numeric libraries pick their kernels by the CPU they find, and on a CPU with AVX-512 they sum in
+another order than on an AVX2-only one: a convolution in oneDNN, a matrix product in OpenBLAS (numpy's,
+which projects the synthetic world's geometry, so a few edge pixels of one reference in ten came out
+otherwise), a large-kernel filter in Intel IPP (OpenCV's, the motion blur). A judge trained there has other
+weights and the dataset other images and labels. ``pin`` caps each at AVX2, which every x86-64 CPU of the
+last decade has, before they start (``import myrmb_data`` calls it, so import it before numpy, cv2 and
+torch): ATen's CPU capability, oneDNN's highest instruction set, MKL's conditional numerical
+reproducibility, OpenBLAS's core type and OpenCV's IPP level (``PINNED``). A variable the user set is
+left as it is; ``MYRMB_KERNELS=native`` leaves them all unset (each library's fastest kernels; a build
+then records it, and its judges are cached apart). ``benchmarks/kernels.py`` prints what the pinning
+costs on the CPU at hand.
 """
 
 from __future__ import annotations
@@ -18,7 +21,17 @@ import platform
 
 from myrmb_data.errors import MyRMBError
 
-PINNED = {"ATEN_CPU_CAPABILITY": "avx2", "ONEDNN_MAX_CPU_ISA": "AVX2", "MKL_CBWR": "AVX2"}
+# torch's ATen and oneDNN, MKL (torch's BLAS), OpenBLAS (numpy's, which renders the synthetic world's
+# geometry) and Intel IPP inside OpenCV (the motion blur's large-kernel filtering), each at AVX2
+PINNED = {
+    "ATEN_CPU_CAPABILITY": "avx2",
+    "ONEDNN_MAX_CPU_ISA": "AVX2",
+    "MKL_CBWR": "AVX2",
+    "OPENBLAS_CORETYPE": "Haswell",
+    "OPENCV_IPP": "avx2",
+}
+# values that select the same kernels as the pinned one: OpenBLAS's Zen target runs its Haswell kernels
+SAME_AS_PINNED = {"OPENBLAS_CORETYPE": ("haswell", "zen")}
 MODE_VARIABLE = "MYRMB_KERNELS"  # "pinned" (the default) or "native"
 MODES = ("pinned", "native")
 
@@ -85,13 +98,14 @@ def settings() -> dict:
     }
 
 
-def tag() -> str | None:
-    """None where the kernels are pinned (the judges' cache key stays as it was), else what they are."""
-    if mode() == "pinned" or not _x86():
-        return None
+def tag() -> str:
+    """What the judges' cache key says of the kernels: ``pinned-avx2``, or the CPU's own (``native-AVX512``,
+    ``own-...`` off x86-64 with AVX2), so that a judge trained on other kernels is never reused."""
     import torch
 
-    return f"native-{torch.backends.cpu.get_cpu_capability()}"
+    if not _x86():
+        return f"own-{platform.machine()}-{torch.backends.cpu.get_cpu_capability()}"
+    return "pinned-avx2" if mode() == "pinned" else f"native-{torch.backends.cpu.get_cpu_capability()}"
 
 
 def require_pinned() -> None:
@@ -102,7 +116,11 @@ def require_pinned() -> None:
     import torch
 
     found = torch.backends.cpu.get_cpu_capability()
-    wrong = {n: os.environ.get(n) for n, v in PINNED.items() if os.environ.get(n, "").lower() != v.lower()}
+    wrong = {
+        n: os.environ.get(n)
+        for n, v in PINNED.items()
+        if os.environ.get(n, "").lower() not in SAME_AS_PINNED.get(n, (v.lower(),))
+    }
     if found != "AVX2" or wrong:
         what = ", ".join(f"{n}={v!r}" for n, v in wrong.items()) or f"torch's CPU capability is {found}"
         raise MyRMBError(

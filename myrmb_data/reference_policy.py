@@ -179,7 +179,6 @@ def cache_key(
         "format": CHECKPOINT_FORMAT,
         "training_revision": TRAINING_REVISION,
         "toolkit": __version__,
+        "kernels": kernels.tag(),  # a judge trained on other kernels is another judge
     }
-    if kernels.tag() is not None:  # judges trained on a CPU's own kernels are not the pinned ones
-        desc["kernels"] = kernels.tag()
     return hashlib.sha256(json.dumps(desc, sort_keys=True).encode()).hexdigest()[:16]

@@ -1,3 +1,7 @@
+# first: importing myrmb_data pins the CPU kernels (myrmb_data.kernels) before numpy, cv2 and torch start
+import myrmb_data  # noqa: F401
+
+# isort: split
 import dataclasses
 
 import pytest

@@ -4,7 +4,8 @@ import os
 import shutil
 import subprocess
 
-MYRMB = shutil.which("myrmb")
+# $MYRMB_EXE runs the tests against another installation (e.g. an older checkout's), else the one on PATH
+MYRMB = os.environ.get("MYRMB_EXE") or shutil.which("myrmb")
 
 
 def myrmb(*args, cwd=None, env=None, timeout=300) -> subprocess.CompletedProcess:

@@ -178,7 +178,7 @@ def test_validate_rejects_damaged_files(tiny_build, tmp_path, run_cli):
     with h5py.File(foreign, "w") as f:
         f["x"] = np.arange(3)
     code, _, err = run_cli("validate", foreign)
-    assert code == 2 and "not a MyRMB dataset file" in err
+    assert code == 2 and "not a MyRMB dataset or shard file" in err
     folder = tmp_path / "folder.h5"
     folder.mkdir()
     code, _, err = run_cli("validate", folder)

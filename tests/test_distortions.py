@@ -175,6 +175,6 @@ def test_show_distortions_draws_the_grid(tmp_path, run_cli):
     code, _, err = run_cli("show-distortions", "--out", out, "--task", "low", "--seed", "3")
     assert code == 0, err
     img = cv2.imread(str(out))
-    assert img.shape[1] == 5 * 256 and img.shape[0] == 5 * (256 + 28)
+    assert img.shape[1] == 6 * 256 and img.shape[0] == 5 * (256 + 28)  # the clean column, then levels 1-5
     code, _, err = run_cli("show-distortions", "--out", out, "--task", "low", "--view", "side")
     assert code == 2 and "no view 'side'" in err

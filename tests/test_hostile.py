@@ -422,3 +422,62 @@ def test_board_names_that_could_pass_for_another_are_refused(tiny_build, psnr_hi
     authors = _meta(tmp_path, summary["content_digest"], "ok", authors=[f"A{name}"])
     res = myrmb("submit", preds, "--meta", authors, "--dataset", path, "--board", tmp_path / "b")
     refused(res, "field 'authors'")
+
+
+# --- a signal in every writing command, then a rerun -------------------------------------------------
+
+
+def _writers(path: Path, psnr: Path, tmp: Path) -> dict[str, tuple[list, Path]]:
+    """Writing commands that finish in seconds on the tiny build: (arguments, what they write)."""
+    out = tmp / "out"
+    return {
+        "references": (["references", "--task", "low", "--count", "40", "--out", out], out),
+        "export": (["export", path, "--format", "iqa-folder", "--out", out], out),
+        "stats": (["stats", path, "--out", out], out),
+        "eval-iqa": (["eval-iqa", "--method", "ssim", "--dataset", path, "--out", out], out),
+        "show-distortions": (["show-distortions", "--out", out], out),
+        "submit": (["submit", psnr, "--meta", tmp / "meta.json", "--dataset", path, "--board", out], out),
+    }
+
+
+@pytest.mark.parametrize("name", ["references", "export", "stats", "eval-iqa", "show-distortions", "submit"])
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL], ids=["SIGINT", "SIGKILL"])
+def test_a_signal_in_a_writing_command_leaves_no_half_file_and_a_rerun_works(
+    tiny_build, psnr_high, tmp_path, name, sig
+):
+    path, summary = tiny_build
+    (tmp_path / "meta.json").write_text(_meta(tmp_path, summary["content_digest"]).read_text())
+    args, out = _writers(path, psnr_high, tmp_path)[name]
+    proc = subprocess.Popen(
+        [MYRMB, *map(str, args)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        stdin=subprocess.DEVNULL,
+        text=True,
+        start_new_session=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
+    time.sleep(2.5)  # past start-up, into the work (a command that finished already is fine too)
+    if proc.poll() is None:
+        os.killpg(proc.pid, sig)
+    _, err = proc.communicate(timeout=120)
+    if proc.returncode != 0:
+        assert proc.returncode == (130 if sig == signal.SIGINT else -signal.SIGKILL), err
+        assert "Traceback" not in err
+        if name != "submit":  # submit's output is a board folder, made before its first record
+            assert not out.exists(), f"{name} left {out} after {sig.name}"
+    res = myrmb(*args, *([] if name == "submit" or not out.exists() else ["--force"]))
+    if name == "submit" and res.returncode == 2:
+        refused(res, "exists (pass --replace)")  # the signal came after the record was stored
+    else:
+        ok(res)
+    assert out.exists()
+    leftovers = [p for p in [*tmp_path.iterdir(), *(out.iterdir() if out.is_dir() else [])]]
+    assert not [p for p in leftovers if p.name.endswith(".partial")], leftovers
+
+
+def test_an_output_on_a_read_only_file_system_is_one_line(tiny_build):
+    refused(myrmb("export", tiny_build[0], "--format", "iqa-folder", "--out", "/proc/myrmb-export"))
+    refused(
+        myrmb("eval-iqa", "--method", "psnr", "--dataset", tiny_build[0], "--out", "/proc/r.json"), "/proc"
+    )

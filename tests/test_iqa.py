@@ -307,12 +307,14 @@ def test_one_predictions_file_of_every_sample_scores_each_task(tiny_build, tmp_p
     assert code == 2 and "1 unknown sample ids in this dataset (first: high-99999-agn-1)" in err
     high_only = tmp_path / "high.csv"
     scored[scored.sample_id.str.startswith("high")].to_csv(high_only, index=False)
-    code, _, err = run_cli("eval-iqa", "--predictions", high_only, "--dataset", path, "--bootstrap", "0")
-    assert code == 2 and "no scores for any of the 50 samples" in err and "--task" in err
-    code, _, err = run_cli(
-        "eval-iqa", "--predictions", high_only, "--dataset", path, "--bootstrap", "0", "--task", "high"
+    code, out, err = run_cli(  # --task both (the default): the file's one task, nothing else computed
+        "eval-iqa", "--predictions", high_only, "--dataset", path, "--bootstrap", "0", "--json"
     )
-    assert code == 0, err
+    assert code == 0 and json.loads(out)["task"] == "high", err
+    code, _, err = run_cli(
+        "eval-iqa", "--predictions", high_only, "--dataset", path, "--bootstrap", "0", "--task", "low"
+    )
+    assert code == 2 and "no scores for any of the 50 samples" in err and "--task" in err
 
 
 def test_bad_eval_arguments(tiny_build, run_cli):

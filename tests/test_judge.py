@@ -159,15 +159,14 @@ def test_judge_agreement_relabels_and_eval_iqa_scores_against_it(tiny_build, tmp
 
 def test_a_second_judge_labels_as_the_build_did(tiny_build, tmp_path):
     """The build's own weights, saved as another checkpoint, re-label its rows to its own ED: the second
-    judge runs at the build's precision (bf16 by default where the CPU has it) and thread count, so
-    agreement measures the judges, not the arithmetic."""
-    from myrmb_data.devices import resolve_precision
+    judge runs at the build's precision (fp32 by default) and thread count, so agreement measures the
+    judges, not the arithmetic."""
     from myrmb_data.judge import agreement
     from myrmb_data.reference_policy import cache_dir, load_checkpoint, save_checkpoint
 
     path, _ = tiny_build
     with h5py.File(path, "r") as f:
-        assert f.attrs["precision"] == resolve_precision("auto", "cpu")
+        assert f.attrs["precision"] == "fp32"
         ids = f["low/sample_id"][()].astype(str)
         ed = dict(zip(ids, f["low/ed"][()].astype(np.float64)))
     policy, info, _ = load_checkpoint(next(cache_dir().glob("low-*.pt")), "low")
@@ -177,9 +176,8 @@ def test_a_second_judge_labels_as_the_build_did(tiny_build, tmp_path):
     rep = agreement(path, {"low": twin}, references=4, out=out)
     assert rep["low"]["spearman_per_sample"] == pytest.approx(1.0)
     labels = pd.read_csv(out)
-    # bf16 rounds per batch, and the build batched its rows otherwise: measured 0.25% at most here, where
-    # re-labelling in fp32 moves ED by up to 46%
-    np.testing.assert_allclose(labels.ed, [ed[s] for s in labels.sample_id], rtol=0.01, atol=1e-4)
+    # the build batched its rows otherwise, so fp32 sums in another order: the last bits only
+    np.testing.assert_allclose(labels.ed, [ed[s] for s in labels.sample_id], rtol=1e-4, atol=1e-6)
 
 
 def test_the_low_judge_meaning_script_measures_as_stats_does(tiny_build):

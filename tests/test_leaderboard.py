@@ -124,7 +124,7 @@ def _cases(df: pd.DataFrame, meta: dict, low_ids, val_ids, test_refs):
         "slash": (s, {**meta, "method": "a/b"}, "must not contain path separators"),
         "backslash": (s, {**meta, "method": "a\\b"}, "must not contain path separators"),
         "dotdot": (s, {**meta, "method": ".."}, "must not contain path separators"),
-        "control": (s, {**meta, "method": "a\x07b"}, "must not contain path separators"),
+        "control": (s, {**meta, "method": "a\x07b"}, "invisible or bidi control characters (U+0007)"),
         "bad url": (s, {**meta, "code": "javascript:alert(1)"}, "must be an http(s) URL"),
         "markdown injection": (
             s,
@@ -351,7 +351,7 @@ def test_render_and_check_need_a_board_and_its_build(subs, tmp_path, run_cli):
     assert code == 2 and "the board was scored on 0000000000000000...; check it against that build" in err
     (board / "submissions" / "odd.json").mkdir()
     code, _, err = run_cli("leaderboard", "render", "--board", board)
-    assert code == 2 and "odd.json: not a readable submission record" in err and err.count("\n") == 1
+    assert code == 2 and "odd.json: a folder, not a submission record" in err and err.count("\n") == 1
 
 
 def test_replace_never_takes_another_methods_slot(subs, tmp_path, run_cli):

@@ -2,6 +2,8 @@
 AVX2-only CPU oneDNN emulates it and a judge's training step is many times slower than in fp32. The
 hardware probe is replaced here to stand for either kind of CPU; everything after it runs for real."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -20,8 +22,9 @@ def native(request, monkeypatch):
 
 
 def test_auto_labels_in_bf16_only_where_the_cpu_has_it(native):
-    assert LABEL_PRECISION == "auto"
-    cfg = BuildConfig("synthetic", get_preset("tiny"))
+    assert LABEL_PRECISION == "fp32"  # the default: the same dataset on every machine
+    assert BuildConfig("synthetic", get_preset("tiny")).precision == "fp32"
+    cfg = BuildConfig("synthetic", get_preset("tiny"), precision="auto")  # the opt-in for speed
     assert cfg.precision == ("bf16" if native else "fp32")  # resolved once, as the file records it
     for asked in ("fp32", "bf16"):  # an explicit choice is kept
         assert BuildConfig("synthetic", get_preset("tiny"), precision=asked).precision == asked
@@ -53,9 +56,10 @@ def test_the_training_loop_autocasts_only_where_the_cpu_has_bf16(native):
 
 
 def test_a_judge_trained_in_fp32_is_cached_apart_from_a_bf16_one(native, monkeypatch):
-    train = get_preset("tiny").policy("low")
+    assert not get_preset("tiny").policy("low").bf16  # fp32 unless a build asks for bf16
+    train = dataclasses.replace(get_preset("tiny").policy("low"), bf16=True)
     source = get_source("synthetic")
-    assert train.bf16 and reference_policy.training_on(train, "cpu").bf16 is native
+    assert reference_policy.training_on(train, "cpu").bf16 is native
     key = reference_policy.cache_key("low", source, 0, train)
     monkeypatch.setattr(devices, "bf16_native", lambda device: not native)
     assert reference_policy.cache_key("low", source, 0, train) != key

@@ -91,8 +91,8 @@ def test_report_refuses_what_is_not_a_result_in_one_line(tmp_path, run_cli):
         "criteria": {"plcc": 0.5, "srcc": 0.5, "krcc": 0.4, "rmse": 0.2},
     }
     cases = {
-        b"{": "not a readable result file",
-        b"\xff\xfe": "not a readable result file",  # not UTF-8
+        b"{": "not a valid result file (not JSON",
+        b"\xff\xfe": "not a valid result file (not UTF-8 text)",
         b"[]": "holds no eval-iqa result",
         b"null": "needs method, task, criteria",
         json.dumps({**good, "criteria": {}}).encode(): "criteria must give plcc",
@@ -366,7 +366,7 @@ def test_hand_edited_attributes_are_caught(tiny_build, tmp_path, run_cli):
         "complete as 1": (lambda f: f.attrs.__setitem__("complete", 1), "incomplete file"),
         "seed edited": (lambda f: f.attrs.__setitem__("seed", 99), "attributes do not match their digest"),
         "no attrs digest": (lambda f: f.attrs.__delitem__("attrs_digest"), "no attribute digest"),
-        "kind as array": (lambda f: f.attrs.__setitem__("kind", np.arange(3)), "not a MyRMB dataset file"),
+        "kind as array": (lambda f: f.attrs.__setitem__("kind", np.arange(3)), "not a MyRMB dataset or"),
         "schema as text": (lambda f: f.attrs.__setitem__("schema_version", "abc"), "is not a number"),
     }
     for name, (edit, msg) in cases.items():

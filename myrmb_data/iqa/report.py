@@ -23,7 +23,7 @@ def load_results(paths: list[Path]) -> list[dict]:
     scored_on: tuple[Path, dict] | None = None  # the first result's file and what it was scored on
     where: dict[tuple[str, str], Path] = {}  # (task, method) -> its file
     for p in map(Path, paths):
-        data = read_json(p, "eval-iqa result file")
+        data = read_json(p, "result file")
         results = data if isinstance(data, list) else [data]
         if not results:
             raise MyRMBError(f"{p}: holds no eval-iqa result (an empty list)")
