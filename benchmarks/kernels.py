@@ -1,8 +1,9 @@
-"""What pinning the CPU kernels (``myrmb_data.kernels``) costs: judge training and label embedding with
-the pinned AVX2 kernels against the CPU's own (``MYRMB_KERNELS=native``), in one run, each in a fresh
-process (the kernels are chosen when torch starts). It also says whether the two give the same bits.
+"""What pinning the CPU kernels (``myrmb_data.kernels``) costs: rendering the synthetic world, the motion
+blur, judge training and label embedding with the pinned AVX2 kernels ("ours") against the CPU's own
+(``MYRMB_KERNELS=native``, "peer"), in one run, each in a fresh process (the kernels are chosen when the
+libraries start). It also says whether the two give the same bits.
 
-    python benchmarks/kernels.py [--steps 8] [--batch 32] [--label-rows 256]
+    python benchmarks/kernels.py [--steps 8] [--batch 32] [--label-rows 256] [--render-rows 64]
 
 On an AVX2-only CPU both are the same kernels (ratio about 1, same bits); on a CPU with AVX-512 the
 native ones may be faster and sum in another order.
@@ -20,19 +21,38 @@ import time
 from pathlib import Path
 
 
-def child(steps: int, batch: int, label_rows: int) -> dict:
+def child(steps: int, batch: int, label_rows: int, render_rows: int) -> dict:
     import numpy as np
     import torch
     from training import fake_rows  # benchmarks/training.py
 
     import myrmb_data  # noqa: F401  (pins the kernels, unless MYRMB_KERNELS=native)
+    from myrmb_data import distortions as D
     from myrmb_data.build import run_policy
     from myrmb_data.kernels import settings
     from myrmb_data.policy import Policy, PolicyConfig, ViewReadouts, readout_loss
     from myrmb_data.presets import JUDGE_WIDTH
+    from myrmb_data.sources import get_source
     from myrmb_data.training import Optimisation, Trainer
 
     out = {"kernels": settings()}
+    source = get_source("synthetic")
+    for task in ("high", "low"):
+        source.references(task, range(4), 0)  # warm-up
+        t = time.perf_counter()
+        refs = source.references(task, range(render_rows), 0)
+        render = render_rows / (time.perf_counter() - t)
+        view = refs.arrays[f"images/{refs.spec.views[0]}"]
+        t = time.perf_counter()
+        blurred = D.distort(view, "mb", 5, seed=0, keys=[(task, i, "v") for i in range(len(view))]).images
+        distort = len(view) / (time.perf_counter() - t)
+        pixels = hashlib.sha256(b"".join(refs.arrays[f"images/{v}"].tobytes() for v in refs.spec.views))
+        out[f"{task}-data"] = {
+            "render": render,
+            "distort": distort,
+            "images_sha256": pixels.hexdigest(),
+            "blur_sha256": hashlib.sha256(blurred.tobytes()).hexdigest(),
+        }
     for task in ("high", "low"):
         cfg = PolicyConfig.for_task(task, JUDGE_WIDTH)
         rows = fake_rows(task, 2 * batch)
@@ -65,14 +85,12 @@ def child(steps: int, batch: int, label_rows: int) -> dict:
 
 
 def run(mode: str, args) -> dict:
-    env = {
-        k: v
-        for k, v in os.environ.items()
-        if k not in ("ATEN_CPU_CAPABILITY", "ONEDNN_MAX_CPU_ISA", "MKL_CBWR")
-    }
+    from myrmb_data.kernels import PINNED
+
+    env = {k: v for k, v in os.environ.items() if k not in PINNED}  # as a shell that set none of them
     env["MYRMB_KERNELS"] = mode
     cmd = [sys.executable, __file__, "--child", "--steps", str(args.steps), "--batch", str(args.batch)]
-    cmd += ["--label-rows", str(args.label_rows)]
+    cmd += ["--label-rows", str(args.label_rows), "--render-rows", str(args.render_rows)]
     res = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=Path(__file__).parent, check=True)
     return json.loads(res.stdout.strip().splitlines()[-1])
 
@@ -82,22 +100,31 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=8)
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--label-rows", type=int, default=256)
+    ap.add_argument("--render-rows", type=int, default=64, help="references rendered and blurred")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
-        print(json.dumps(child(args.steps, args.batch, args.label_rows)))
+        print(json.dumps(child(args.steps, args.batch, args.label_rows, args.render_rows)))
         return
     pinned, native = run("pinned", args), run("native", args)
     k = native["kernels"]
     print(f"cpu {k['cpu']} ({', '.join(k['cpu_flags'])}); native kernels {k['aten_cpu_capability']}, "
           f"pinned {pinned['kernels']['aten_cpu_capability']}")  # fmt: skip
     for task in ("high", "low"):
+        a, b = pinned[f"{task}-data"], native[f"{task}-data"]
+        print(line(f"render {task}", a["render"], b["render"]))
+        print(line(f"motion blur 5 {task}", a["distort"], b["distort"]))
+        same = a["images_sha256"] == b["images_sha256"], a["blur_sha256"] == b["blur_sha256"]
+        print(f"{'':<20} same bits: images {same[0]}, blurred {same[1]}")
         for stage in ("train", "label"):
-            a, b = pinned[task][stage], native[task][stage]
             what = f"{stage} judge {task}" if stage == "train" else f"label embed {task}"
-            print(f"{what:<20} ours {a:7.1f} samples/s  peer {b:7.1f} samples/s  ratio {a / b:5.2f}")
-        same = {s: pinned[task][f"{s}_sha256"] == native[task][f"{s}_sha256"] for s in ("weights", "labels")}
-        print(f"{'':<20} same bits: trained weights {same['weights']}, label embeddings {same['labels']}")
+            print(line(what, pinned[task][stage], native[task][stage]))
+        same = [pinned[task][f"{s}_sha256"] == native[task][f"{s}_sha256"] for s in ("weights", "labels")]
+        print(f"{'':<20} same bits: trained weights {same[0]}, label embeddings {same[1]}")
+
+
+def line(what: str, ours: float, peer: float) -> str:
+    return f"{what:<20} ours {ours:7.1f} samples/s  peer {peer:7.1f} samples/s  ratio {ours / peer:5.2f}"
 
 
 if __name__ == "__main__":

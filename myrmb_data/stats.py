@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from myrmb_data.fileio import atomic_target, check_folder, make_folder
+from myrmb_data.fileio import atomic_folder, atomic_target, check_folder
 from myrmb_data.judge import SAME_HARM, format_judge, judge_report, num, spearman
 from myrmb_data.store import DatasetFile
 from myrmb_data.tasks import TASKS, task_spec
@@ -132,17 +133,22 @@ def write_stats(path: Path, out_dir: Path, force: bool = False) -> dict:
     tables = {task: cell_table(path, task) for task in TASKS}
     report = {task: label_checks(table, task) for task, table in tables.items()}
     judge = judge_report(path)
-    make_folder(out_dir)
-    for task, table in tables.items():
-        with atomic_target(out_dir / f"{task}_cells.csv", force) as tmp:
-            table.to_csv(tmp, index=False, float_format="%.6g")
-        spec = task_spec(task)
-        plot_cells(table, task, spec.metric, spec.metric_label, out_dir / f"{task}_{spec.metric}.png", force)
-        plot_cells(table, task, "ed", "mean Euclidean distance (ED)", out_dir / f"{task}_ed.png", force)
-    with atomic_target(out_dir / "stats.json", force) as tmp:
-        tmp.write_text(json.dumps(_nulls(report), indent=2, allow_nan=False))
-    with atomic_target(out_dir / "judge.json", force) as tmp:
-        tmp.write_text(json.dumps(_nulls(judge), indent=2, allow_nan=False))
+    # a new folder appears whole or not at all (a killed run leaves none); into an existing one (a user's,
+    # with other files) each file is replaced whole
+    fresh = not out_dir.exists()
+    with atomic_folder(out_dir, inputs=[path]) if fresh else contextlib.nullcontext(out_dir) as folder:
+        for task, table in tables.items():
+            with atomic_target(folder / f"{task}_cells.csv", force) as tmp:
+                table.to_csv(tmp, index=False, float_format="%.6g")
+            spec = task_spec(task)
+            plot_cells(
+                table, task, spec.metric, spec.metric_label, folder / f"{task}_{spec.metric}.png", force
+            )
+            plot_cells(table, task, "ed", "mean Euclidean distance (ED)", folder / f"{task}_ed.png", force)
+        with atomic_target(folder / "stats.json", force) as tmp:
+            tmp.write_text(json.dumps(_nulls(report), indent=2, allow_nan=False))
+        with atomic_target(folder / "judge.json", force) as tmp:
+            tmp.write_text(json.dumps(_nulls(judge), indent=2, allow_nan=False))
     return {"tasks": report, "judge": judge}
 
 

@@ -3,6 +3,9 @@ import myrmb_data  # noqa: F401
 
 # isort: split
 import dataclasses
+import os
+import subprocess
+import sys
 
 import pytest
 import torch
@@ -107,3 +110,33 @@ def weight_home(tmp_path, monkeypatch):
         return path
 
     return put
+
+
+@pytest.fixture(scope="session")
+def process_shards(tiny_build, tmp_path_factory, policy_cache):
+    """The three shards of the tiny build, each built by its own `myrmb` process."""
+    d = tmp_path_factory.mktemp("shards")
+    procs = [
+        subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "myrmb_data",
+                "build-dataset",
+                "--preset",
+                "tiny",
+                "--shard",
+                f"{i}/3",
+                "--out",
+                str(d / f"s{i}.h5"),
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            env={**os.environ, "OMP_NUM_THREADS": "1"},
+        )
+        for i in (1, 2, 3)
+    ]
+    for p in procs:
+        out, err = p.communicate(timeout=600)
+        assert p.returncode == 0, err.decode()[-2000:]
+    return [d / f"s{i}.h5" for i in (1, 2, 3)]

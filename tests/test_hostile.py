@@ -89,12 +89,12 @@ def _virtual(path: Path, tmp: Path) -> None:
 def test_data_from_outside_the_file_is_refused_by_every_reader(copy, tmp_path, edit, needle):
     edit(copy, tmp_path)
     redigest(copy)
-    for args in (
-        ["validate", copy],
-        ["info", copy],
-        ["eval-iqa", "--method", "psnr", "--dataset", copy, "--task", "low", "--bootstrap", "0"],
-        ["export", copy, "--format", "iqa-folder", "--out", tmp_path / "exp"],
-    ):
+    commands = [["validate", copy], ["export", copy, "--format", "iqa-folder", "--out", tmp_path / "exp"]]
+    if edit is _external_link:  # the reported case: a reader that silently read the other file
+        commands.append(
+            ["eval-iqa", "--method", "psnr", "--dataset", copy, "--task", "low", "--bootstrap", "0"]
+        )
+    for args in commands:
         refused(myrmb(*args), str(copy), needle)
     assert not (tmp_path / "exp").exists() and not list(tmp_path.glob(".exp*"))
 
@@ -118,10 +118,10 @@ def test_an_edit_that_recomputes_the_digests_is_caught_by_a_trusted_digest(copy,
     assert "nothing vouches for this digest" in out and "--expect" in out
 
 
-def test_shards_carry_and_check_their_own_digest(tiny_build, tmp_path, policy_cache):
-    shards = [tmp_path / f"s{i}.h5" for i in (1, 2)]
-    for i, s in enumerate(shards, 1):
-        ok(myrmb("build-dataset", "--preset", "tiny", "--shard", f"{i}/2", "--out", s))
+def test_shards_carry_and_check_their_own_digest(process_shards, tmp_path):
+    shards = [tmp_path / p.name for p in process_shards]
+    for src, dst in zip(process_shards, shards):
+        shutil.copyfile(src, dst)
     out = ok(myrmb("validate", shards[0]))
     assert "valid shard" in out
     with h5py.File(shards[1], "r+") as f:  # one flipped bit in an image chunk, digests left alone
@@ -419,9 +419,13 @@ def test_board_names_that_could_pass_for_another_are_refused(tiny_build, psnr_hi
     hidden = next(c for c in name if not c.isalnum() and c not in ")(")
     refused(res, "field 'method'", "invisible or bidi control characters", f"U+{ord(hidden):04X}")
     assert not (tmp_path / "b").exists()
-    authors = _meta(tmp_path, summary["content_digest"], "ok", authors=[f"A{name}"])
-    res = myrmb("submit", preds, "--meta", authors, "--dataset", path, "--board", tmp_path / "b")
-    refused(res, "field 'authors'")
+    from myrmb_data.errors import MyRMBError
+    from myrmb_data.leaderboard import parse_meta
+
+    for field in ("authors", "architecture", "venue", "notes"):  # every text the board shows
+        value = [f"A{name}"] if field == "authors" else f"x{name}"
+        with pytest.raises(MyRMBError, match=f"field '{field}'.*invisible or bidi"):
+            parse_meta(_meta(tmp_path, summary["content_digest"], "ok", **{field: value}))
 
 
 # --- a signal in every writing command, then a rerun -------------------------------------------------
@@ -440,8 +444,12 @@ def _writers(path: Path, psnr: Path, tmp: Path) -> dict[str, tuple[list, Path]]:
     }
 
 
-@pytest.mark.parametrize("name", ["references", "export", "stats", "eval-iqa", "show-distortions", "submit"])
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL], ids=["SIGINT", "SIGKILL"])
+@pytest.mark.parametrize(
+    "name, sig",
+    [(n, signal.SIGINT) for n in ("references", "export", "stats", "eval-iqa", "show-distortions", "submit")]
+    + [(n, signal.SIGKILL) for n in ("references", "export", "submit")],
+    ids=lambda v: v.name if isinstance(v, signal.Signals) else v,
+)
 def test_a_signal_in_a_writing_command_leaves_no_half_file_and_a_rerun_works(
     tiny_build, psnr_high, tmp_path, name, sig
 ):

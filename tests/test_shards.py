@@ -5,8 +5,6 @@ import os
 import random
 import shutil
 import signal
-import subprocess
-import sys
 import threading
 import time
 
@@ -27,36 +25,6 @@ def test_shard_ranges_tile_whole_chunks():
         assert all(r.start % chunk == 0 for r in ranges)
     with pytest.raises(MyRMBError, match="index must be 1..3"):
         shard_range(10, 4, 0, 3)
-
-
-@pytest.fixture(scope="module")
-def process_shards(tiny_build, tmp_path_factory, policy_cache):
-    """The three shards of the tiny build, each built by its own `myrmb` process."""
-    d = tmp_path_factory.mktemp("shards")
-    procs = [
-        subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "myrmb_data",
-                "build-dataset",
-                "--preset",
-                "tiny",
-                "--shard",
-                f"{i}/3",
-                "--out",
-                str(d / f"s{i}.h5"),
-            ],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            env={**os.environ, "OMP_NUM_THREADS": "1"},
-        )
-        for i in (1, 2, 3)
-    ]
-    for p in procs:
-        out, err = p.communicate(timeout=600)
-        assert p.returncode == 0, err.decode()[-2000:]
-    return [d / f"s{i}.h5" for i in (1, 2, 3)]
 
 
 def test_shards_from_separate_processes_merge_in_any_order(tiny_build, process_shards, tmp_path, run_cli):
