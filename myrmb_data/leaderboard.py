@@ -356,11 +356,22 @@ def _submit(preds: Path, meta_path: Path, dataset: Path, board: Path, replace: b
     }
     with atomic_target(folder / f"{slug}.csv", force=True) as tmp:
         shutil.copyfile(preds, tmp)
-    StoredSubmission.model_validate(record)  # what render and check will read back
-    with atomic_target(target, force=True) as tmp:
-        tmp.write_text(json.dumps(record, indent=1, sort_keys=True, allow_nan=False) + "\n")
+    _write_record(target, record)
     _render(board)
     return target
+
+
+def _write_record(path: Path, record: dict) -> None:
+    """Store a submission record, validated as ``render`` and ``check`` will read it back."""
+    StoredSubmission.model_validate(record)
+    with atomic_target(path, force=True) as tmp:
+        tmp.write_text(json.dumps(record, indent=1, sort_keys=True, allow_nan=False) + "\n")
+
+
+def _stored_predictions(rec: dict) -> Path | None:
+    """A record's predictions file, or None where it is missing or no longer the file that was scored."""
+    preds = rec["_path"].with_name(rec["predictions"])
+    return preds if preds.is_file() and file_sha256(preds) == rec["predictions_sha256"] else None
 
 
 def require_board(board: Path) -> Path:
@@ -422,19 +433,19 @@ def rebase(board: Path, dataset: Path) -> list[tuple[str, dict, dict]]:
         digest = dataset_digest(dataset)
         fresh = []
         for rec in recs:
-            p = rec["_path"]
-            preds = p.with_name(rec["predictions"])
-            if not preds.is_file() or file_sha256(preds) != rec["predictions_sha256"]:
-                raise MyRMBError(f"{p}: predictions file {preds.name} is missing or changed; nothing rebased")
+            preds = _stored_predictions(rec)
+            if preds is None:
+                raise MyRMBError(
+                    f"{rec['_path']}: predictions file {rec['predictions']} is missing or changed; "
+                    "nothing rebased"
+                )
             meta = SubmissionMeta.model_validate({**rec["meta"], "dataset_digest": digest})
             check_ids_belong(preds, dataset, meta.task)
             fresh.append((rec, meta, _stable(score(preds, meta, dataset))))
         for rec, meta, result in fresh:
             record = {k: rec[k] for k in ("format", "predictions", "predictions_sha256")}
             record.update(meta=meta.model_dump(), result=result, toolkit_version=__version__)
-            StoredSubmission.model_validate(record)
-            with atomic_target(rec["_path"], force=True) as tmp:
-                tmp.write_text(json.dumps(record, indent=1, sort_keys=True, allow_nan=False) + "\n")
+            _write_record(rec["_path"], record)
         _render(board)
     return [(rec["_path"].stem, rec["result"]["criteria"], result["criteria"]) for rec, _, result in fresh]
 
@@ -461,9 +472,9 @@ def check(board: Path, dataset: Path) -> list[str]:
         if rec["meta"]["dataset_digest"] != digest:
             problems.append(f"{p.name}: scored on another build ({rec['meta']['dataset_digest'][:16]}...)")
             continue
-        preds = p.with_name(rec["predictions"])
-        if not preds.is_file() or file_sha256(preds) != rec["predictions_sha256"]:
-            problems.append(f"{p.name}: predictions file {preds.name} is missing or changed")
+        preds = _stored_predictions(rec)
+        if preds is None:
+            problems.append(f"{p.name}: predictions file {rec['predictions']} is missing or changed")
             continue
         meta = SubmissionMeta.model_validate(rec["meta"])
         try:

@@ -708,9 +708,7 @@ def _attr_value(name: str, key: str, v):
             raise MyRMBError(f"{name}: attribute {key!r} is not UTF-8 text") from None
     if isinstance(v, str) and len(v) > MAX_ATTR_BYTES:
         raise MyRMBError(f"{name}: attribute {key!r} is larger than {MAX_ATTR_BYTES >> 20} MiB")
-    if isinstance(v, str) and (
-        v[:1] in "{[" or (key in ATTRIBUTES and ATTRIBUTES[key][0].startswith("a JSON"))
-    ):
+    if isinstance(v, str) and v[:1] in "{[":  # JSON objects and lists (a JSON string stays a str)
         try:
             v = json.loads(v)
         except json.JSONDecodeError as exc:
