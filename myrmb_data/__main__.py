@@ -1,5 +1,5 @@
 """``python -m myrmb_data``: the same as the ``myrmb`` command."""
 
-from myrmb_data.cli import main
+from myrmb_data.entry import main
 
 main()

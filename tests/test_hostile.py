@@ -484,6 +484,26 @@ def test_a_signal_in_a_writing_command_leaves_no_half_file_and_a_rerun_works(
     assert not [p for p in leftovers if p.name.endswith(".partial")], leftovers
 
 
+@pytest.mark.parametrize("sig, status", [(signal.SIGINT, 130), (signal.SIGTERM, 143)], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_while_the_command_line_loads_is_one_line(tiny_build, sig, status):
+    # CI's contended cores can take seconds to import torch and OpenCV; a signal in that time is the same
+    # clean stop as one during the work. The first run's .pyc files are warm, so 0.15 s is mid-import.
+    proc = subprocess.Popen(
+        [MYRMB, "info", str(tiny_build[0])],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
+    time.sleep(0.15)
+    os.killpg(proc.pid, sig)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == status, err
+    assert "Traceback" not in err
+    assert err.strip() in ("myrmb: interrupted", "myrmb: terminated"), err
+
+
 def test_an_output_on_a_read_only_file_system_is_one_line(tiny_build):
     refused(myrmb("export", tiny_build[0], "--format", "iqa-folder", "--out", "/proc/myrmb-export"))
     refused(
