@@ -484,7 +484,9 @@ def test_a_signal_in_a_writing_command_leaves_no_half_file_and_a_rerun_works(
     assert not [p for p in leftovers if p.name.endswith(".partial")], leftovers
 
 
-@pytest.mark.parametrize("sig, status", [(signal.SIGINT, 130), (signal.SIGTERM, 143)], ids=["SIGINT", "SIGTERM"])
+@pytest.mark.parametrize(
+    "sig, status", [(signal.SIGINT, 130), (signal.SIGTERM, 143)], ids=["SIGINT", "SIGTERM"]
+)
 def test_a_signal_while_the_command_line_loads_is_one_line(tiny_build, sig, status):
     # CI's contended cores can take seconds to import torch and OpenCV; a signal in that time is the same
     # clean stop as one during the work. The first run's .pyc files are warm, so 0.15 s is mid-import.
