@@ -337,12 +337,7 @@ def build_dataset(
     source = get_source(cfg.source, cfg.trust_pickle)
     loaded = {t: resolve_policy(t, cfg, source, policies.get(t), timer, workers, log) for t in TASKS}
     attrs = build_attrs(cfg, source, loaded)
-    ranges = {
-        t: range(cfg.preset.count(t))
-        if shard is None
-        else shard_range(cfg.preset.count(t), cfg.preset.chunk, *shard)
-        for t in TASKS
-    }
+    ranges = reference_ranges(cfg, shard)
     counts = {t: len(r) * cfg.per_reference for t, r in ranges.items()}
     if shard is not None:
         attrs["shard"] = {
@@ -357,14 +352,8 @@ def build_dataset(
         DatasetWriter(tmp, counts, attrs, cfg.compression, kind=kind) as writer,
     ):
         for task in TASKS:
-            n_refs, r = cfg.preset.count(task), ranges[task]
-            splits = assign_splits(n_refs, cfg.seed, task, cfg.preset.split)
-            with timer.stage(f"label {task}", len(r)) as step:
-                for a in range(r.start, r.stop, cfg.preset.chunk):
-                    ids = np.arange(a, min(r.stop, a + cfg.preset.chunk))
-                    rows = label_chunk(task, ids, cfg, source, loaded[task].policy, splits)
-                    writer.write(task, (a - r.start) * cfg.per_reference, rows)
-                    step(len(ids))
+            policy = loaded[task].policy
+            _label_task(writer, task, ranges[task], cfg, source=source, policy=policy, timer=timer)
         digest = writer.finish(normalise=shard is None, timer=timer)
     manifest = {
         "file": str(out),
@@ -375,10 +364,33 @@ def build_dataset(
         "threads": torch.get_num_threads(),
         "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
-    if shard is None:
+    if shard is None:  # <out>.build.json: what vouches for the file (``store.trusted_digest``)
         with atomic_target(out.with_name(out.name + ".build.json"), force=True) as tmp:
             tmp.write_text(json.dumps(manifest, indent=2))
     return manifest
+
+
+def reference_ranges(cfg: BuildConfig, shard: tuple[int, int] | None) -> dict[str, range]:
+    """The references of each task a build labels: all of them, or shard ``(i, N)``'s range."""
+    return {
+        t: range(cfg.preset.count(t))
+        if shard is None
+        else shard_range(cfg.preset.count(t), cfg.preset.chunk, *shard)
+        for t in TASKS
+    }
+
+
+def _label_task(
+    writer: DatasetWriter, task: str, refs: range, cfg: BuildConfig, *, source, policy, timer
+) -> None:
+    """Label the references ``refs`` of ``task`` chunk by chunk and write their rows."""
+    splits = assign_splits(cfg.preset.count(task), cfg.seed, task, cfg.preset.split)
+    with timer.stage(f"label {task}", len(refs)) as step:
+        for a in range(refs.start, refs.stop, cfg.preset.chunk):
+            ids = np.arange(a, min(refs.stop, a + cfg.preset.chunk))
+            rows = label_chunk(task, ids, cfg, source, policy, splits)
+            writer.write(task, (a - refs.start) * cfg.per_reference, rows)
+            step(len(ids))
 
 
 def write_reference_file(
@@ -410,71 +422,6 @@ def write_reference_file(
     with timer.stage("write"):
         attrs = {"source": source.describe(), "seed": seed, "count": count}
         write_references(out, batch, attrs, force=force)
-
-
-EXECUTORS = ("local", "dask")
-
-
-def parse_shard(text: str) -> tuple[int, int]:
-    """``"I/N"`` -> (I, N), 1 <= I <= N."""
-    try:
-        i, n = (int(x) for x in text.split("/"))
-    except ValueError:
-        raise MyRMBError(f"--shard must be I/N (e.g. 1/4), got {text!r}") from None
-    if n < 1 or not 1 <= i <= n:
-        raise MyRMBError(f"--shard {text}: need 1 <= I <= N")
-    return i, n
-
-
-@dataclass(frozen=True)
-class Execution:
-    """Where a build runs: here (all of it, or one ``shard`` "I/N"), or as ``shards`` Dask tasks."""
-
-    executor: str = "local"
-    shard: str | None = None
-    shards: int | None = None
-    workers: int = 1
-    scheduler: str | None = None
-    shard_dir: Path | None = None
-
-    def __post_init__(self) -> None:
-        if self.executor not in EXECUTORS:
-            raise MyRMBError(f"unknown executor {self.executor!r}; valid: {', '.join(EXECUTORS)}")
-        if self.executor == "dask" and self.shard is not None:
-            raise MyRMBError("--shard builds one shard by hand; --executor dask builds them all")
-
-
-def run_build(
-    out: Path,
-    cfg: BuildConfig,
-    run: Execution,
-    *,
-    policies: dict[str, Path | None] | None = None,
-    force: bool = False,
-    timer: StageTimer | None = None,
-    log=print,
-) -> dict:
-    """``myrmb build-dataset``: the build (or one shard of it) here, or its shards on Dask, then merged.
-    Both paths refuse an existing ``out`` before any work."""
-    if run.executor == "dask":
-        from myrmb_data.distributed import build_with_dask
-
-        return build_with_dask(
-            out,
-            cfg,
-            policies,
-            shards=run.shards,
-            workers=run.workers,
-            scheduler=run.scheduler,
-            shard_dir=run.shard_dir,
-            force=force,
-            timer=timer,
-            log=log,
-        )
-    shard = parse_shard(run.shard) if run.shard else None
-    return build_dataset(
-        out, cfg, policies, force=force, workers=run.workers, timer=timer, log=log, shard=shard
-    )
 
 
 def create_dataset(

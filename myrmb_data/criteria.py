@@ -18,6 +18,8 @@ from myrmb_data import seeding
 from myrmb_data.errors import MyRMBError
 
 CRITERIA = ("plcc", "srcc", "krcc", "rmse")
+LOWER_IS_BETTER = ("rmse",)  # the criteria where a smaller number is better agreement
+RANKED_BY = "srcc"  # the paper's headline criterion: tables and the board sort by it
 FITS = ("none", "logistic4")
 
 

@@ -38,6 +38,11 @@ BatchFn = Callable[
 JPEG_SUBSAMPLING = "4:2:0"
 JPEG_SUBSAMPLING_CODE = "420"  # simplejpeg's name for it
 MOTION_ANGLE_RANGE = (0.0, 180.0)  # degrees; a line kernel is symmetric, so this covers every direction
+# What a dataset file can hold: a type's name in NAME_BYTES ASCII bytes, levels 1..MAX_LEVEL (0 marks
+# the references). ``register_distortion`` refuses a type that does not fit, rather than the file
+# truncating its name or ``validate`` refusing its build afterwards.
+NAME_BYTES = 8
+MAX_LEVEL = 5
 
 
 @dataclass(frozen=True)
@@ -79,12 +84,14 @@ def register_distortion(
     parameters it used (fixed and sampled); ``levels`` holds one parameter dict per level, ``sampled``
     names the parameters it draws per image. A build stores every one of them (``params/<name>``).
     ``batch_fn(images, params, rngs)``, if given, is a faster path that must give the same bytes."""
-    if not name or not name.isidentifier():
-        raise MyRMBError(f"distortion name {name!r} must be a non-empty identifier")
+    if not name or not name.isidentifier() or not name.isascii():
+        raise MyRMBError(f"distortion name {name!r} must be a non-empty ASCII identifier")
+    if len(name) > NAME_BYTES:
+        raise MyRMBError(f"distortion name {name!r} is longer than the {NAME_BYTES} bytes a dataset stores")
     if name in DISTORTIONS and not replace:
         raise MyRMBError(f"distortion {name!r} is already registered (pass replace=True)")
-    if not levels:
-        raise MyRMBError(f"distortion {name!r} needs at least one level")
+    if not 1 <= len(levels) <= MAX_LEVEL:
+        raise MyRMBError(f"distortion {name!r} has {len(levels)} levels; a dataset holds 1 to {MAX_LEVEL}")
     spec = Distortion(name, fn, tuple(dict(lv) for lv in levels), description, batch_fn, tuple(sampled))
     for p in spec.param_names:
         if not p.isidentifier():

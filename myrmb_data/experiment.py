@@ -142,6 +142,7 @@ def run_experiment(
     out = Path(out)
     tasks = [t for t in TASKS if t in checkpoints]
     features = {t: IQAFeatures(checkpoints[t], dataset, t) for t in tasks}
+    # what a resumed experiment must share with the one it continues
     setup = {
         "dataset_digest": dataset_digest(dataset),
         "iqa_sha256": {t: features[t].sha256 for t in tasks},
@@ -158,56 +159,126 @@ def run_experiment(
     constant = {t: constant_baseline(dataset, t, get_decision_preset(preset, t)) for t in tasks}
     if finished:
         log(f"resuming: {len(finished)} of {len(plan)} runs finished before the stop")
-    records, groups, done = [], [], []
+    done = _train_runs(
+        dataset, out, plan, finished, setup=setup, features=features, log=log, progress=progress
+    )
+    groups = [g for run in done for g in run["groups"]]
+    runs = pd.DataFrame([run["record"] for run in done])
+    _write(out / "runs.csv", runs.to_csv(index=False))
+    summary = _write_tables(out, runs, tasks, constant, seeds)
+    _write_groups(out, groups, tasks)
+    meta = _experiment_json(
+        dataset,
+        setup,
+        done,
+        features=features,
+        checkpoints=checkpoints,
+        resumed=len(finished),
+        summary=summary,
+    )
+    _write(out / "experiment.json", json.dumps(meta, indent=2, allow_nan=False) + "\n")
+    (out / PROGRESS).unlink(missing_ok=True)
+    return {"runs": runs, "summary": summary}
+
+
+def _train_runs(
+    dataset: Path, out: Path, plan: list, finished: dict, *, setup: dict, features: dict, log, progress
+) -> list[dict]:
+    """Every run of ``plan`` (those in ``finished`` taken as they are), in order; after each one trained,
+    the progress file and runs.csv so far are rewritten, so a stop loses at most the run in progress."""
+    done: list[dict] = []
     for task, variant, qe, seed in plan:
         rid = _run_id(task, variant, qe, seed)
         run = finished.get(rid)
         if run is None:
             cfg = DecisionConfig(task, variant, qe)
-            tr = get_decision_preset(preset, task)
+            tr = get_decision_preset(setup["preset"], task)
+            device = setup["device"]
             res = train_decision(dataset, cfg, tr, seed=seed, iqa=features[task], device=device, log=log)
-            m = METRIC[task]
-            g = quality_groups(res["test_q"])
-            run = {
-                "id": rid,
-                "record": {
-                    "task": task,
-                    "variant": variant,
-                    "quality_embedding": qe,
-                    "seed": seed,
-                    m: float(res["test"][m]),
-                    "test_nll": float(res["test"]["nll"]),
-                    "best_val_loss": float(res["best_val_loss"]),
-                    "n_test": int(res["test"]["n"]),
-                    "seconds": float(res["seconds"]),
-                },
-                "trained_on": res["trained_on"],
-                "groups": [
-                    {
-                        "task": task,
-                        "variant": variant + ("+qe" if qe else ""),
-                        "seed": seed,
-                        "group": GROUPS[k],
-                        "value": float(res["per_sample"][g == k].mean()),
-                    }
-                    for k in range(len(GROUPS))
-                ],
-            }
+            run = _run_record(rid, cfg, seed, res)
         done.append(run)
-        records.append(run["record"])
-        groups.extend(run["groups"])
         if rid not in finished:
             _write(out / PROGRESS, json.dumps({"setup": setup, "total": len(plan), "runs": done}) + "\n")
-            _write(out / "runs.csv", pd.DataFrame(records).to_csv(index=False))  # so far, in case of a stop
+            so_far = pd.DataFrame([r["record"] for r in done])  # in case of a stop
+            _write(out / "runs.csv", so_far.to_csv(index=False))
         if progress:
             progress(1)
-    runs = pd.DataFrame(records)
-    _write(out / "runs.csv", runs.to_csv(index=False))
-    summary = {}
+    return done
 
-    def cell(sel: pd.DataFrame, m: str) -> str:
-        return f"{sel[m].mean():.4f} ± {sel[m].std(ddof=1):.4f}" if len(sel) > 1 else f"{sel[m].mean():.4f}"
 
+def _experiment_json(
+    dataset: Path,
+    setup: dict,
+    done: list[dict],
+    *,
+    features: dict,
+    checkpoints: dict,
+    resumed: int,
+    summary: dict,
+) -> dict:
+    """experiment.json: what the experiment ran on and with, and its summary."""
+    preset, seeds, tasks = setup["preset"], setup["seeds"], list(features)
+    meta = {
+        "dataset": str(dataset),
+        "dataset_digest": setup["dataset_digest"],
+        "preset": preset,
+        "training": {t: get_decision_preset(preset, t).to_dict() for t in tasks},
+        "seeds": seeds,
+        # every distinct (device, precision, processes, CPU threads) the runs trained on, resumed ones too
+        "trained_on": [
+            json.loads(k)
+            for k in sorted({json.dumps(r["trained_on"], sort_keys=True) for r in done if "trained_on" in r})
+        ],
+        "iqa_checkpoints": {
+            t: {"path": str(p), "sha256": features[t].sha256} for t, p in checkpoints.items()
+        },
+        "runs_resumed": resumed,
+        "toolkit_version": __version__,
+        "libraries": library_versions(),
+        "summary": summary,
+    }
+    return meta
+
+
+def _run_record(rid: str, cfg: DecisionConfig, seed: int, res: dict) -> dict:
+    """One finished run as the progress file and the tables keep it: its row of runs.csv, what it
+    trained on, and its mean decision metric per quality group."""
+    m = METRIC[cfg.task]
+    g = quality_groups(res["test_q"])
+    return {
+        "id": rid,
+        "record": {
+            "task": cfg.task,
+            "variant": cfg.variant,
+            "quality_embedding": cfg.quality_embedding,
+            "seed": seed,
+            m: float(res["test"][m]),
+            "test_nll": float(res["test"]["nll"]),
+            "best_val_loss": float(res["best_val_loss"]),
+            "n_test": int(res["test"]["n"]),
+            "seconds": float(res["seconds"]),
+        },
+        "trained_on": res["trained_on"],
+        "groups": [
+            {
+                "task": cfg.task,
+                "variant": cfg.variant + ("+qe" if cfg.quality_embedding else ""),
+                "seed": seed,
+                "group": GROUPS[k],
+                "value": float(res["per_sample"][g == k].mean()),
+            }
+            for k in range(len(GROUPS))
+        ],
+    }
+
+
+def _cell(sel: pd.DataFrame, m: str) -> str:
+    return f"{sel[m].mean():.4f} ± {sel[m].std(ddof=1):.4f}" if len(sel) > 1 else f"{sel[m].mean():.4f}"
+
+
+def _write_tables(out: Path, runs: pd.DataFrame, tasks: list[str], constant: dict, seeds: int) -> dict:
+    """decision_table and quality_embedding (.csv and .md); returns the summary (mean, std per variant)."""
+    summary: dict = {}
     # the floor every variant must clear: the input-blind predictor on the same test subset
     table = [{"variant": "constant predictor (majority skill / median action)"}]
     for t in tasks:
@@ -223,7 +294,7 @@ def run_experiment(
         }
         for t in tasks:
             sel = runs[(runs.task == t) & (runs.variant == v) & ~runs.quality_embedding]
-            row[f"{t} {METRIC[t]}"] = cell(sel, METRIC[t])
+            row[f"{t} {METRIC[t]}"] = _cell(sel, METRIC[t])
             summary.setdefault(t, {})[v] = {
                 "mean": float(sel[METRIC[t]].mean()),
                 # one seed has no spread: JSON's null, as the tables' "± 0.0000" is no measurement of it
@@ -244,37 +315,20 @@ def run_experiment(
         row = {"variant": "confidence" + (" + quality embedding" if qe else "")}
         for t in tasks:
             sel = runs[(runs.task == t) & (runs.variant == "confidence") & (runs.quality_embedding == qe)]
-            row[f"{t} {METRIC[t]}"] = cell(sel, METRIC[t])
+            row[f"{t} {METRIC[t]}"] = _cell(sel, METRIC[t])
         qe_rows.append(row)
     qt = pd.DataFrame(qe_rows)
     _write(out / "quality_embedding.csv", qt.to_csv(index=False))
     _write(out / "quality_embedding.md", head + "\n\n" + _md(qt))
+    return summary
+
+
+def _write_groups(out: Path, groups: list[dict], tasks: list[str]) -> None:
+    """quality_groups.csv (mean and std over seeds per task, variant and quality group) and its figure."""
     gdf = pd.DataFrame(groups)
     agg = gdf.groupby(["task", "variant", "group"], sort=False)["value"].agg(["mean", "std"]).reset_index()
     _write(out / "quality_groups.csv", agg.to_csv(index=False))
     _plot_groups(agg, tasks, out / "quality_groups.png")
-    meta = {
-        "dataset": str(dataset),
-        "dataset_digest": setup["dataset_digest"],
-        "preset": preset,
-        "training": {t: get_decision_preset(preset, t).to_dict() for t in tasks},
-        "seeds": seeds,
-        # every distinct (device, precision, processes, CPU threads) the runs trained on, resumed ones too
-        "trained_on": [
-            json.loads(k)
-            for k in sorted({json.dumps(r["trained_on"], sort_keys=True) for r in done if "trained_on" in r})
-        ],
-        "iqa_checkpoints": {
-            t: {"path": str(p), "sha256": features[t].sha256} for t, p in checkpoints.items()
-        },
-        "runs_resumed": len(finished),
-        "toolkit_version": __version__,
-        "libraries": library_versions(),
-        "summary": summary,
-    }
-    _write(out / "experiment.json", json.dumps(meta, indent=2, allow_nan=False) + "\n")
-    (out / PROGRESS).unlink(missing_ok=True)
-    return {"runs": runs, "summary": summary}
 
 
 def _plot_groups(agg: pd.DataFrame, tasks: list[str], path: Path) -> None:

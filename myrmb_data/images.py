@@ -1,10 +1,16 @@
-"""The one check of an image batch the toolkit's functions take: (N, H, W, 3) uint8 RGB."""
+"""The image batch the toolkit's functions take, (N, H, W, 3) uint8 RGB: its one check, and its one
+conversion to the (N, 3, H, W) float tensors in [0, 1] that the IQA networks take."""
 
 from __future__ import annotations
+
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from myrmb_data.errors import MyRMBError
+
+if TYPE_CHECKING:
+    import torch
 
 
 def check_images(images: np.ndarray, what: str = "images") -> np.ndarray:
@@ -21,3 +27,10 @@ def check_images(images: np.ndarray, what: str = "images") -> np.ndarray:
             f"{what}: expected a uint8 array of shape (N, H, W, 3), got shape {shape} dtype {dtype}"
         )
     return images
+
+
+def to_unit(images: np.ndarray, device: str = "cpu") -> torch.Tensor:
+    """(N, H, W, 3) uint8 -> (N, 3, H, W) float32 in [0, 1], on ``device``."""
+    import torch  # this module is imported where torch is not needed
+
+    return torch.from_numpy(np.ascontiguousarray(images)).to(device).permute(0, 3, 1, 2).float().div_(255.0)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 
+from myrmb_data.distortions import BUILTIN_TYPES, MAX_LEVEL
 from myrmb_data.errors import MyRMBError
 
 # The ResNet-18's base width of every model (``policy.resnet18_gn``): the paper's 64, whose pooled
@@ -48,8 +49,8 @@ class Preset:
     name: str
     n_high: int  # reference samples per task
     n_low: int
-    types: tuple[str, ...] = ("agn", "gb", "mb", "jpeg", "md")
-    levels: tuple[int, ...] = (1, 2, 3, 4, 5)
+    types: tuple[str, ...] = BUILTIN_TYPES
+    levels: tuple[int, ...] = tuple(range(1, MAX_LEVEL + 1))
     split: tuple[float, float, float] = (0.6, 0.2, 0.2)  # train / val / test, by reference
     # AdamW, batch 32, one-cycle schedule with peak lr 1e-3, on clean samples rendered once, deeply
     # supervised (``policy.ViewReadouts``). Measured on the 2-core CPU (world version 4): without the

@@ -144,6 +144,14 @@ def test_a_user_distortion_registers_like_the_built_ins(views):
         assert "invert" in D.table_markdown()
         with pytest.raises(MyRMBError, match="already registered"):
             D.register_distortion("invert", invert, [{"max_shift": 0}])
+        # what a dataset file could not hold is refused here, not truncated by the writer or by validate
+        with pytest.raises(MyRMBError, match="'inversion' is longer than the 8 bytes"):
+            D.register_distortion("inversion", invert, [{"max_shift": 0}])
+        with pytest.raises(MyRMBError, match="ASCII identifier"):
+            D.register_distortion("invé", invert, [{"max_shift": 0}])
+        with pytest.raises(MyRMBError, match="has 6 levels; a dataset holds 1 to 5"):
+            D.register_distortion("inv6", invert, [{"max_shift": 0}] * 6)
+        assert "inversion" not in D.DISTORTIONS and "inv6" not in D.DISTORTIONS
     finally:
         D.DISTORTIONS.pop("invert", None)
 

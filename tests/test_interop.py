@@ -193,6 +193,27 @@ def test_the_readme_use_from_python_section_runs(tiny_build, tmp_path):
     assert res.returncode == 0, res.stderr[-3000:]
 
 
+@pytest.mark.slow
+def test_the_readme_quick_start_runs_as_written(policy_cache, tmp_path):
+    """Each line of the README's first quick-start block, run by the installed ``myrmb`` in an empty
+    folder, as a newcomer types them after ``./setup.sh``."""
+    import shlex
+
+    from installed import myrmb, ok
+
+    text = (ROOT / "README.md").read_text()
+    block = re.findall(r"```bash\n(.*?)```", text.split("## Quick start", 1)[1], re.S)[0]
+    lines = [line.split(" #")[0].strip() for line in block.splitlines() if line.strip()]
+    assert lines[0].startswith("myrmb build-dataset --preset tiny")
+    for line in lines:
+        program, *args = shlex.split(line)
+        assert program == "myrmb", line
+        ok(myrmb(*args, cwd=tmp_path))
+    made = {p.name for p in tmp_path.iterdir()}
+    assert {"tiny.h5", "psnr.json", "table.md", "stats", "distortions.png", "tiny_iqa"} <= made, made
+    assert "| psnr |" in (tmp_path / "table.md").read_text()
+
+
 @pytest.mark.parametrize("metric", ["psnr", "ssim"])
 def test_pyiqa_metrics_by_name_agree_with_pyiqa_itself(tiny_build, run_cli, metric):
     import pyiqa

@@ -162,7 +162,7 @@ def test_bad_submissions_are_refused_and_write_nothing(subs, tmp_path, run_cli, 
         assert "--task" not in err, (name, err)  # submit takes the task from the metadata
         assert not board.exists(), name
     preds, mp = _write(tmp_path, meta, df)
-    monkeypatch.setattr(lb, "MAX_PREDICTIONS_BYTES", 100)
+    monkeypatch.setattr(lb.board, "MAX_PREDICTIONS_BYTES", 100)
     code, _, err = run_cli("submit", preds, "--meta", mp, "--dataset", path, "--board", board)
     assert code == 2 and "larger than" in err and not board.exists()
 

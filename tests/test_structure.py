@@ -26,7 +26,7 @@ def _rel(path: Path) -> str:
 
 
 def test_only_the_store_opens_hdf5_files():
-    """Field names are read by name only inside store.py: no other module can reach the file."""
+    """Field names are read by name only inside the store package: no other module can reach the file."""
     offenders = []
     for path in MODULES:
         for node in ast.walk(_tree(path)):
@@ -36,7 +36,7 @@ def test_only_the_store_opens_hdf5_files():
                 names = [node.module or ""]
             else:
                 continue
-            if any(n.split(".")[0] == "h5py" for n in names) and path.name != "store.py":
+            if any(n.split(".")[0] == "h5py" for n in names) and not _rel(path).startswith("store/"):
                 offenders.append(f"{_rel(path)}:{node.lineno}")
     assert offenders == []
 
@@ -125,7 +125,7 @@ def test_commands_are_thin():
 
 
 def test_cli_choices_match_their_owners():
-    from myrmb_data import build, confidence, criteria, devices, exports
+    from myrmb_data import confidence, criteria, devices, execution, exports
     from myrmb_data.cli import options
     from myrmb_data.iqa import learned
     from myrmb_data.presets import DECISION_PRESETS, IQA_PRESETS
@@ -133,7 +133,7 @@ def test_cli_choices_match_their_owners():
     pairs = [
         (options.Precision, devices.PRECISIONS),
         (options.Normalisation, criteria.NORMALISATIONS),
-        (options.Executor, build.EXECUTORS),
+        (options.Executor, execution.EXECUTORS),
         (options.IQAModel, learned.MODELS),
         (options.Variant, confidence.VARIANTS),
         (options.ExportFormat, exports.FORMATS),
@@ -144,13 +144,74 @@ def test_cli_choices_match_their_owners():
         assert typing.get_args(literal) == tuple(owner)
 
 
+def _module_name(path: Path) -> str:
+    parts = ["myrmb_data", *path.relative_to(ROOT).with_suffix("").parts]
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def import_graph(sources: dict[str, ast.Module]) -> dict[str, set[str]]:
+    """module -> the package modules it imports, at the top or inside a function. ``from P import m``
+    of a submodule ``m`` is an edge to ``P.m`` alone (loading a package's child is not a cycle)."""
+    graph: dict[str, set[str]] = {m: set() for m in sources}
+    for name, tree in sources.items():
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+                subs = [f"{node.module}.{a.name}" for a in node.names if f"{node.module}.{a.name}" in sources]
+                targets = subs + ([node.module] if len(subs) < len(node.names) else [])
+            else:
+                continue
+            graph[name] |= {t for t in targets if t in sources and t != name}
+    return graph
+
+
+def import_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected groups of more than one module (every import cycle is inside one)."""
+    order, low, stack, cycles = {}, {}, [], []
+
+    def visit(v: str) -> None:
+        order[v] = low[v] = len(order)
+        stack.append(v)
+        for w in graph[v]:
+            if w not in order:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], order[w])
+        if low[v] == order[v]:
+            group = []
+            while not group or group[-1] != v:
+                group.append(stack.pop())
+            if len(group) > 1:
+                cycles.append(sorted(group))
+
+    for v in sorted(graph):
+        if v not in order:
+            visit(v)
+    return cycles
+
+
+def test_no_import_cycles():
+    """Layers import downwards only: an implementation never imports the registry that loads it."""
+    graph = import_graph({_module_name(p): _tree(p) for p in MODULES})
+    assert import_cycles(graph) == []
+
+
 def test_the_checks_find_what_they_look_for():
     """The checks are not vacuous: each flags a planted case and passes its keyword-only twin."""
     branch = ast.parse('def f(task):\n    return 1 if task == "high" else 2\n')
     assert task_branches(branch) == ['2 task == "high"'.replace('"', "'")]
     assert task_branches(ast.parse("def f(spec):\n    return spec.higher_is_better\n")) == []
-    call = "from myrmb_data.build import run_build\nrun_build(a, b, c, d, e)\n"
+    call = "from myrmb_data.execution import run_build\nrun_build(a, b, c, d, e)\n"
     assert long_positional_calls(ast.parse(call)) == ["2 run_build (5)"]
     assert long_positional_calls(ast.parse(call.replace("d, e", "d, force=e"))) == []
+    planted = {
+        "myrmb_data.a": "from myrmb_data.b import f",
+        "myrmb_data.b": "def g():\n    import myrmb_data.a",
+    }
+    graph = import_graph({k: ast.parse(v) for k, v in planted.items()})
+    assert import_cycles(graph) == [["myrmb_data.a", "myrmb_data.b"]]
+    assert import_cycles({"myrmb_data.a": {"myrmb_data.b"}, "myrmb_data.b": set()}) == []
     module = "from myrmb_data import distortions as D\nD.distort(a, b, c, d, e)\n"
     assert long_positional_calls(ast.parse(module)) == ["2 D.distort (5)"]

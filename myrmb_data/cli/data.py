@@ -121,7 +121,8 @@ def build_dataset_cmd(
     shard_dir: Path = typer.Option(None, "--shard-dir", help="shared folder for shards (<out>.shards)"),
 ) -> None:
     """Build the MyRMB dataset: references, distortions, frozen-policy labels, into one HDF5 file."""
-    from myrmb_data.build import BuildConfig, Execution, run_build
+    from myrmb_data.build import BuildConfig
+    from myrmb_data.execution import Execution, run_build
     from myrmb_data.presets import get_preset
     from myrmb_data.progress import StageTimer
 

@@ -21,26 +21,17 @@ def eval_iqa(
     dataset: Path = o.DatasetOpt,
     task: o.TaskOrBoth = typer.Option("both", "--task", help="the task(s) to score"),
     split: o.Split = o.SplitOpt,
-    net: str = typer.Option("alex", "--net", help="LPIPS backbone: alex, vgg or squeeze"),
-    view_pool: str = typer.Option("mean", "--view-pool", help="pool the views' scores: mean or min"),
-    fit: str = typer.Option("none", "--fit", help="none or logistic4 (before PLCC and RMSE)"),
-    normalisation: o.Normalisation = typer.Option(
-        "paper",
-        "--normalise",
-        help="scores onto the labels' scale for RMSE: paper (min-max only where a method's scores are not "
-        "already in [0, 1], higher better) or minmax (every method)",
-    ),
-    n_boot: int = typer.Option(
-        1000, "--bootstrap", min=0, max=100_000, help="bootstrap resamples over references (0: none)"
-    ),
+    net: str = o.NetOpt,
+    view_pool: str = o.ViewPoolOpt,
+    fit: str = o.FitOpt,
+    normalisation: o.Normalisation = o.NormaliseOpt,
+    n_boot: int = o.BootstrapOpt,
     include_references: bool = o.IncludeRefsOpt,
     weights_dir: Path = o.WeightsDirOpt,
     checkpoint: list[Path] = typer.Option(
         None, "--checkpoint", help="with --method learned: an IQA checkpoint (once per task)"
     ),
-    labels: Path = typer.Option(
-        None, "--labels", help="score against these labels (task,sample_id,q; `myrmb judge-agreement --out`)"
-    ),
+    labels: Path = o.LabelsOpt,
     device: str = o.DeviceOpt,
     as_json: bool = typer.Option(False, "--json", help="print the result as JSON"),
     out: Path = typer.Option(None, "--out", help="write the result JSON here"),

@@ -32,7 +32,7 @@ Compression = Literal[tuple(COMPRESSIONS)]  # type: ignore[valid-type]
 ExportFormat = Literal[FORMATS]  # type: ignore[valid-type]
 Precision = Literal["auto", "fp32", "bf16"]  # devices.PRECISIONS
 Normalisation = Literal["paper", "minmax"]  # criteria.NORMALISATIONS
-Executor = Literal["local", "dask"]  # build.EXECUTORS
+Executor = Literal["local", "dask"]  # execution.EXECUTORS
 IQAModel = Literal["mviqa", "clipiqa+"]  # iqa.learned.MODELS
 Variant = Literal["baseline", "quality", "confidence"]  # confidence.VARIANTS
 
@@ -56,6 +56,22 @@ WeightsDirOpt = typer.Option(None, "--weights-dir", help="extra folder to look f
 SplitOpt = typer.Option("test", "--split", help="the split to score")
 IncludeRefsOpt = typer.Option(False, "--include-references", help="score the references too")
 BoardOpt = typer.Option(Path("leaderboard"), "--board", help="the leaderboard folder")
+# eval-iqa's scoring choices
+NetOpt = typer.Option("alex", "--net", help="LPIPS backbone: alex, vgg or squeeze")
+ViewPoolOpt = typer.Option("mean", "--view-pool", help="pool the views' scores: mean or min")
+FitOpt = typer.Option("none", "--fit", help="none or logistic4 (before PLCC and RMSE)")
+NormaliseOpt = typer.Option(
+    "paper",
+    "--normalise",
+    help="scores onto the labels' scale for RMSE: paper (min-max only where a method's scores are not "
+    "already in [0, 1], higher better) or minmax (every method)",
+)
+BootstrapOpt = typer.Option(
+    1000, "--bootstrap", min=0, max=100_000, help="bootstrap resamples over references (0: none)"
+)
+LabelsOpt = typer.Option(
+    None, "--labels", help="score against these labels (task,sample_id,q; `myrmb judge-agreement --out`)"
+)
 METHOD_HELP = f"an IQA method: {', '.join(METHODS)} (`myrmb methods` lists them)"
 
 

@@ -25,7 +25,8 @@ import torchvision
 from torch.nn import functional as F
 
 from myrmb_data.errors import require_extra
-from myrmb_data.iqa.registry import PIQ_FR
+from myrmb_data.images import to_unit
+from myrmb_data.iqa.base import PIQ_FR
 from myrmb_data.iqa.weights import locate
 
 LPIPS_BACKBONES = {
@@ -34,11 +35,6 @@ LPIPS_BACKBONES = {
     "squeeze": ("squeezenet1_1", torchvision.models.squeezenet1_1),
 }
 BATCH = 64
-
-
-def to_unit(images: np.ndarray, device: str = "cpu") -> torch.Tensor:
-    """(N, H, W, 3) uint8 -> (N, 3, H, W) float32 in [0, 1]."""
-    return torch.from_numpy(np.ascontiguousarray(images)).to(device).permute(0, 3, 1, 2).float().div_(255.0)
 
 
 def load_torchvision_state(key: str, weights_dir: Path | None) -> dict[str, torch.Tensor]:

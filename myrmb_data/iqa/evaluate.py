@@ -327,7 +327,7 @@ def evaluate(
         "include_references": include_references,
         **({"labels": str(labels)} if labels is not None else {}),
         "higher_is_better": hib,
-        "options": {"net": opts.net} if method == "lpips" else {},
+        "options": {k: getattr(opts, k) for k in get_method(method).options} if method else {},
         "dataset_digest": digest,
         "toolkit_version": __version__,
         "device": opts.device
@@ -356,18 +356,16 @@ def tasks_to_score(
     """(task, checkpoint) pairs that ``eval-iqa --task`` asks for, checked before any work: the method
     and fit exist, and a learned method has a checkpoint per task (``both``: the tasks it has one for;
     with a predictions file, ``predicted``: the tasks it scores)."""
-    if method is not None:
-        get_method(method)
+    spec = get_method(method) if method is not None else None
     tasks = list(TASKS) if task == "both" else [task_spec(task).name]
     if task == "both" and predicted is not None:
         tasks = [t for t in tasks if t in predicted]
-    if method == "learned":
+    if spec is not None and spec.checkpoint:
         tasks = [t for t in tasks if t in checkpoints] if task == "both" else tasks
         missing = [t for t in tasks if t not in checkpoints]
         if missing or not tasks:
-            raise MyRMBError(
-                f"--method learned needs --checkpoint of a {(missing or ['high or low'])[0]}-level IQA model"
-            )
+            wanted = missing[0] if missing else " or ".join(TASKS)
+            raise MyRMBError(f"--method {method} needs --checkpoint of a {wanted}-level IQA model")
     return [(t, checkpoints.get(t)) for t in tasks]
 
 

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from myrmb_data.errors import MyRMBError, require_extra
+from myrmb_data.images import to_unit
 
 PREFIX = "pyiqa:"
 BATCH = 32
@@ -69,7 +70,7 @@ def configs() -> dict[str, dict]:
 
 def make_method(name: str):
     """The registry's ``Method`` for ``pyiqa:NAME``."""
-    from myrmb_data.iqa.registry import Method
+    from myrmb_data.iqa.base import Method
 
     metric = name[len(PREFIX) :]
     table = configs()
@@ -87,11 +88,6 @@ def make_method(name: str):
         description=f"pyiqa.create_metric({metric!r})",
         requires=("pyiqa", "pyiqa"),
     )
-
-
-def to_unit(images: np.ndarray, device: str) -> torch.Tensor:
-    """(N, H, W, 3) uint8 -> (N, 3, H, W) float32 in [0, 1]."""
-    return torch.from_numpy(np.ascontiguousarray(images)).to(device).permute(0, 3, 1, 2).float() / 255
 
 
 class PyiqaScorer:

@@ -1,4 +1,5 @@
-"""The IQA method registry: a name maps to its implementation and its facts (pyiqa's habit).
+"""The IQA method registry: a name maps to its implementation and its facts (pyiqa's habit). What a
+method is (``Method``, ``MethodOptions``, the scorer protocols) is ``iqa.base``'s; re-exported here.
 
 A method is full-reference (``fr``: scores each view against the same view of its reference) or
 no-reference (``nr``: scores each view alone); ``higher_is_better`` says which way its raw score runs,
@@ -8,52 +9,12 @@ each view (pooled over the views afterwards) or whole multi-view samples (the le
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
 
 import numpy as np
 
 from myrmb_data.errors import MyRMBError
-
-
-@dataclass(frozen=True)
-class MethodOptions:
-    device: str = "cpu"
-    weights_dir: Path | None = None
-    net: str = "alex"  # LPIPS backbone
-    checkpoint: Path | None = None  # learned methods
-
-
-class FRScorer(Protocol):
-    def score_group(self, ref: np.ndarray, dist: np.ndarray) -> np.ndarray: ...
-
-
-class NRScorer(Protocol):
-    def score(self, images: np.ndarray) -> np.ndarray: ...
-
-
-class SampleScorer(Protocol):
-    """Scores whole samples (all views, and z / history where the model takes them) at once."""
-
-    def score_samples(self, dataset: Path, task: str, rows: np.ndarray, progress=None) -> np.ndarray: ...
-
-
-@dataclass(frozen=True)
-class Method:
-    name: str
-    kind: str  # "fr" or "nr"
-    higher_is_better: bool
-    make: Callable[[MethodOptions], FRScorer | NRScorer | SampleScorer]
-    weights: Callable[[MethodOptions], tuple[str, ...]] = lambda opts: ()
-    description: str = ""
-    scope: str = "view"  # "view": scored per view and pooled; "sample": a SampleScorer sees whole samples
-    requires: tuple[str, str] | None = None  # (module, extra) of an optional dependency it imports
-    # scores already on the labels' [0, 1] scale, higher = better: RMSE takes them as they are
-    # (``criteria.normalise``; the paper's SSIM, CLIP-IQA+ and q-hat), where others are min-max normalised
-    unit_scale: bool = False
-
+from myrmb_data.iqa.base import PIQ_FR, Method, MethodOptions
 
 METHODS: dict[str, Method] = {}
 
@@ -180,97 +141,75 @@ def _lpips_weights(opts: MethodOptions) -> tuple[str, ...]:
     return (LPIPS_BACKBONES[opts.net][0],)
 
 
-# piq's weight-free full-reference metrics (extra baselines): name -> (piq function, higher is better,
-# scores in [0, 1]: FSIM and HaarPSI are similarities bounded by 1; VIF exceeds 1 on contrast gains and
-# GMSD is a deviation, lower is better)
-PIQ_FR = {
-    "gmsd": ("gmsd", False, False),
-    "vif": ("vif_p", True, False),
-    "fsim": ("fsim", True, True),
-    "haarpsi": ("haarpsi", True, True),
-}
-
-
-def _register_builtins() -> None:
-    """The built-in methods. Implementations are imported when a method is made, so that listing the
-    registry (``myrmb methods``, the CLI's help) does not import torch."""
-
-    register_method(
+# The built-in methods. Implementations are imported when a method is made, so that listing the registry
+# (``myrmb methods``, the CLI's help) does not import torch.
+BUILTINS: tuple[Method, ...] = (
+    Method(
+        "psnr",
+        "fr",
+        True,
+        lambda o: _Classic(_classic().psnr),
+        description="peak signal-to-noise ratio over RGB, dB",
+    ),
+    Method(
+        "ssim",
+        "fr",
+        True,
+        lambda o: _Classic(_classic().ssim),
+        description="SSIM, 11x11 Gaussian (sigma 1.5), per RGB channel, valid region",
+        unit_scale=True,
+    ),
+    Method(
+        "lpips",
+        "fr",
+        False,
+        lambda o: _deep().LPIPSScorer(o.net, o.weights_dir, o.device),
+        weights=_lpips_weights,
+        description="LPIPS v0.1 (lpips package), AlexNet by default",
+        options=("net",),
+    ),
+    Method(
+        "dists",
+        "fr",
+        False,
+        lambda o: _deep().DISTSScorer(o.weights_dir, o.device),
+        weights=lambda o: ("vgg16", "dists"),
+        description="DISTS (piq)",
+    ),
+    Method(
+        "clipiqa+",
+        "nr",
+        True,
+        lambda o: _deep().CLIPIQAScorer(o.weights_dir, o.device),
+        weights=lambda o: ("clip_rn50", "clipiqa_plus_prompts"),
+        description="CLIP-IQA+ (RN50, pyiqa's prompts)",
+        requires=("open_clip", "clip"),
+        unit_scale=True,
+    ),
+    Method(
+        "learned",
+        "nr",
+        True,
+        lambda o: _learned().LearnedScorer(o.checkpoint, o.weights_dir, o.device),
+        description="a model trained by `myrmb train-iqa` (mviqa or fine-tuned clipiqa+), --checkpoint",
+        scope="sample",
+        unit_scale=True,
+        checkpoint=True,
+    ),
+    *(
         Method(
-            "psnr",
+            name,
             "fr",
-            True,
-            lambda o: _Classic(_classic().psnr),
-            description="peak signal-to-noise ratio over RGB, dB",
+            hib,
+            lambda o, n=name: _deep().PiqScorer(n, o.device),
+            description=f"piq.{fn} (extra baseline)",
+            unit_scale=unit,
         )
-    )
-    register_method(
-        Method(
-            "ssim",
-            "fr",
-            True,
-            lambda o: _Classic(_classic().ssim),
-            description="SSIM, 11x11 Gaussian (sigma 1.5), per RGB channel, valid region",
-            unit_scale=True,
-        )
-    )
-    register_method(
-        Method(
-            "lpips",
-            "fr",
-            False,
-            lambda o: _deep().LPIPSScorer(o.net, o.weights_dir, o.device),
-            _lpips_weights,
-            "LPIPS v0.1 (lpips package), AlexNet by default",
-        )
-    )
-    register_method(
-        Method(
-            "dists",
-            "fr",
-            False,
-            lambda o: _deep().DISTSScorer(o.weights_dir, o.device),
-            lambda o: ("vgg16", "dists"),
-            "DISTS (piq)",
-        )
-    )
-    register_method(
-        Method(
-            "clipiqa+",
-            "nr",
-            True,
-            lambda o: _deep().CLIPIQAScorer(o.weights_dir, o.device),
-            lambda o: ("clip_rn50", "clipiqa_plus_prompts"),
-            "CLIP-IQA+ (RN50, pyiqa's prompts)",
-            requires=("open_clip", "clip"),
-            unit_scale=True,
-        )
-    )
-    register_method(
-        Method(
-            "learned",
-            "nr",
-            True,
-            lambda o: _learned().LearnedScorer(o.checkpoint, o.weights_dir, o.device),
-            description="a model trained by `myrmb train-iqa` (mviqa or fine-tuned clipiqa+), --checkpoint",
-            scope="sample",
-            unit_scale=True,
-        )
-    )
-    for name, (fn, hib, unit) in PIQ_FR.items():
-        register_method(
-            Method(
-                name,
-                "fr",
-                hib,
-                lambda o, n=name: _deep().PiqScorer(n, o.device),
-                description=f"piq.{fn} (extra baseline)",
-                unit_scale=unit,
-            )
-        )
-
-
-_register_builtins()
+        for name, (fn, hib, unit) in PIQ_FR.items()
+    ),
+)
+for _method in BUILTINS:
+    register_method(_method)
 
 
 def method_line(m: dict) -> str:

@@ -6,11 +6,9 @@ from pathlib import Path
 
 import pandas as pd
 
+from myrmb_data.criteria import CRITERIA
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import atomic_target, check_writable, read_json, same_file
-
-CRITERIA = ("plcc", "srcc", "krcc", "rmse")
-
 
 # What a result was scored against: one table compares methods on the same build, split and labels.
 SCORED_ON = ("dataset_digest", "split", "labels", "include_references")

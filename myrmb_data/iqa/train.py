@@ -77,6 +77,34 @@ def val_loss(trainer: Trainer, collate, rows: np.ndarray, tr: IQATraining) -> fl
     return total / len(rows)
 
 
+def _check_outputs(out: Path, dataset: Path, *, resume: bool, force: bool) -> None:
+    """Before any work: a resume needs its state; a new run neither drops an interrupted one's state
+    nor replaces another run's checkpoint, log or best checkpoint without ``force``."""
+    state_path, csv_path = side_files(out)
+    if resume and not state_path.is_file():
+        raise MyRMBError(f"{state_path}: no resume state (nothing to resume; drop --resume)")
+    if not resume and state_path.exists() and not force:
+        raise MyRMBError(
+            f"{state_path}: an interrupted run left its resume state; pass --resume to continue it "
+            "or --force to start over"
+        )
+    check_writable(out, force, inputs=[dataset])
+    if not resume:
+        for side in (csv_path, best_so_far(out)):
+            check_writable(side, force, inputs=[dataset])
+
+
+def _resume(trainer: Trainer, state_path: Path, info: dict, log: Callable[[str], None]) -> int:
+    """Load the resume state into ``trainer`` (refused if it was another run's); the epoch to start at."""
+    # the data by its digest, not by the path it was given as (relative, absolute, a link)
+    expect = {"config": info["config"], "training": info["training"]}
+    expect["data"] = {k: v for k, v in info["data"].items() if k != "dataset"}
+    start = trainer.load_state(state_path, RESUME_FORMAT, "IQA resume-state", expect, load_trainable)
+    epochs = info["training"]["epochs"]
+    log(f"resuming {state_path} at epoch {start + 1}/{epochs} (best val loss {trainer.history.best:.5f})")
+    return start
+
+
 def train_iqa(
     dataset: Path,
     cfg: IQAConfig,
@@ -101,21 +129,9 @@ def train_iqa(
     state_path, csv_path = side_files(out)
     log = log if log is not None and is_main() else (lambda s: None)
     digest = dataset_digest(dataset)
-    if resume and not state_path.is_file():
-        raise MyRMBError(f"{state_path}: no resume state (nothing to resume; drop --resume)")
-    if not resume and state_path.exists() and not force:
-        raise MyRMBError(
-            f"{state_path}: an interrupted run left its resume state; pass --resume to continue it "
-            "or --force to start over"
-        )
-    check_writable(out, force, inputs=[dataset])
-    if not resume:  # a new run replaces its log and best checkpoint: not another run's without --force
-        for side in (csv_path, best_so_far(out)):
-            check_writable(side, force, inputs=[dataset])
-
+    _check_outputs(out, dataset, resume=resume, force=force)
     keys = cfg.input_keys + ("q",)
-    train_ds = MyRMBDataset(dataset, cfg.task, "train", keys=keys)
-    val_ds = MyRMBDataset(dataset, cfg.task, "val", keys=keys)
+    train_ds, val_ds = (MyRMBDataset(dataset, cfg.task, split, keys=keys) for split in ("train", "val"))
     if len(train_ds) == 0 or len(val_ds) == 0:
         raise MyRMBError(f"{dataset}: the {cfg.task}-level train and val splits must both be non-empty")
     vrows = val_rows(len(val_ds), seed, cfg.task, tr.val_samples)
@@ -135,18 +151,7 @@ def train_iqa(
         "samples_per_epoch": per_epoch,
     }
     info = {**new_info(cfg, {"preset": preset, **tr.to_dict()}, data), "trained_on": trainer.runs_on()}
-    start_epoch = 0
-    if resume:
-        # the data by its digest, not by the path it was given as (relative, absolute, a link)
-        expect = {"config": info["config"], "training": info["training"]}
-        expect["data"] = {k: v for k, v in info["data"].items() if k != "dataset"}
-        start_epoch = trainer.load_state(
-            state_path, RESUME_FORMAT, "IQA resume-state", expect, load_trainable
-        )
-        log(
-            f"resuming {state_path} at epoch {start_epoch + 1}/{tr.epochs} "
-            f"(best val loss {trainer.history.best:.5f})"
-        )
+    start_epoch = _resume(trainer, state_path, info, log) if resume else 0
 
     def collate_from(ds: MyRMBDataset):
         return lambda rows: to_batch([ds[int(i)] for i in rows], keys)
@@ -158,7 +163,7 @@ def train_iqa(
         v = val_loss(trainer, collate_from(val_ds), vrows, tr)
         improved = trainer.end_epoch({"train_loss": means["loss"], "val_loss": v}, v, t0)
         info.update(history=trainer.history.epochs, best_val_loss=trainer.history.best)
-        if is_main():
+        if is_main():  # the best model so far, the resume state and the log, after every epoch
             if improved:
                 save_iqa(best_so_far(out), model, {**info, "best_epoch": epoch + 1})
             trainer.save_state(state_path, info, RESUME_FORMAT, trainable_state)

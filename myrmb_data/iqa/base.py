@@ -1,0 +1,64 @@
+"""What an IQA method is: its options, the scorer protocols its implementation meets, and the
+``Method`` record the registry (``iqa.registry``) holds. Implementations import this module, never the
+registry, so the registry can import them (when a method is made) without a cycle."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class MethodOptions:
+    device: str = "cpu"
+    weights_dir: Path | None = None
+    net: str = "alex"  # LPIPS backbone
+    checkpoint: Path | None = None  # learned methods
+
+
+class FRScorer(Protocol):
+    def score_group(self, ref: np.ndarray, dist: np.ndarray) -> np.ndarray: ...
+
+
+class NRScorer(Protocol):
+    def score(self, images: np.ndarray) -> np.ndarray: ...
+
+
+class SampleScorer(Protocol):
+    """Scores whole samples (all views, and z / history where the model takes them) at once."""
+
+    def score_samples(self, dataset: Path, task: str, rows: np.ndarray, progress=None) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class Method:
+    name: str
+    kind: str  # "fr" or "nr"
+    higher_is_better: bool
+    make: Callable[[MethodOptions], FRScorer | NRScorer | SampleScorer]
+    weights: Callable[[MethodOptions], tuple[str, ...]] = lambda opts: ()
+    description: str = ""
+    scope: str = "view"  # "view": scored per view and pooled; "sample": a SampleScorer sees whole samples
+    requires: tuple[str, str] | None = None  # (module, extra) of an optional dependency it imports
+    # scores already on the labels' [0, 1] scale, higher = better: RMSE takes them as they are
+    # (``criteria.normalise``; the paper's SSIM, CLIP-IQA+ and q-hat), where others are min-max normalised
+    unit_scale: bool = False
+    # the ``MethodOptions`` fields that change its scores: a result records them (LPIPS's backbone)
+    options: tuple[str, ...] = ()
+    # scores with a model trained per task, given by ``--checkpoint`` (``eval-iqa`` needs one per task)
+    checkpoint: bool = False
+
+
+# piq's weight-free full-reference metrics (extra baselines): name -> (piq function, higher is better,
+# scores in [0, 1]: FSIM and HaarPSI are similarities bounded by 1; VIF exceeds 1 on contrast gains and
+# GMSD is a deviation, lower is better)
+PIQ_FR = {
+    "gmsd": ("gmsd", False, False),
+    "vif": ("vif_p", True, False),
+    "fsim": ("fsim", True, True),
+    "haarpsi": ("haarpsi", True, True),
+}

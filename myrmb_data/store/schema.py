@@ -1,0 +1,155 @@
+"""What a MyRMB file holds: its kinds, its fields (``FIELDS``, the one table the writer, ``validate``,
+the PyTorch Dataset and DATASET_CARD.md read), their stored names and widths, and the sizes they take.
+The distortion name width and level range are the distortion registry's (``distortions.NAME_BYTES``,
+``MAX_LEVEL``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from myrmb_data.distortions import BUILTIN_TYPES, MAX_LEVEL, NAME_BYTES, param_names
+from myrmb_data.tasks import TASKS, task_spec
+
+SCHEMA_VERSION = 1
+KIND_REFERENCES = "myrmb-references"
+KIND_DATASET = "myrmb-dataset"
+KIND_SHARD = "myrmb-shard"  # a dataset file of one reference range, raw ed, q not yet normalised
+DISTORTION_NONE = "none"
+MIB = 1 << 20
+SPLITS = ("train", "val", "test")
+# The parameters of a file built before files recorded theirs (``distortion_params``): the built-ins'.
+DEFAULT_PARAMS = param_names(BUILTIN_TYPES)
+# Image compression (benchmarks/store.py, 128x128 views, one per chunk): none reads ~57k img/s at 1.0 of raw
+# size; lzf ~8k img/s at 0.60 but its output is not byte-stable between runs (liblzf leaves its hash table
+# uninitialised); gzip-1 ~4.5k img/s at 0.48, byte-stable. The default keeps files byte-identical and
+# reads fastest; `--compression gzip` halves the file.
+COMPRESSIONS = {
+    "none": {},
+    "gzip": {"compression": "gzip", "compression_opts": 1},
+    "lzf": {"compression": "lzf"},
+}
+
+
+DEFAULT_COMPRESSION = "none"
+STRING = {"sample_id": 32, "distortion": NAME_BYTES, "split": 8}
+
+
+@dataclass(frozen=True)
+class Field:
+    path: str  # inside the task group
+    dtype: np.dtype
+    shape: tuple[int, ...]  # per row
+    description: str
+    tasks: tuple[str, ...] = ("high", "low")
+    nullable: bool = False  # NaN allowed (parameters a distortion did not use; q in an un-merged shard)
+
+
+def _f(path, dtype, shape, description, tasks=("high", "low"), nullable=False) -> Field:
+    return Field(path, np.dtype(dtype), shape, description, tasks, nullable)
+
+
+def _build_fields() -> tuple[Field, ...]:
+    out: list[Field] = []
+    for name, spec in TASKS.items():
+        for feat in spec.all_features:
+            out.append(Field(feat.name, feat.dtype, feat.shape, feat.description, (name,)))
+    merged: dict[str, Field] = {}
+    for f in out:  # features common to both tasks (z, shared views) become one field
+        if f.path in merged:
+            merged[f.path] = Field(f.path, f.dtype, f.shape, f.description, merged[f.path].tasks + f.tasks)
+        else:
+            merged[f.path] = f
+    rest = [
+        _f("sample_id", f"S{STRING['sample_id']}", (), "unique, stable id: task-ref-type-level"),
+        _f("ref_id", np.int32, (), "reference index within the task"),
+        _f("distortion", f"S{STRING['distortion']}", (), "the distortion type's name; none for references"),
+        _f("level", np.int8, (), f"distortion level 1..{MAX_LEVEL}; 0 for references"),
+        _f(
+            "ed",
+            np.float32,
+            (),
+            "Euclidean distance between the frozen policy's embeddings of the "
+            "reference and this sample; 0 for references",
+        ),
+        _f("q", np.float32, (), "normalised quality (max - ed) / (max - min) over the task", nullable=True),
+        _f("split", f"S{STRING['split']}", (), "train, val or test, by reference"),
+        _f("episode", np.int32, (), "source episode the reference came from"),
+        _f("step", np.int32, (), "step within that episode"),
+        _f("high_policy_skill", np.int8, (), "frozen policy's predicted skill", ("high",)),
+        _f("high_policy_correct", np.bool_, (), "predicted skill equals the expert's", ("high",)),
+        _f("low_policy_action", np.float32, (4,), "frozen policy's action mean tanh(mu)", ("low",)),
+        _f("low_policy_mae", np.float32, (), "mean absolute error of the policy's action", ("low",)),
+    ]
+    return tuple(merged.values()) + tuple(rest)
+
+
+def param_fields(params: tuple[str, ...]) -> tuple[Field, ...]:
+    """``params/<name>`` for each distortion parameter a build records."""
+    return tuple(
+        _f(f"params/{p}", np.float32, (), f"distortion parameter {p}; NaN if unused", nullable=True)
+        for p in params
+    )
+
+
+_BASE_FIELDS = _build_fields()
+FIELDS: tuple[Field, ...] = _BASE_FIELDS + param_fields(DEFAULT_PARAMS)  # a build of the built-in types
+# The policy fields are stored as <task>/policy_skill etc.; the prefix only keeps FIELDS flat.
+_POLICY_PREFIX = {"high": "high_", "low": "low_"}
+
+
+def stored_path(field: Field, task: str) -> str:
+    prefix = _POLICY_PREFIX[task]
+    return field.path[len(prefix) :] if field.path.startswith(prefix) else field.path
+
+
+def fields(task: str, params: tuple[str, ...] = DEFAULT_PARAMS) -> list[tuple[str, Field]]:
+    """(path inside the task group, field) for every field of ``task``; ``params`` are the distortion
+    parameters of the build (``file_params`` of a file, ``distortions.param_names(types)`` of a preset)."""
+    task_spec(task)
+    return [(stored_path(f, task), f) for f in _BASE_FIELDS + param_fields(tuple(params)) if task in f.tasks]
+
+
+def params_of(table: dict[str, list[str]]) -> tuple[str, ...]:
+    """The stored parameters of a ``distortion_params`` table (type -> names): their ordered union."""
+    return tuple(dict.fromkeys(str(p) for names in table.values() for p in names))
+
+
+def sample_id(task: str, ref_id: int, distortion: str, level: int) -> str:
+    return f"{task}-{ref_id:05d}-{distortion}-{level}"
+
+
+INDEX_COLUMNS = ("sample_id", "ref_id", "distortion", "level", "split")
+# the per-sample score of the frozen policy's decision, by the task's decision metric
+_DECISION_FIELD = {"accuracy": "policy_correct", "mae": "policy_mae"}
+
+
+def decision_rows(task: str, decision: np.ndarray, label: np.ndarray) -> dict[str, np.ndarray]:
+    """The stored fields of the frozen policy's decisions (``policy.decide``) against the labels."""
+    if task_spec(task).metric == "accuracy":
+        pred = decision.astype(np.int8)
+        return {"policy_skill": pred, "policy_correct": pred == label}
+    act = decision.astype(np.float32)
+    return {"policy_action": act, "policy_mae": np.abs(act - label).mean(1).astype(np.float32)}
+
+
+def dataset_bytes(counts: dict[str, int], params: tuple[str, ...] = DEFAULT_PARAMS) -> int:
+    """The uncompressed size of a dataset file's fields for ``counts`` rows per task (a space check)."""
+    return sum(
+        n * int(np.prod(field.shape, dtype=np.int64)) * field.dtype.itemsize
+        for task, n in counts.items()
+        for _, field in fields(task, params)
+    )
+
+
+def q_from_ed(ed: np.ndarray) -> tuple[np.ndarray, float, float]:
+    """(q, min, max): q = (max - ed) / (max - min) over ``ed`` (float64), as in the paper; all 1 if ED
+    is constant."""
+    ed = np.asarray(ed, np.float64)
+    lo, hi = float(ed.min()), float(ed.max())
+    return ((hi - ed) / (hi - lo) if hi > lo else np.ones_like(ed)), lo, hi
+
+
+# The per-row columns whose consistency every reader relies on (``check_rows``).
+ROW_COLUMNS = ("sample_id", "ref_id", "distortion", "level", "split", "ed", "q")
