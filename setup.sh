@@ -7,7 +7,7 @@ pip install -c constraints.txt -e '.[dev]'
 # pyiqa for the tests of `--method pyiqa:NAME`, without its own requirements: they would put
 # opencv-python's cv2 over opencv-python-headless's (the content digest depends on OpenCV's arithmetic)
 # and pull transformers, bitsandbytes and tensorboard, none of which its weight-free metrics import.
-# Users install the extra normally: pip install 'myrmb[pyiqa]'.
+# Users do the same: pip install 'myrmb[pyiqa]' && pip install --no-deps pyiqa (docs/install.md).
 pip install -c constraints.txt --no-deps pyiqa
 if command -v chromium >/dev/null && command -v chromedriver >/dev/null; then
     exit 0

@@ -59,7 +59,18 @@ PAPERS = {
     ),
     "clipiqa+": ("CLIP-IQA+", ["J. Wang", "K. C. K. Chan", "C. C. Loy"], "https://arxiv.org/abs/2207.12396"),
 }
-CODE = ""  # the toolkit itself computes these scores
+# the code that computes each method's scores: piq's implementations where the toolkit calls piq, the
+# reference implementations for the weighted metrics; empty where this toolkit's own code does (psnr, ssim)
+PIQ = "https://github.com/photosynthesis-team/piq"
+CODE = {
+    "gmsd": PIQ,
+    "haarpsi": PIQ,
+    "vif": PIQ,
+    "fsim": PIQ,
+    "lpips": "https://github.com/richzhang/PerceptualSimilarity",
+    "dists": PIQ,
+    "clipiqa+": "https://github.com/IceClear/CLIP-IQA",
+}
 # (architecture, venue) for the board's RobustBench-style fields; none of these methods is trained on MyRMB
 DESIGN = {
     "psnr": ("hand-crafted (pixel MSE)", ""),
@@ -109,7 +120,7 @@ def main(argv: list[str] | None = None) -> None:
                 "method": name,
                 "authors": authors,
                 "paper": paper,
-                "code": CODE,
+                "code": CODE.get(m, ""),
                 "task": task,
                 "reference": "full" if spec.kind == "fr" else "no",
                 "higher_is_better": spec.higher_is_better,
@@ -139,7 +150,7 @@ def main(argv: list[str] | None = None) -> None:
             "method": label,
             "authors": ["MyRMB toolkit"],
             "paper": "",
-            "code": CODE,
+            "code": "",  # this toolkit: myrmb_data.iqa.learned
             "task": cfg.task,
             "reference": "no",
             "higher_is_better": True,

@@ -7,10 +7,11 @@ The entry points a user needs, importable from the package (each loaded on first
     mr.create_dataset("tiny.h5", preset="tiny")           # build a dataset file
     mr.validate("tiny.h5")                                # check it
     ds = mr.MyRMBDataset("tiny.h5", "high", "train", layout="chw-float")  # a torch Dataset
-    aug = mr.MyRMBDistortion("gb", 3)                     # the build's distortions as a transform
+    aug = mr.MyRMBDistortion("gb", (1, 5), p=0.5)         # the build's distortions as a transform
+    mr.corrupt(image, severity=3, corruption_name="jpeg")  # imagecorruptions' call
     mr.evaluate("tiny.h5", "high", method="psnr")         # score an IQA method against the labels
     mr.methods()                                          # every IQA method and whether it can run
-    mr.export("tiny.h5", "hf", "tiny_hf")                 # Hugging Face / image-folder exports
+    mr.export("tiny.h5", "hf", "tiny_hf")                 # Hugging Face / image-folder / LeRobot exports
     with mr.DatasetFile("tiny.h5") as f: f.index("low")   # read a build: rows, columns, images
     mr.judge_report("tiny.h5")                            # how competent the judge is, per sample
 """
@@ -31,10 +32,14 @@ _EXPORTS = {
     "MyRMBDataset": "myrmb_data.dataset",
     "MyRMBDistortion": "myrmb_data.transforms",
     "corrupt": "myrmb_data.transforms",
+    "get_corruption_names": "myrmb_data.transforms",
+    "AlbuDistortion": "myrmb_data.albu",
     "evaluate": "myrmb_data.iqa.evaluate",
     "export": "myrmb_data.exports",
     "register_distortion": "myrmb_data.distortions",
     "register_method": "myrmb_data.iqa.registry",
+    "Method": "myrmb_data.iqa.base",
+    "MethodOptions": "myrmb_data.iqa.base",
     "MyRMBError": "myrmb_data.errors",
     "DatasetFile": "myrmb_data.store",
     "judge_report": "myrmb_data.judge",

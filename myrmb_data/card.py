@@ -13,6 +13,19 @@ from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import atomic_target, require_file
 
 CARD = Path(__file__).resolve().parents[1] / "DATASET_CARD.md"
+LICENSE = "mit"  # the toolkit's and the synthetic world's data; Luo et al.'s data keeps its own terms
+CITATION = """@article{wang_myrmb,
+  title   = {Distortion-Resilient Robotic Imitation Learning for Autonomous Cable Routing},
+  author  = {Wang, Hao and Ou, Fu-Zhao and Wang, Shiqi and Wan, Zhaolin and Fan, Xiaopeng},
+  journal = {IEEE Transactions (under review)}
+}
+@article{luo2024multi,
+  title   = {Multi-Stage Cable Routing through Hierarchical Imitation Learning},
+  author  = {Luo, Jianlan and Xu, Charles and Geng, Xinyang and Feng, Gilbert and Fang, Kuan and Tan, Liam and
+             Schaal, Stefan and Levine, Sergey},
+  journal = {IEEE Transactions on Robotics},
+  year    = {2024}
+}"""
 
 
 def fields_markdown() -> str:
@@ -37,7 +50,11 @@ def fields_markdown() -> str:
 def blocks() -> dict[str, str]:
     from myrmb_data import distortions
 
-    return {"distortion-table": distortions.table_markdown(), "fields": fields_markdown()}
+    return {
+        "distortion-table": distortions.table_markdown(),
+        "fields": fields_markdown(),
+        "citation": f"```bibtex\n{CITATION}\n```",
+    }
 
 
 def render(text: str) -> str:

@@ -261,6 +261,29 @@ class DecisionData:
         return rows_to_batch
 
 
+def _copy(module: torch.nn.Module) -> dict[str, torch.Tensor]:
+    return {k: t.detach().cpu().clone() for k, t in module.state_dict().items()}
+
+
+def _decision_record(cfg, tr, trainer, seed: int, res: dict, best_state: dict, iqa, t0: float) -> dict:
+    """What ``train_decision`` returns: the run's settings, history, test metrics and best state."""
+    kept = ("epoch", "train_loss", "val_loss", "mean_confidence")
+    return {
+        "config": asdict(cfg),
+        "training": tr.to_dict(),
+        "trained_on": trainer.runs_on(),
+        "seed": seed,
+        "best_val_loss": trainer.history.best,
+        "history": [{k: r[k] for k in kept} for r in trainer.history.epochs],
+        "test": {k: v for k, v in res.items() if k not in ("per_sample", "q")},
+        "per_sample": res["per_sample"],
+        "test_q": res["q"],
+        "seconds": round(time.perf_counter() - t0, 1),
+        "state": best_state,
+        "iqa_sha256": iqa.sha256 if iqa is not None else None,
+    }
+
+
 def train_decision(
     dataset: Path,
     cfg: DecisionConfig,
@@ -300,10 +323,7 @@ def train_decision(
         v = evaluate(trainer, pcfg, data.collate(data.val), data.vidx, tr)["loss"]
         record = {"train_loss": means["loss"], "val_loss": v, "mean_confidence": means["mean_confidence"]}
         if trainer.end_epoch(record, v, started):
-            best_state = {
-                "model": {k: t.detach().cpu().clone() for k, t in model.state_dict().items()},
-                "generator": {k: t.detach().cpu().clone() for k, t in step.gen.state_dict().items()},
-            }
+            best_state = {"model": _copy(model), "generator": _copy(step.gen)}
         if log:
             log(
                 f"{name} epoch {epoch + 1}/{tr.epochs}: train {record['train_loss']:.4f} val loss {v:.4f} "
@@ -312,21 +332,7 @@ def train_decision(
     model.load_state_dict(best_state["model"])
     step.gen.load_state_dict(best_state["generator"])
     res = evaluate(trainer, pcfg, data.collate(data.test), data.tidx, tr, per_sample=True)
-    kept = ("epoch", "train_loss", "val_loss", "mean_confidence")
-    return {
-        "config": asdict(cfg),
-        "training": tr.to_dict(),
-        "trained_on": trainer.runs_on(),
-        "seed": seed,
-        "best_val_loss": trainer.history.best,
-        "history": [{k: r[k] for k in kept} for r in trainer.history.epochs],
-        "test": {k: v for k, v in res.items() if k not in ("per_sample", "q")},
-        "per_sample": res["per_sample"],
-        "test_q": res["q"],
-        "seconds": round(time.perf_counter() - t0, 1),
-        "state": best_state,
-        "iqa_sha256": iqa.sha256 if iqa is not None else None,
-    }
+    return _decision_record(cfg, tr, trainer, seed, res, best_state, iqa, t0)
 
 
 @torch.no_grad()

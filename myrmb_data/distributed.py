@@ -100,13 +100,7 @@ def build_with_dask(
         t: resolve_policy(t, cfg, source, policies.get(t), timer=timer, workers=workers, log=log)
         for t in TASKS
     }
-    shipped = {}
-    for t, p in loaded.items():  # the workers read the policies from the shared folder
-        dest = folder / f"policy-{t}-{p.sha256[:16]}.pt"
-        if not dest.exists():
-            with atomic_target(dest, force=True) as tmp:
-                shutil.copyfile(p.path, tmp)
-        shipped[t] = str(dest)
+    shipped = _ship_policies(loaded, folder)
     config = config_of(build_attrs(cfg, source, loaded))
     paths = [shard_path(folder, i, shards) for i in range(1, shards + 1)]
     todo = [i for i in range(1, shards + 1) if not shard_matches(paths[i - 1], config, i, shards)]
@@ -116,29 +110,7 @@ def build_with_dask(
     if client is None:
         client, own = _client(workers, scheduler)
     try:
-        futures = {
-            client.submit(
-                build_shard,
-                str(paths[i - 1]),
-                cfg,
-                shipped,
-                i,
-                shards,
-                key=f"myrmb-shard-{i}-of-{shards}-{config_hash(config)}",
-                retries=retries,
-                pure=False,
-            ): i
-            for i in todo
-        }
-        with timer.stage(f"dask shards ({len(todo)})", len(todo)) as step:
-            for fut in as_completed(futures):
-                i = futures[fut]
-                try:
-                    fut.result()
-                except Exception as exc:
-                    raise MyRMBError(f"shard {i}/{shards} failed after {retries} retries: {exc}") from None
-                log(f"shard {i}/{shards} done")
-                step(1)
+        _run_shards(client, todo, paths, cfg, shipped, shards, config, retries, timer, log, as_completed)
     finally:
         if own is not None:
             client.close()
@@ -151,6 +123,45 @@ def build_with_dask(
         "them; delete the folder once you no longer need that"
     )
     return {**summary, "shard_dir": str(folder)}
+
+
+def _ship_policies(loaded: dict, folder: Path) -> dict[str, str]:
+    """Copy each task's policy into the shared shard folder, where the workers read it."""
+    shipped = {}
+    for t, p in loaded.items():
+        dest = folder / f"policy-{t}-{p.sha256[:16]}.pt"
+        if not dest.exists():
+            with atomic_target(dest, force=True) as tmp:
+                shutil.copyfile(p.path, tmp)
+        shipped[t] = str(dest)
+    return shipped
+
+
+def _run_shards(client, todo, paths, cfg, shipped, shards, config, retries, timer, log, as_completed) -> None:
+    """Submit the shards still to build and wait for each; a shard that fails its retries is one line."""
+    futures = {
+        client.submit(
+            build_shard,
+            str(paths[i - 1]),
+            cfg,
+            shipped,
+            i,
+            shards,
+            key=f"myrmb-shard-{i}-of-{shards}-{config_hash(config)}",
+            retries=retries,
+            pure=False,
+        ): i
+        for i in todo
+    }
+    with timer.stage(f"dask shards ({len(todo)})", len(todo)) as step:
+        for fut in as_completed(futures):
+            i = futures[fut]
+            try:
+                fut.result()
+            except Exception as exc:
+                raise MyRMBError(f"shard {i}/{shards} failed after {retries} retries: {exc}") from None
+            log(f"shard {i}/{shards} done")
+            step(1)
 
 
 def config_hash(config: dict) -> str:

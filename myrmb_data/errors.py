@@ -31,11 +31,18 @@ class Terminated(BaseException):
     files removed, worker pools ended) and no ``except Exception`` swallows it."""
 
 
+# pyiqa's own requirements would replace opencv-python-headless (pyproject.toml's pyiqa extra says why)
+_INSTALL = {"pyiqa": "pip install 'myrmb[pyiqa]' && pip install --no-deps 'pyiqa>=0.1.13,<0.2'"}
+
+
+def install_hint(extra: str) -> str:
+    """The command that installs an extra of the package."""
+    return _INSTALL.get(extra, f"pip install 'myrmb[{extra}]'")
+
+
 def require_extra(module: str, extra: str, what: str) -> ModuleType:
     """Import an optional dependency, or say which extra of the package installs it."""
     try:
         return importlib.import_module(module)
     except ImportError:
-        raise MyRMBError(
-            f"{what} needs the optional package {module!r}: pip install 'myrmb[{extra}]'"
-        ) from None
+        raise MyRMBError(f"{what} needs the optional package {module!r}: {install_hint(extra)}") from None

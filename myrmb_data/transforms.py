@@ -1,14 +1,22 @@
-"""MyRMB's distortions where users train: a torchvision-style transform and an imagecorruptions-style call.
+"""MyRMB's distortions where users train: a torchvision-style transform and imagecorruptions' call.
 
 Both run the build's own arithmetic (``distortions``): ``MyRMBDistortion(type, level, seed, key)`` with the
 build's seed and key (``(task, ref_id, view)``) gives the stored distorted image byte for byte; without a
 seed it draws fresh randomness on every call, as an augmentation does (a LeRobot ``image_transforms``
-entry, a ``torchvision.transforms.Compose`` step).
+entry, a ``torchvision.transforms.v2.Compose`` step, an albumentations pipeline through
+``myrmb_data.albu.AlbuDistortion``).
+
+Images may be torch tensors ((C, H, W) or (N, C, H, W), ``tv_tensors.Image`` kept), PIL images (RGB or L)
+or numpy arrays ((H, W), (H, W, C), (C, H, W) or (N, H, W, C)), with 1 or 3 channels, uint8 or float in
+[0, 1]; each comes back in its own type, layout and dtype. A float image is quantised to 8 bits first:
+the distortions are defined on uint8 images, as the dataset stores them. A 1-channel image is distorted
+as grey RGB and returned as its luma.
 """
 
 from __future__ import annotations
 
 import itertools
+import warnings
 from collections.abc import Sequence
 
 import numpy as np
@@ -16,72 +24,210 @@ import torch
 
 from myrmb_data import distortions as D
 from myrmb_data.errors import MyRMBError
-from myrmb_data.images import check_images
+from myrmb_data.seeding import rng as make_rng
 
 
-def corrupt(image: np.ndarray, type: str, level: int, rng: np.random.Generator | None = None) -> np.ndarray:
-    """One (H, W, 3) uint8 RGB image distorted by ``type`` at ``level`` (1..5), imagecorruptions' call
-    shape (``corrupt(image, corruption_name=..., severity=...)``); ``rng`` gives the random draws
-    (noise field, motion angle), a fresh generator by default."""
-    spec = D.get_distortion(type)
-    params = spec.params(level)
-    check_images(image[None] if isinstance(image, np.ndarray) else image, "corrupt: image")
-    out, _ = spec.fn(image, params, rng if rng is not None else np.random.default_rng())
+def get_corruption_names(subset: str = "common") -> list[str]:
+    """The distortion names ``corrupt`` takes, as imagecorruptions' ``get_corruption_names``:
+    ``"common"`` the build's five, ``"all"`` every registered type (users' included)."""
+    if subset == "common":
+        return list(D.BUILTIN_TYPES)
+    if subset == "all":
+        return list(D.DISTORTIONS)
+    raise MyRMBError(f"unknown corruption subset {subset!r}; valid: common, all")
+
+
+def _as_rgb_uint8(image: np.ndarray, what: str) -> tuple[np.ndarray, tuple]:
+    """(N, H, W, 3) uint8 from an (H, W), (H, W, C), (C, H, W) or (N, H, W, C) array with C in {1, 3},
+    and what ``_restore`` needs to give the result the input's layout and dtype back."""
+    if not isinstance(image, np.ndarray) or image.ndim not in (2, 3, 4):
+        shape = getattr(image, "shape", None)
+        raise MyRMBError(f"{what}: expected an image array (H, W[, C]) or (N, H, W, C), got shape {shape}")
+    layout = "hw" if image.ndim == 2 else "nhwc" if image.ndim == 4 else "hwc"
+    if layout == "hwc" and image.shape[-1] not in (1, 3) and image.shape[0] in (1, 3):
+        layout = "chw"  # numpy images are HWC; CHW only where the last axis cannot be channels
+    if layout == "hw":
+        arr = image[None, ..., None]
+    elif layout == "chw":
+        arr = image.transpose(1, 2, 0)[None]
+    else:
+        arr = image[None] if layout == "hwc" else image
+    if arr.shape[-1] not in (1, 3):
+        raise MyRMBError(f"{what}: expected 1 or 3 channels, got shape {image.shape}")
+    if arr.dtype == np.uint8:
+        u8 = arr
+    elif np.issubdtype(arr.dtype, np.floating):
+        u8 = (np.clip(arr, 0, 1) * 255).round().astype(np.uint8)
+    else:
+        raise MyRMBError(f"{what}: expected uint8 or float images, got {arr.dtype}")
+    channels = arr.shape[-1]
+    rgb = np.repeat(u8, 3, axis=-1) if channels == 1 else u8
+    return np.ascontiguousarray(rgb), (layout, channels, image.dtype)
+
+
+def _restore(rgb: np.ndarray, how: tuple) -> np.ndarray:
+    layout, channels, dtype = how
+    out = rgb
+    if channels == 1:  # ITU-R 601 luma, as PIL's convert("L") and OpenCV's RGB2GRAY
+        out = (rgb.astype(np.float32) @ np.array([0.299, 0.587, 0.114], np.float32)).round()
+        out = out.clip(0, 255).astype(np.uint8)[..., None]
+    if np.issubdtype(dtype, np.floating):
+        out = (out.astype(np.float32) / 255).astype(dtype)
+    if layout == "hw":
+        return out[0, ..., 0]
+    if layout == "hwc":
+        return out[0]
+    if layout == "chw":
+        return np.ascontiguousarray(out[0].transpose(2, 0, 1))
     return out
 
 
-class MyRMBDistortion(torch.nn.Module):
-    """Distort (C, H, W) or (N, C, H, W) RGB tensors, uint8 or float in [0, 1], as the build does.
+def corrupt(
+    image: np.ndarray,
+    severity: int = 1,
+    corruption_name: str | None = None,
+    corruption_number: int = -1,
+    rng: np.random.Generator | None = None,
+) -> np.ndarray:
+    """One image distorted as the build does, with imagecorruptions' call
+    (``corrupt(image, severity=3, corruption_name="gb")``; ``corruption_number`` indexes
+    ``get_corruption_names("all")`` when no name is given).
 
-    A float input is quantised to 8 bits first (the distortions are defined on uint8 images, and the
-    dataset stores uint8), and comes back as float in [0, 1] of the same dtype.
+    ``image`` is an (H, W) or (H, W, C) numpy array, 1 or 3 channels, uint8 or float in [0, 1]; the
+    result has its shape and dtype. ``rng`` gives the random draws (noise field, motion angle), a fresh
+    generator by default; ``distortions.image_rng(seed, name, level, key)`` reproduces a build's image.
+    The earlier call ``corrupt(image, name, level, rng)`` still works, with a DeprecationWarning.
+    """
+    if isinstance(severity, str):  # corrupt(image, type, level, rng): the call before 0.3
+        warnings.warn(
+            "corrupt(image, type, level, rng) is deprecated; use corrupt(image, severity=level, "
+            "corruption_name=type, rng=rng)",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        legacy_rng = rng if isinstance(corruption_number, (int, np.integer)) else corruption_number
+        severity, corruption_name, corruption_number, rng = corruption_name, severity, -1, legacy_rng
+    if corruption_name is None:
+        names = get_corruption_names("all")
+        if not 0 <= corruption_number < len(names):
+            raise MyRMBError(f"corrupt: give corruption_name, or corruption_number in 0..{len(names) - 1}")
+        corruption_name = names[corruption_number]
+    spec = D.get_distortion(corruption_name)
+    params = spec.params(severity)
+    rgb, how = _as_rgb_uint8(image, "corrupt: image")
+    if rgb.shape[0] != 1:
+        raise MyRMBError(f"corrupt: one image at a time, got shape {image.shape}")
+    out, _ = spec.fn(rgb[0], params, rng if rng is not None else np.random.default_rng())
+    return _restore(out[None], how)
+
+
+class MyRMBDistortion(torch.nn.Module):
+    """Distort images as the build does; a torchvision-style transform for any image type (module doc).
 
     Args:
         type: a registered distortion type (``agn``, ``gb``, ``mb``, ``jpeg``, ``md`` or a user's).
-        level: 1 (mild) .. 5 (severe).
+        level: 1 (mild) .. 5 (severe), or a range ``(lo, hi)`` to draw each image's level from.
         seed: None draws fresh randomness on every call; a seed makes the draws reproducible.
         key: with ``seed``, the build's key of the image, ``(task, ref_id, view)``: the output equals the
             dataset's distorted image. With a seed and no key, call i of this transform uses key ``(i,)``
-            (image j of a batch: ``(i, j)``).
+            (image j of a batch: ``(i, j)``); inside a DataLoader worker the key also holds the worker's
+            seed (``get_worker_info().seed``, another one per worker and per epoch, fixed by
+            ``torch.manual_seed``), so no two workers or epochs repeat a draw.
+        p: the probability that an image is distorted at all (the others pass unchanged).
     """
 
     def __init__(
-        self, type: str, level: int, seed: int | None = None, key: Sequence[int | str] | None = None
+        self,
+        type: str,
+        level: int | tuple[int, int] = 3,
+        seed: int | None = None,
+        key: Sequence[int | str] | None = None,
+        p: float = 1.0,
     ) -> None:
         super().__init__()
-        D.get_distortion(type).params(level)  # an unknown type or level is refused here
-        if key is not None and seed is None:
-            raise MyRMBError("MyRMBDistortion: a key names a build's draw and needs the build's seed")
-        self.type, self.level, self.seed = type, int(level), seed
+        spec = D.get_distortion(type)
+        lo, hi = (level, level) if isinstance(level, (int, np.integer)) else tuple(level)
+        spec.params(lo), spec.params(hi)  # an unknown type or level is refused here
+        if lo > hi:
+            raise MyRMBError(f"MyRMBDistortion: level range ({lo}, {hi}) is empty")
+        if not 0.0 <= p <= 1.0:
+            raise MyRMBError(f"MyRMBDistortion: p must be in [0, 1], got {p}")
+        if key is not None and (seed is None or lo != hi or p != 1.0):
+            raise MyRMBError(
+                "MyRMBDistortion: a key names a build's draw: it needs the build's seed, one level and p=1"
+            )
+        self.type, self.levels, self.seed, self.p = type, (int(lo), int(hi)), seed, float(p)
         self.key = tuple(key) if key is not None else None
         self._calls = itertools.count()
 
-    def extra_repr(self) -> str:
-        return f"type={self.type!r}, level={self.level}, seed={self.seed}, key={self.key}"
+    @property
+    def level(self) -> int | tuple[int, int]:
+        lo, hi = self.levels
+        return lo if lo == hi else self.levels
 
-    def forward(self, img: torch.Tensor) -> torch.Tensor:
-        if not isinstance(img, torch.Tensor) or img.ndim not in (3, 4) or img.shape[-3] != 3:
+    def extra_repr(self) -> str:
+        return f"type={self.type!r}, level={self.level}, seed={self.seed}, key={self.key}, p={self.p}"
+
+    def forward(self, img):
+        from PIL import Image as PILImage
+
+        if isinstance(img, PILImage.Image):
+            if img.mode not in ("RGB", "L"):
+                raise MyRMBError(f"MyRMBDistortion: expected an RGB or L PIL image, got mode {img.mode}")
+            out = self._distort_array(np.asarray(img))
+            return PILImage.fromarray(out)  # (H, W) -> L, (H, W, 3) -> RGB
+        if isinstance(img, np.ndarray):
+            return self._distort_array(img)
+        if not isinstance(img, torch.Tensor) or img.ndim not in (3, 4) or img.shape[-3] not in (1, 3):
             shape = getattr(img, "shape", None)
-            raise MyRMBError(f"MyRMBDistortion: expected a (C, H, W) or (N, C, H, W) RGB tensor, got {shape}")
-        batch = img if img.ndim == 4 else img[None]
-        if batch.dtype == torch.uint8:
-            u8 = batch
-        elif batch.is_floating_point():
-            u8 = (batch.detach().float().clamp(0, 1) * 255).round().to(torch.uint8)
-        else:
-            raise MyRMBError(f"MyRMBDistortion: expected uint8 or float images, got {batch.dtype}")
-        hwc = np.ascontiguousarray(u8.permute(0, 2, 3, 1).cpu().numpy())
-        out = self._distort(hwc)
-        res = torch.from_numpy(out).permute(0, 3, 1, 2).to(img.device)
-        res = (res.float() / 255).to(img.dtype) if img.is_floating_point() else res.contiguous()
-        return res if img.ndim == 4 else res[0]
+            raise MyRMBError(
+                f"MyRMBDistortion: expected a (C, H, W) or (N, C, H, W) tensor with 1 or 3 channels, "
+                f"a PIL image or an ndarray, got {type(img).__name__} {shape}"
+            )
+        if not (img.dtype == torch.uint8 or img.is_floating_point()):
+            raise MyRMBError(f"MyRMBDistortion: expected uint8 or float images, got {img.dtype}")
+        batch = img.detach() if img.ndim == 4 else img.detach()[None]
+        arr = batch.permute(0, 2, 3, 1).cpu().float().numpy() if img.is_floating_point() else None
+        nhwc = arr if arr is not None else batch.permute(0, 2, 3, 1).cpu().numpy()
+        out = torch.from_numpy(self._distort_array(nhwc)).permute(0, 3, 1, 2).to(img.device, img.dtype)
+        out = out.contiguous() if img.ndim == 4 else out[0].contiguous()
+        from torchvision import tv_tensors
+
+        return tv_tensors.wrap(out, like=img) if isinstance(img, tv_tensors.TVTensor) else out
+
+    def _distort_array(self, image: np.ndarray) -> np.ndarray:
+        rgb, how = _as_rgb_uint8(image, "MyRMBDistortion")
+        return _restore(self._distort(rgb), how)
+
+    def _keys(self, n: int) -> list[tuple]:
+        if self.key is not None:
+            return [self.key] if n == 1 else [(*self.key, j) for j in range(n)]
+        call = next(self._calls)
+        info = torch.utils.data.get_worker_info()
+        head = (call,) if info is None else ("worker", int(info.seed), call)
+        return [head] if n == 1 else [(*head, j) for j in range(n)]
 
     def _distort(self, images: np.ndarray) -> np.ndarray:
+        """(N, H, W, 3) uint8 -> the same, each image drawn its level and whether it is distorted."""
+        n = len(images)
         if self.seed is None:
-            return np.stack([corrupt(x, self.type, self.level) for x in images])
-        if self.key is not None:
-            keys = [self.key] if len(images) == 1 else [(*self.key, j) for j in range(len(images))]
+            choice = np.random.default_rng()
+            rngs = [np.random.default_rng() for _ in range(n)]
+            keys = [None] * n
         else:
-            call = next(self._calls)
-            keys = [(call,)] if len(images) == 1 else [(call, j) for j in range(len(images))]
-        return D.distort(images, self.type, self.level, seed=self.seed, keys=keys).images
+            keys = self._keys(n)
+            choice = make_rng(self.seed, "transform-choice", *keys[0])
+            rngs = [None] * n
+        levels = choice.integers(self.levels[0], self.levels[1] + 1, n)
+        apply = choice.random(n) < self.p if self.p < 1.0 else np.ones(n, bool)
+        out = images.copy()
+        for lv in np.unique(levels[apply]):
+            rows = np.flatnonzero(apply & (levels == lv))
+            if self.seed is None:
+                spec = D.get_distortion(self.type)
+                for i in rows:
+                    out[i] = spec.fn(images[i], spec.params(int(lv)), rngs[i])[0]
+            else:
+                picked = [keys[i] for i in rows]
+                out[rows] = D.distort(images[rows], self.type, int(lv), seed=self.seed, keys=picked).images
+        return out

@@ -120,6 +120,7 @@ def test_splits_are_by_reference_and_seeded(tiny_build):
     assert not np.array_equal(s, assign_splits(1192, 1, "high"))
 
 
+@pytest.mark.slow
 def test_same_seed_same_digest_and_bytes(tiny_build, tmp_path):
     path, summary = tiny_build
     again = tmp_path / "again.h5"
@@ -232,6 +233,7 @@ def test_bad_build_arguments(tmp_path, run_cli, monkeypatch):
     assert not (tmp_path / "o.h5").exists()
 
 
+@pytest.mark.slow
 def test_given_checkpoints_are_used_and_wrong_ones_refused(tiny_build, tmp_path, run_cli):
     from myrmb_data.reference_policy import cache_dir
 
@@ -426,7 +428,7 @@ def test_a_registered_distortion_builds_with_its_parameters_stored(tmp_path, pol
                 "wave": ["amplitude", "phase"],
             }
         ds = MyRMBDataset(out, "high", "train", keys=("params/amplitude", "params/phase"))
-        assert set(ds[0]) == {"params/amplitude", "params/phase"}
+        assert set(ds[0]) == {"params.amplitude", "params.phase"}  # the exports' naming
 
         def sloppy(img, p, rng):  # records a parameter it did not declare
             return img.copy(), {"amplitude": p["amplitude"], "secret": 1.0}

@@ -27,6 +27,7 @@ def run(exe: str, *args: str, cwd: Path | None = None) -> subprocess.CompletedPr
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "args",
     [
@@ -78,6 +79,7 @@ def test_help_lists_the_choices(exe):
     assert "psnr, ssim, lpips, dists, clipiqa+" in text
 
 
+@pytest.mark.slow
 def test_methods_lists_every_method(exe):
     import json
 
@@ -178,6 +180,7 @@ def _start(exe: str, *args: str) -> subprocess.Popen:
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "sig, to_group, code, word",
     [
@@ -226,6 +229,7 @@ main(sys.argv[2:])
 """
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "sig, code, word", [(signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "terminated")]
 )
@@ -241,6 +245,7 @@ def test_signal_swallowed_by_a_callback_still_stops_the_build(tiny_build, tmp_pa
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig, to_group, code", [(signal.SIGINT, True, 130), (signal.SIGTERM, False, 143)])
 def test_signal_ends_worker_processes(exe, tmp_path, sig, to_group, code):
     out = tmp_path / "refs.h5"
@@ -272,6 +277,7 @@ HEAVY_COMMANDS = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(torch.cuda.is_available(), reason="checks the refusal on a machine without CUDA")
 @pytest.mark.parametrize("args", HEAVY_COMMANDS)
 def test_every_heavy_command_refuses_cuda_without_a_gpu(exe, tmp_path, args):
@@ -281,6 +287,7 @@ def test_every_heavy_command_refuses_cuda_without_a_gpu(exe, tmp_path, args):
     assert "no CUDA GPU" in lines[0] and list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.slow
 def test_every_heavy_command_accepts_cpu_and_auto(exe, tmp_path):
     """`--device cpu` and `auto` pass the device check: each command goes on to its next one (a missing
     input), which is a different one-line refusal. (cpu and auto alternate over the commands; both go

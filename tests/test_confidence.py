@@ -88,6 +88,7 @@ def iqa_ckpts(tiny_build, tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_quality_variant_with_unit_quality_trains_exactly_like_the_baseline(tiny_build, iqa_ckpts):
     path = tiny_build[0]
     tr = get_decision_preset("tiny", "low")
@@ -104,6 +105,7 @@ def test_quality_variant_with_unit_quality_trains_exactly_like_the_baseline(tiny
         train_decision(path, DecisionConfig("low", "confidence"), tr, seed=1)
 
 
+@pytest.mark.slow
 def test_train_policy_and_the_decision_experiment(tiny_build, iqa_ckpts, tmp_path, run_cli):
     path = tiny_build[0]
     ck = tmp_path / "dec.pt"

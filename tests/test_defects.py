@@ -18,6 +18,7 @@ from myrmb_data.preview import history_text
 from myrmb_data.store import DatasetFile
 
 
+@pytest.mark.slow
 def test_the_decision_experiment_with_one_seed_writes_its_tables(tiny_build, tmp_path):
     from myrmb_data.iqa.learned import IQAConfig
     from myrmb_data.iqa.train import train_iqa
@@ -73,6 +74,7 @@ def test_rmse_normalises_only_the_methods_the_paper_normalises(tiny_build, tmp_p
     assert applied == "minmax" and np.allclose(lower, minmax(np.array([3.0, 1.0, 2.0]), False))
 
 
+@pytest.mark.slow
 def test_eval_iqa_records_and_takes_the_normalisation(tiny_build, tmp_path):
     path = tiny_build[0]
     out = tmp_path / "r.json"
@@ -85,12 +87,14 @@ def test_eval_iqa_records_and_takes_the_normalisation(tiny_build, tmp_path):
 # --- pyiqa ---------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_pyiqa_metric_too_big_for_the_views_is_one_line(tiny_build):
     pytest.importorskip("pyiqa")
     res = myrmb("eval-iqa", "--method", "pyiqa:ms_ssim", "--dataset", tiny_build[0], "--task", "low")
     refused(res, "pyiqa metric 'ms_ssim' cannot score 128x128 views")
 
 
+@pytest.mark.slow
 def test_methods_tell_which_pyiqa_metrics_need_weights_and_name_the_missing_file(tiny_build, tmp_path):
     pytest.importorskip("pyiqa")
     lines = ok(myrmb("methods")).splitlines()
@@ -125,6 +129,7 @@ def test_the_weight_free_table_is_what_pyiqa_creates_without_a_download():
 # --- small ones ------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_info_counts_levels_and_stats_prints_no_nan(tiny_build, tmp_path):
     path = tiny_build[0]
     out = ok(myrmb("info", path))
@@ -156,18 +161,19 @@ def test_show_distortions_opens_each_row_with_the_clean_image(tmp_path):
 
 def test_the_board_page_sorts_rmse_best_first():
     from myrmb_data import leaderboard as lb
+    from myrmb_data.leaderboard.pages import _HTML as page
 
-    page = lb._HTML
     assert 'th.dataset.better === "low"' in page
     rec = {
         "meta": {"method": "m", "reference": "full", "training_data": "none", "authors": ["a"], "paper": "",
-                 "code": "", "task": "high"},
+                 "code": "", "task": "high", "architecture": "x", "dataset_digest": "0" * 64},
         "result": {"criteria": {"srcc": 0.5, "plcc": 0.5, "krcc": 0.4, "rmse": 0.2}, "n": 3},
     }  # fmt: skip
     html = lb.render_html([rec])
     assert "<th data-better=low>RMSE</th>" in html and "<th data-better=low>SRCC" not in html
 
 
+@pytest.mark.slow
 def test_a_subprocess_sees_the_pinned_kernels():
     code = "import myrmb_data, torch; print(torch.backends.cpu.get_cpu_capability())"
     import sys

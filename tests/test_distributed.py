@@ -20,6 +20,7 @@ def _myrmb(args, cwd, launcher=()):
     return subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not torch.distributed.is_available(), reason="this torch has no torch.distributed")
 def test_train_iqa_under_torchrun_resumes_and_matches_one_process(tiny_build, tmp_path):
     """One process trains an epoch and is stopped; two processes resume and finish the run equal to a
@@ -60,6 +61,7 @@ def test_train_iqa_under_torchrun_resumes_and_matches_one_process(tiny_build, tm
     assert worst < 5e-3  # AdamW normalises each update: ~1e-7 gradient rounding moves small weights ~1e-4
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not torch.distributed.is_available(), reason="this torch has no torch.distributed")
 def test_train_reference_policy_and_train_policy_under_torchrun(tiny_build, tmp_path, train_tiny_judge):
     path, _ = tiny_build
@@ -137,6 +139,7 @@ def _worker(rank: int, size: int, init: str, out: str) -> None:
         torch.save(res, out)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not torch.distributed.is_available(), reason="this torch has no torch.distributed")
 def test_the_loop_with_two_processes_equals_one_in_fp32(tmp_path):
     """The loop's arithmetic: each process takes half of every batch, DDP averages the gradients; in fp32

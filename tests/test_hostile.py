@@ -76,6 +76,7 @@ def _virtual(path: Path, tmp: Path) -> None:
         f.create_virtual_dataset("high/ed", layout)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "edit, needle",
     [
@@ -102,6 +103,7 @@ def test_data_from_outside_the_file_is_refused_by_every_reader(copy, tmp_path, e
 # --- tampering --------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_an_edit_that_recomputes_the_digests_is_caught_by_a_trusted_digest(copy, tiny_build, tmp_path):
     shutil.copyfile(Path(f"{tiny_build[0]}.build.json"), Path(f"{copy}.build.json"))
     good = json.loads(Path(f"{copy}.build.json").read_text())["content_digest"]
@@ -118,6 +120,7 @@ def test_an_edit_that_recomputes_the_digests_is_caught_by_a_trusted_digest(copy,
     assert "nothing vouches for this digest" in out and "--expect" in out
 
 
+@pytest.mark.slow
 def test_shards_carry_and_check_their_own_digest(process_shards, tmp_path):
     shards = [tmp_path / p.name for p in process_shards]
     for src, dst in zip(process_shards, shards):
@@ -154,6 +157,7 @@ def _non_ascii_id(path: Path, tmp: Path) -> None:
         ids[5] = b"high-\xff\xfe-agn-1"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "edit, command, needle",
     [
@@ -201,6 +205,7 @@ def test_an_image_chunk_never_written_is_one_line(copy, tmp_path):
 # --- CSV and JSON inputs -----------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_labels_with_conflicting_duplicates_are_refused(tiny_build, tmp_path):
     path = tiny_build[0]
     scores = per_sample_scores(path, "high", "psnr")
@@ -211,6 +216,7 @@ def test_labels_with_conflicting_duplicates_are_refused(tiny_build, tmp_path):
     refused(myrmb(*args, tmp_path / "dup.csv"), "2 high-level sample ids appear more than once")
 
 
+@pytest.mark.slow
 def test_predictions_nan_only_in_rows_not_asked_for_are_ignored(tiny_build, tmp_path):
     path = tiny_build[0]
     frames = [per_sample_scores(path, t, "psnr", split=None) for t in ("high", "low")]
@@ -221,6 +227,7 @@ def test_predictions_nan_only_in_rows_not_asked_for_are_ignored(tiny_build, tmp_
     assert out.startswith("all.csv high (test")
 
 
+@pytest.mark.slow
 def test_predictions_of_one_task_score_that_task_only(tiny_build, tmp_path):
     path = tiny_build[0]
     per_sample_scores(path, "low", "psnr").to_csv(tmp_path / "low.csv", index=False)
@@ -236,6 +243,7 @@ def test_a_deeply_nested_result_file_is_refused_by_report(tmp_path):
     assert not (tmp_path / "t.md").exists()
 
 
+@pytest.mark.slow
 def test_a_pickle_posing_as_a_checkpoint_runs_nothing(tiny_build, tmp_path):
     import pickle
 
@@ -254,6 +262,7 @@ def test_a_pickle_posing_as_a_checkpoint_runs_nothing(tiny_build, tmp_path):
 # --- special files where files are expected ----------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_fifos_and_devices_are_refused_without_blocking(tmp_path):
     fifo = tmp_path / "d.h5"
     os.mkfifo(fifo)
@@ -293,6 +302,7 @@ def test_export_folders_follow_the_umask(tiny_build, tmp_path):
     assert stat.S_IMODE(out.stat().st_mode) == 0o777 & ~umask
 
 
+@pytest.mark.slow
 def test_export_killed_then_rerun(tiny_build, tmp_path):
     out = tmp_path / "exp"
     proc = subprocess.Popen(
@@ -311,6 +321,7 @@ def test_export_killed_then_rerun(tiny_build, tmp_path):
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".partial")]  # the dead one's removed
 
 
+@pytest.mark.slow
 def test_train_iqa_does_not_replace_another_runs_log_or_best_checkpoint(tiny_build, tmp_path):
     out = tmp_path / "m.pt"
     for side in ("m.log.csv", "m.best.pt"):
@@ -360,6 +371,7 @@ def seven(tmp_path_factory, policy_cache):
     return out
 
 
+@pytest.mark.slow
 def test_a_board_holds_one_build(tiny_build, seven, psnr_high, tmp_path):
     path, summary = tiny_build
     digest = summary["content_digest"]
@@ -388,6 +400,7 @@ def test_a_board_holds_one_build(tiny_build, seven, psnr_high, tmp_path):
     assert page.count("Dataset content digest") == 1 and other not in page
 
 
+@pytest.mark.slow
 def test_two_submissions_at_once_are_one_after_the_other(tiny_build, psnr_high, tmp_path):
     path, summary = tiny_build
     preds = psnr_high
@@ -408,6 +421,7 @@ def test_two_submissions_at_once_are_one_after_the_other(tiny_build, psnr_high, 
     refused(next(r for r in results if r.returncode == 2), "exists (pass --replace)")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "name", ["GMSD\u202e)tset(", "G\u200bMSD", "GMSD\u0085", "GM\u2066SD", "\ufeffGMSD", "GM\u2028SD"]
 )
@@ -444,6 +458,7 @@ def _writers(path: Path, psnr: Path, tmp: Path) -> dict[str, tuple[list, Path]]:
     }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "name, sig",
     [(n, signal.SIGINT) for n in ("references", "export", "stats", "eval-iqa", "show-distortions", "submit")]
@@ -506,6 +521,7 @@ def test_a_signal_while_the_command_line_loads_is_one_line(tiny_build, sig, stat
     assert err.strip() in ("myrmb: interrupted", "myrmb: terminated"), err
 
 
+@pytest.mark.slow
 def test_an_output_on_a_read_only_file_system_is_one_line(tiny_build):
     refused(myrmb("export", tiny_build[0], "--format", "iqa-folder", "--out", "/proc/myrmb-export"))
     refused(

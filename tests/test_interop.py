@@ -101,7 +101,7 @@ def test_iqa_folder_export_equals_the_file(tiny_build, tmp_path, run_cli):
     assert code == 0, err
     with open(out / "meta_info.csv") as fh:
         rows = list(csv.DictReader(fh))
-    assert list(rows[0]) == list(myrmb_data.exports.META_COLUMNS)
+    assert list(rows[0]) == list(myrmb_data.exports.folder.META_COLUMNS)
     with h5py.File(path) as f:
         n = sum(
             int((f[t]["level"][()] > 0).sum()) * len(myrmb_data.tasks.task_spec(t).views)
@@ -128,14 +128,15 @@ def test_iqa_folder_export_equals_the_file(tiny_build, tmp_path, run_cli):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["kadid"]  # no temporary folder left
 
 
+@pytest.mark.slow
 def test_hf_export_loads_with_the_datasets_library(tiny_build, tmp_path, monkeypatch):
     import datasets  # the hf extra, part of dev
 
-    import myrmb_data.exports
+    import myrmb_data.exports.hf
 
     path, summary = tiny_build
     out = tmp_path / "hf"
-    monkeypatch.setattr(myrmb_data.exports, "SHARD_ROWS", 50)  # several Parquet files per split
+    monkeypatch.setattr(myrmb_data.exports.hf, "SHARD_ROWS", 50)  # several Parquet files per split
     counts = myrmb_data.export(path, "hf", out)
     n_train = counts["high"]["train"]
     assert len(list((out / "high").glob("train-*.parquet"))) == -(-n_train // 50) > 1
@@ -147,8 +148,8 @@ def test_hf_export_loads_with_the_datasets_library(tiny_build, tmp_path, monkeyp
         with h5py.File(path) as f:
             g = f[task]
             split = decode(g["split"][()])
-            for s in ("train", "val", "test"):
-                assert ds[s].num_rows == int((split == s).sum()) == counts[task][s]
+            for s, name in (("train", "train"), ("val", "validation"), ("test", "test")):
+                assert ds[name].num_rows == int((split == s).sum()) == counts[task][s]
             view = myrmb_data.tasks.task_spec(task).views[-1]
             assert isinstance(ds["test"].features[f"images.{view}"], datasets.Image)
             row = ds["test"][3]
@@ -175,6 +176,7 @@ def test_the_python_api_is_presented(tiny_build):
         myrmb_data.nothing_here  # noqa: B018
 
 
+@pytest.mark.slow
 def test_the_readme_use_from_python_section_runs(tiny_build, tmp_path):
     text = (ROOT / "README.md").read_text()
     section = text.split("## Use from Python", 1)[1].split("\n## ", 1)[0]
@@ -214,6 +216,7 @@ def test_the_readme_quick_start_runs_as_written(policy_cache, tmp_path):
     assert "| psnr |" in (tmp_path / "table.md").read_text()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("metric", ["psnr", "ssim"])
 def test_pyiqa_metrics_by_name_agree_with_pyiqa_itself(tiny_build, run_cli, metric):
     import pyiqa

@@ -40,6 +40,7 @@ def test_psnr_matches_scikit_image(pairs):
     assert classic.psnr(ref[:1], ref[:1])[0] == np.inf
 
 
+@pytest.mark.slow
 def test_ssim_matches_piq_and_scikit_image(pairs):
     ref, dist = pairs
     ours = classic.ssim(ref, dist)
@@ -126,6 +127,7 @@ def test_missing_weights_name_the_file_and_the_fix(weight_home):
         LPIPSScorer("alex")
 
 
+@pytest.mark.slow
 def test_lpips_equals_the_lpips_package_with_the_same_weights(weight_home, no_hash_check, pairs):
     import lpips
 
@@ -146,6 +148,7 @@ def test_lpips_equals_the_lpips_package_with_the_same_weights(weight_home, no_ha
         assert np.all(ours > 0)
 
 
+@pytest.mark.slow
 def test_dists_equals_piq_with_the_same_weights(weight_home, no_hash_check, pairs):
     from myrmb_data.iqa.deep import DISTSScorer
 
@@ -162,6 +165,7 @@ def test_dists_equals_piq_with_the_same_weights(weight_home, no_hash_check, pair
     np.testing.assert_allclose(ours, ref, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_clipiqa_plus_loads_the_released_layout_and_wires_prompts(weight_home):
     import open_clip
 
@@ -197,6 +201,7 @@ def test_clipiqa_plus_loads_the_released_layout_and_wires_prompts(weight_home):
     assert score.shape == (3,) and torch.all((score > 0) & (score < 1))
 
 
+@pytest.mark.slow
 def test_weights_import_and_status(weight_home, tmp_path, run_cli, monkeypatch):
     src = tmp_path / "downloads"
     src.mkdir()

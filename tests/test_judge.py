@@ -94,6 +94,7 @@ def _run(*args, cwd):
     return subprocess.run(["myrmb", *map(str, args)], cwd=cwd, capture_output=True, text=True, timeout=600)
 
 
+@pytest.mark.slow
 def test_judge_agreement_relabels_and_eval_iqa_scores_against_it(tiny_build, tmp_path, train_tiny_judge):
     path, _ = tiny_build
     second = tmp_path / "judge2.pt"  # `myrmb train-reference-policy --task low --preset tiny --seed 1`
@@ -180,6 +181,7 @@ def test_a_second_judge_labels_as_the_build_did(tiny_build, tmp_path):
     np.testing.assert_allclose(labels.ed, [ed[s] for s in labels.sample_id], rtol=1e-4, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_the_low_judge_meaning_script_measures_as_stats_does(tiny_build):
     # benchmarks/low_judge_meaning.py gives the card's per-level and panel figures: for the build's
     # judge, its Spearman(ED, rise) over every distorted sample and per level is ``myrmb stats``'s

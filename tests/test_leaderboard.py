@@ -50,6 +50,7 @@ def _write(folder: Path, meta: dict, df: pd.DataFrame | None = None, text: str |
     return p, m
 
 
+@pytest.mark.slow
 def test_valid_submission_scores_exactly_like_eval_iqa(subs, tmp_path, run_cli):
     path, d, df, meta = subs
     preds, m = _write(tmp_path, meta, df)
@@ -254,6 +255,7 @@ def _chrome():
     return webdriver.Chrome(service=Service(executable_path=driver), options=opts)
 
 
+@pytest.mark.slow
 def test_html_board_sorts_in_a_headless_browser(subs, tmp_path):
     from selenium.webdriver.common.by import By
 
@@ -275,7 +277,7 @@ def test_html_board_sorts_in_a_headless_browser(subs, tmp_path):
 
         def names():
             return [
-                r.find_elements(By.TAG_NAME, "td")[0].text
+                r.find_elements(By.TAG_NAME, "td")[1].text  # after the rank
                 for r in table.find_elements(By.CSS_SELECTOR, "tbody tr")
             ]
 
@@ -291,6 +293,8 @@ def test_html_board_sorts_in_a_headless_browser(subs, tmp_path):
         assert names() == by("krcc", True)
         headers["method"].click()
         assert names() == sorted(recs, reverse=True)
+        headers["#"].click()  # back to the ranking: rank 1 first
+        assert names() == by("srcc", True)
     finally:
         browser.quit()
 
@@ -354,6 +358,7 @@ def test_render_and_check_need_a_board_and_its_build(subs, tmp_path, run_cli):
     assert code == 2 and "odd.json: a folder, not a submission record" in err and err.count("\n") == 1
 
 
+@pytest.mark.slow
 def test_replace_never_takes_another_methods_slot(subs, tmp_path, run_cli):
     board = tmp_path / "board"
     assert _submit_ok(run_cli, subs, tmp_path, board)[0] == 0
@@ -368,6 +373,7 @@ def test_replace_never_takes_another_methods_slot(subs, tmp_path, run_cli):
     assert json.loads((board / "submissions" / "psnr-test-high.json").read_text())["meta"]["notes"] == "v2"
 
 
+@pytest.mark.slow
 def test_board_json_validates_and_round_trips_into_render(subs, tmp_path, run_cli):
     board = tmp_path / "board"
     assert _submit_ok(run_cli, subs, tmp_path, board)[0] == 0
@@ -401,6 +407,48 @@ def test_board_json_validates_and_round_trips_into_render(subs, tmp_path, run_cl
         lb.read_board_json(js)
 
 
+def test_records_carry_date_reported_scores_and_flags_and_the_page_shows_rank_and_build(
+    subs, tmp_path, run_cli
+):
+    from datetime import datetime, timezone
+
+    path, d, df, meta = subs
+    board = tmp_path / "board"
+    honest = {"method": "PSNR honest", "reported": {"srcc": 0.0}, "code": "https://example.org/code"}
+    assert _submit_ok(run_cli, subs, tmp_path, board, honest)[0] == 0
+    rec = json.loads((board / "submissions" / "psnr-honest-high.json").read_text())
+    assert rec["submitted"] == datetime.now(timezone.utc).date().isoformat()
+    srcc = rec["result"]["criteria"]["srcc"]
+    honest["reported"] = {"srcc": round(srcc, 3)}  # what its authors report, within rounding
+    assert _submit_ok(run_cli, subs, tmp_path, board, honest, "--replace")[0] == 0
+    boast = {"method": "PSNR boast", "reported": {"srcc": srcc + 0.2}}
+    flagged = {"method": "PSNR flagged", "unreliable": True, "notes": "scores a leaked split"}
+    for over in (boast, flagged):
+        assert _submit_ok(run_cli, subs, tmp_path, board, over)[0] == 0
+    entries = {
+        e["meta"]["method"]: e for e in json.loads((board / "leaderboard.json").read_text())["entries"]
+    }
+    assert (
+        entries["PSNR honest"]["reported_matches"] is True
+        and entries["PSNR boast"]["reported_matches"] is False
+    )
+    assert (
+        entries["PSNR flagged"]["reported_matches"] is None and entries["PSNR flagged"]["meta"]["unreliable"]
+    )
+    readme = (board / "README.md").read_text()
+    assert "PSNR boast (reported scores differ)" in readme and "PSNR flagged (unreliable)" in readme
+    assert "| submitted |" in readme and rec["submitted"] in readme
+    page = (board / "index.html").read_text()
+    digest = meta["dataset_digest"]
+    assert f"<code>{digest}</code>" in page and "<th data-better=low>#</th>" in page
+    assert "<th>architecture</th>" in page and "hand-crafted (pixel MSE)" in page
+    assert "<th data-better=low>RMSE</th>" in page  # sorted best (lowest) first on the first click
+    bad = {"method": "PSNR nan", "reported": {"srcc": "high"}}
+    code, _, err = _submit_ok(run_cli, subs, tmp_path, board, bad)
+    assert code == 2 and "reported" in err
+
+
+@pytest.mark.slow
 def test_baselines_paired_compares_entries_on_the_same_rows(tiny_build, tmp_path, capsys, baselines_script):
     """`baselines/paired.py` (the card's paired bootstraps): its point differences are the board's own
     SRCCs subtracted (GMSD is lower-is-better, PSNR higher), labels restrict the rows (``--rows-of``:

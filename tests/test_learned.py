@@ -45,6 +45,7 @@ def test_model_inputs_follow_the_variant(task):
     assert IQAConfig("low", multimodal=True).input_keys[-1] == "z"
 
 
+@pytest.mark.slow
 def test_interrupted_training_resumes_to_the_same_result(tiny_build, tmp_path):
     path, _ = tiny_build
     cfg, tr = IQAConfig("low"), get_iqa_preset("tiny", "low")
@@ -149,6 +150,7 @@ def test_wrong_checkpoints_are_refused(high_ckpt, tmp_path, tiny_build, run_cli)
     assert code == 2 and "needs --checkpoint of a low-level IQA model" in err
 
 
+@pytest.mark.slow
 def test_predictions_and_learned_method_agree(high_ckpt, tiny_build, tmp_path, run_cli):
     path, _ = tiny_build
     preds = tmp_path / "preds.csv"
@@ -208,6 +210,7 @@ def test_gradient_maps_show_every_view_and_type(high_ckpt, tiny_build, tmp_path,
         assert m.shape == (128, 128) and m.min() >= 0 and m.max() == pytest.approx(1.0) and m.mean() > 0
 
 
+@pytest.mark.slow
 def test_clipiqa_plus_fine_tunes_only_its_prompts(weight_home, tiny_build, tmp_path):
     import open_clip
 
@@ -239,6 +242,7 @@ def test_clipiqa_plus_fine_tunes_only_its_prompts(weight_home, tiny_build, tmp_p
     assert info["config"]["model"] == "clipiqa+"
 
 
+@pytest.mark.slow
 def test_baselines_submit_enters_a_learned_model(high_ckpt, tiny_build, tmp_path):
     """`baselines/submit.py --learned` (how the leaderboard's learned entries are made) enters the
     checkpoint's test predictions through `submit`, and the board rescores them identically."""

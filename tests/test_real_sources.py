@@ -152,6 +152,7 @@ def _build(run_cli, source, out, *extra):
     return run_cli("build-dataset", "--preset", "tiny", "--source", source, "--out", out, *extra)
 
 
+@pytest.mark.slow
 def test_luo_raw_builds_a_tiny_myrmb_end_to_end(tmp_path, run_cli, policy_cache):
     root = make_luo(tmp_path / "luo", np.random.default_rng(1))
     out = tmp_path / "luo.h5"
@@ -208,6 +209,7 @@ def test_luo_raw_skill_map_and_bad_files(tmp_path, run_cli):
         assert err.strip().count("\n") == 0 and not out.exists()
 
 
+@pytest.mark.slow
 def test_rlds_builds_the_low_level_task_end_to_end(tmp_path, run_cli, policy_cache):
     root = make_rlds(tmp_path / "rlds", np.random.default_rng(3))
     out = tmp_path / "rlds.h5"
@@ -234,6 +236,7 @@ def test_rlds_builds_the_low_level_task_end_to_end(tmp_path, run_cli, policy_cac
         )
 
 
+@pytest.mark.slow
 def test_rlds_damage_is_one_line_naming_shard_and_offset(tmp_path, run_cli):
     r = np.random.default_rng(4)
     cases = {}

@@ -44,6 +44,7 @@ def test_the_file_records_the_kernels_that_computed_it(tiny_build):
         assert policies[task]["trained_on"]["precision"] == "fp32"
 
 
+@pytest.mark.slow
 def test_a_build_on_other_kernels_is_refused_unless_asked_for(tmp_path):
     if "avx2" not in kernels.cpu_flags():
         pytest.skip("the kernels are pinned only on x86-64 CPUs with AVX2")
@@ -53,6 +54,7 @@ def test_a_build_on_other_kernels_is_refused_unless_asked_for(tmp_path):
     assert not (tmp_path / "t.h5").exists() and not (tmp_path / "cache").exists()
 
 
+@pytest.mark.slow
 def test_native_kernels_are_recorded_and_their_judges_cached_apart(tiny_build, tmp_path, policy_cache):
     # this process pinned its own kernels, and a child inherits the variables: a user's shell has none
     env = {"MYRMB_KERNELS": "native", "MYRMB_CACHE": str(policy_cache), **dict.fromkeys(kernels.PINNED)}
@@ -70,6 +72,7 @@ def test_native_kernels_are_recorded_and_their_judges_cached_apart(tiny_build, t
         assert "images/side" not in rep["tasks"][task]["different_fields"]  # images do not use torch
 
 
+@pytest.mark.slow
 def test_compare_reports_identical_fields_and_label_closeness(tiny_build, tmp_path):
     path = tiny_build[0]
     rep = json.loads(ok(myrmb("compare", path, path, "--json")))

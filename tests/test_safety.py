@@ -163,6 +163,7 @@ def test_the_later_publisher_is_refused(tmp_path):
     assert target.read_bytes() == b"C" and _temps(tmp_path) == []
 
 
+@pytest.mark.slow
 def test_two_builds_to_one_out_started_together(tiny_build, tmp_path):
     """One publishes, the other refuses in one line and leaves nothing behind. (Builds of one shard:
     the same writer and publisher as a whole build, a third of the work.)"""
@@ -199,6 +200,7 @@ def _small_file_limit(limit: int):
     return apply
 
 
+@pytest.mark.slow
 def test_a_full_disk_keeps_the_old_file(tiny_build, tmp_path):
     path, _ = tiny_build
     out = tmp_path / "old.h5"
@@ -237,6 +239,7 @@ def _kill_when(cmd: list[str], env: dict, ready) -> list[str]:
     return lines
 
 
+@pytest.mark.slow
 def test_a_build_killed_anywhere_reruns_to_the_same_digest(tiny_build, policy_cache, tmp_path):
     expected = tiny_build[1]["content_digest"]
     out = tmp_path / "k.h5"
@@ -267,6 +270,7 @@ def test_a_build_killed_anywhere_reruns_to_the_same_digest(tiny_build, policy_ca
     assert not [p for c in (cold, policy_cache) for p in c.rglob("*" + TEMP_SUFFIX)]
 
 
+@pytest.mark.slow
 def test_a_damaged_cached_policy_is_trained_again(tiny_build, policy_cache, tmp_path, run_cli, monkeypatch):
     cache = tmp_path / "cache"
     shutil.copytree(policy_cache, cache)
@@ -508,6 +512,7 @@ def _damaged_copy(src: Path, path: Path) -> None:
         fh.write(bytes(b ^ 0xFF for b in block))
 
 
+@pytest.mark.slow
 def test_a_damaged_chunk_is_one_line_naming_field_and_rows(tiny_build, tmp_path):
     path = tmp_path / "rot.h5"
     _damaged_copy(tiny_build[0], path)
@@ -541,6 +546,7 @@ def test_a_damaged_chunk_read_by_a_dataloader_worker_is_still_one_line(tiny_buil
     )
 
 
+@pytest.mark.slow
 def test_bit_flips_never_crash_validate_and_data_flips_are_caught(tiny_build, tmp_path):
     import json
     import sys
@@ -568,6 +574,7 @@ if __name__ == "__main__":  # the child process of the bit-flip test
 # ---- weight files ---------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_weights_without_a_published_checksum_are_used_only_once_imported(weight_home, tmp_path, run_cli):
     import torch
 

@@ -94,6 +94,7 @@ def dask_client():
     cluster.close()
 
 
+@pytest.mark.slow
 def test_dask_build_survives_a_killed_worker_and_equals_the_single_build(
     tiny_build, dask_client, tmp_path, policy_cache
 ):

@@ -215,3 +215,20 @@ def test_the_checks_find_what_they_look_for():
     assert import_cycles({"myrmb_data.a": {"myrmb_data.b"}, "myrmb_data.b": set()}) == []
     module = "from myrmb_data import distortions as D\nD.distort(a, b, c, d, e)\n"
     assert long_positional_calls(ast.parse(module)) == ["2 D.distort (5)"]
+
+
+def test_modules_and_functions_stay_small():
+    """A module a newcomer reads in one sitting (at most 600 lines), a function on one screen (60)."""
+    import ast
+
+    big, long = [], []
+    for path in sorted(ROOT.rglob("*.py")):
+        text = path.read_text()
+        if len(text.splitlines()) > 600:
+            big.append(f"{path.relative_to(ROOT.parent)} ({len(text.splitlines())} lines)")
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                n = node.end_lineno - node.lineno + 1
+                if n > 60:
+                    long.append(f"{path.relative_to(ROOT.parent)}:{node.lineno} {node.name} ({n} lines)")
+    assert not big and not long, big + long

@@ -227,12 +227,15 @@ def compare_cmd(
 def export_cmd(
     file: Path = o.FileArg,
     fmt: o.ExportFormat = typer.Option(
-        ..., "--format", help="hf: Parquet for Hugging Face datasets; iqa-folder: PNGs + meta_info.csv"
+        ...,
+        "--format",
+        help="hf: Parquet and a Hub card for Hugging Face datasets; iqa-folder: PNGs with pyiqa's FR and "
+        "NR CSVs and KADID-10k's dmos.csv; lerobot: a LeRobot v3.0 dataset per task",
     ),
     out: Path = typer.Option(..., "--out", help="folder to write"),
     force: bool = o.ForceOpt,
 ) -> None:
-    """Export a build for Hugging Face `datasets` or as a KADID/pyiqa-style image folder."""
+    """Export a build for Hugging Face `datasets`, pyiqa / KADID-10k image-folder loaders, or LeRobot."""
     from myrmb_data.exports import export
     from myrmb_data.progress import StageTimer
 

@@ -244,6 +244,63 @@ def score_report(
     return out
 
 
+def _check_choices(method, predictions, fit: str, view_pool: str, normalisation: str) -> None:
+    if (method is None) == (predictions is None):
+        raise MyRMBError("give exactly one of --method and --predictions")
+    if fit not in FITS:
+        raise MyRMBError(f"unknown fit {fit!r}; valid: {', '.join(FITS)}")
+    if view_pool not in VIEW_POOLS:
+        raise MyRMBError(f"unknown view pool {view_pool!r}; valid: {', '.join(VIEW_POOLS)}")
+    if normalisation not in NORMALISATIONS:
+        raise MyRMBError(f"unknown normalisation {normalisation!r}; valid: {', '.join(NORMALISATIONS)}")
+
+
+def _method_raw(f, task: str, rows, method: str, opts: MethodOptions, view_pool: str, stage):
+    """(scores, higher is better, the result's name, whether the scores are on the labels' scale)."""
+    spec = get_method(method)
+    units = len(rows.index) if spec.scope == "sample" else len(np.unique(rows.ref_id))
+    with stage(f"{method} {task}", units) as step:
+        raw = method_scores(f, task, rows, method, opts, view_pool, step)
+    name = method
+    if spec.scope == "sample" and opts.checkpoint is not None:
+        name = f"{method}:{Path(opts.checkpoint).name}"
+    return raw, spec.higher_is_better, name, spec.unit_scale
+
+
+def _predictions_raw(f, predictions: Path, everything, rows, any_rows: bool):
+    """(scores, the result's name, whether on the labels' scale) of a predictions file, which covers the
+    whole split; only the (relabelled) ``rows`` are scored."""
+    others = {i for t in f.tasks for i in f.index(t)["sample_id"]} if any_rows else ()
+    raw = read_predictions(predictions, everything, others)
+    raw = raw[np.isin(everything.index, rows.index)]
+    return raw, Path(predictions).name, bool(np.all((raw >= 0) & (raw <= 1)))  # q-hat is on the scale
+
+
+def _device_text(opts: MethodOptions) -> str:
+    if opts.device != "cpu":
+        return opts.device
+    return f"cpu ({platform.processor() or platform.machine()}, {torch.get_num_threads()} threads)"
+
+
+def _scores(dataset, which: tuple, method, predictions, opts, view_pool, stage, any_rows):
+    """(the scored rows, their scores, higher is better (None: the caller's), the result's name, whether
+    on the labels' scale, the build's digest); ``which`` is (task, split, include_references, labels)."""
+    task, split, include_references, labels = which
+    with DatasetFile(dataset, complete=True) as f:
+        rows = everything = select_rows(f, task, split, include_references)
+        if labels is not None:
+            rows = relabel(rows, labels, task)
+        if len(rows.index) < 3:
+            raise MyRMBError(f"{dataset}: only {len(rows.index)} {task}-level samples in split {split!r}")
+        digest = f.digest
+        if method is not None:
+            raw, hib, name, unit = _method_raw(f, task, rows, method, opts, view_pool, stage)
+        else:
+            raw, name, unit = _predictions_raw(f, predictions, everything, rows, any_rows)
+            hib = None  # the caller's
+    return rows, raw, hib, name, unit, digest
+
+
 def evaluate(
     dataset: Path,
     task: str,
@@ -266,49 +323,21 @@ def evaluate(
 
     A predictions file holds exactly the scored rows, or with ``any_rows`` (``eval-iqa``) any of the
     dataset's samples besides them (the rest are ignored; the leaderboard wants exactly its split's).
-
-    ``labels`` (a ``task,sample_id,q`` CSV, e.g. a second judge's from ``myrmb judge-agreement
-    --out``) replaces the stored q and restricts the rows to those it labels. ``stage``
-    (``progress.StageTimer.stage``) shows the scoring and the bootstrap as progress bars.
-
+    ``labels`` (a ``task,sample_id,q`` CSV, e.g. a second judge's from ``myrmb judge-agreement --out``)
+    replaces the stored q on the rows it labels. ``stage`` (``StageTimer.stage``) shows progress.
     ``normalisation`` (``criteria.normalise``) puts the scores on the labels' scale for RMSE: ``paper``
-    keeps a method's scores where the registry says they already are (``Method.unit_scale``) and a
-    predictions file's where every score lies in [0, 1] with higher better; ``minmax`` rescales all.
+    keeps scores already there (``Method.unit_scale``; predictions all in [0, 1]), ``minmax`` rescales all.
     """
-    if (method is None) == (predictions is None):
-        raise MyRMBError("give exactly one of --method and --predictions")
-    if fit not in FITS:
-        raise MyRMBError(f"unknown fit {fit!r}; valid: {', '.join(FITS)}")
-    if view_pool not in VIEW_POOLS:
-        raise MyRMBError(f"unknown view pool {view_pool!r}; valid: {', '.join(VIEW_POOLS)}")
-    if normalisation not in NORMALISATIONS:
-        raise MyRMBError(f"unknown normalisation {normalisation!r}; valid: {', '.join(NORMALISATIONS)}")
+    _check_choices(method, predictions, fit, view_pool, normalisation)
     opts = opts or MethodOptions()
     stage = stage or no_stage
     task = task_spec(task).name
     start = time.perf_counter()
-    with DatasetFile(dataset, complete=True) as f:
-        rows = everything = select_rows(f, task, split, include_references)
-        if labels is not None:
-            rows = relabel(rows, labels, task)
-        if len(rows.index) < 3:
-            raise MyRMBError(f"{dataset}: only {len(rows.index)} {task}-level samples in split {split!r}")
-        digest = f.digest
-        if method is not None:
-            spec = get_method(method)
-            units = len(rows.index) if spec.scope == "sample" else len(np.unique(rows.ref_id))
-            with stage(f"{method} {task}", units) as step:
-                raw = method_scores(f, task, rows, method, opts, view_pool, step)
-            hib, name, unit = spec.higher_is_better, method, spec.unit_scale
-            if spec.scope == "sample" and opts.checkpoint is not None:
-                name = f"{method}:{Path(opts.checkpoint).name}"
-        else:
-            # a predictions file covers the whole split; only the relabelled samples are scored
-            others = {i for t in f.tasks for i in f.index(t)["sample_id"]} if any_rows else ()
-            raw = read_predictions(predictions, everything, others)
-            raw = raw[np.isin(everything.index, rows.index)]
-            hib, name = higher_is_better, Path(predictions).name
-            unit = bool(np.all((raw >= 0) & (raw <= 1)))  # on the labels' scale already (q-hat)
+    which = (task, split, include_references, labels)
+    rows, raw, hib, name, unit, digest = _scores(
+        dataset, which, method, predictions, opts, view_pool, stage, any_rows
+    )
+    hib = higher_is_better if hib is None else hib
     check_scores(raw, name)
     with stage(f"bootstrap {task}", n_boot) as step:
         report = score_report(
@@ -322,17 +351,13 @@ def evaluate(
         "task": task,
         "split": split or "all",
         **report,
-        "fit": fit,
-        "view_pool": view_pool,
-        "include_references": include_references,
+        **{"fit": fit, "view_pool": view_pool, "include_references": include_references},
         **({"labels": str(labels)} if labels is not None else {}),
         "higher_is_better": hib,
         "options": {k: getattr(opts, k) for k in get_method(method).options} if method else {},
         "dataset_digest": digest,
         "toolkit_version": __version__,
-        "device": opts.device
-        if opts.device != "cpu"
-        else f"cpu ({platform.processor() or platform.machine()}, {torch.get_num_threads()} threads)",
+        "device": _device_text(opts),
         "seconds": round(time.perf_counter() - start, 2),
     }
 

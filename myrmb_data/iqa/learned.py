@@ -24,6 +24,7 @@ import torch
 from torch import nn
 
 from myrmb_data import __version__, checkpoints
+from myrmb_data.dataset import key_name
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import file_sha256
 from myrmb_data.policy import HIDDEN, HIST_EMB, Z_DIM, MultiViewEncoder, check_width, mlp
@@ -189,7 +190,8 @@ def new_info(cfg: IQAConfig, training: dict, data: dict) -> dict:
 
 
 def to_batch(items: list[dict], keys: tuple[str, ...]) -> dict[str, torch.Tensor]:
-    return {k: torch.stack([it[k] for it in items]) for k in keys}
+    """The ``MyRMBDataset`` samples ``items`` stacked, keyed by the file paths ``keys``."""
+    return {k: torch.stack([it[key_name(k)] for it in items]) for k in keys}
 
 
 def load_trainable(model: nn.Module, state: dict) -> None:

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from myrmb_data.errors import MyRMBError
+from myrmb_data.errors import MyRMBError, install_hint
 from myrmb_data.iqa.base import PIQ_FR, Method, MethodOptions
 
 METHODS: dict[str, Method] = {}
@@ -219,7 +219,7 @@ def method_line(m: dict) -> str:
         m["higher_is_better"]
     ]
     if not m["extra_installed"]:
-        state = f"needs pip install 'myrmb[{m['extra']}]'"
+        state = f"needs {install_hint(m['extra'])}"
     elif m["weights_fetched_by"]:
         state = f"needs weights that {m['weights_fetched_by']} downloads on first use (none here)"
     elif not m["weights"]:

@@ -60,16 +60,35 @@ def gradient_maps(
     """Write one PNG per distortion type (and the reference) plus ``overview.png``; returns the paths.
 
     Existing files of the same names are refused without ``force``, before any work."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    from matplotlib import pyplot as plt
-
     if not 1 <= level <= 5:
         raise MyRMBError(f"--level must be 1..5, got {level}")
     model, info, _ = load_iqa(checkpoint, weights_dir=weights_dir)
     model = model.to(device)
     cfg = IQAConfig(**info["config"])
+    ref_id, samples = _samples(dataset, cfg, ref_id, level, split)
+    out_dir = Path(out_dir)
+
+    def png(name: str) -> str:
+        return f"{cfg.task}-{ref_id:05d}-{name}-{0 if name == 'none' else level}.png"
+
+    check_folder(out_dir, [png(n) for n, _, _ in samples] + ["overview.png"], force, [checkpoint, dataset])
+    written, grid = [], []
+    for name, q, sample in samples:
+        score, maps = saliency(model, cfg, sample)
+        tiles = [overlay(sample[f"images/{v}"], maps[v]) for v in cfg.views]
+        grid.append((name, q, score, [sample[f"images/{v}"] for v in cfg.views], tiles))
+        path = out_dir / png(name)
+        with atomic_target(path, force) as tmp:
+            tmp.write_bytes(cv2.imencode(".png", np.concatenate(tiles, 1)[..., ::-1])[1].tobytes())
+        written.append(path)
+    overview = out_dir / "overview.png"
+    _overview(grid, cfg, ref_id, level, overview, force)
+    return written + [overview]
+
+
+def _samples(dataset: Path, cfg, ref_id: int | None, level: int, split: str) -> tuple[int, list]:
+    """(the reference, [(distortion, q, sample)] of it clean and at ``level``); the first reference of
+    ``split`` when ``ref_id`` is None."""
     with DatasetFile(dataset) as f:
         idx = f.index(cfg.task)
         refs, lv = idx["ref_id"].to_numpy(), idx["level"].to_numpy()
@@ -86,21 +105,16 @@ def gradient_maps(
             (str(idx["distortion"].iat[r]), float(qr), f.sample(cfg.task, cfg.input_keys, int(r)))
             for r, qr in zip(rows, q)
         ]
-    out_dir = Path(out_dir)
+    return ref_id, samples
 
-    def png(name: str) -> str:
-        return f"{cfg.task}-{ref_id:05d}-{name}-{0 if name == 'none' else level}.png"
 
-    check_folder(out_dir, [png(n) for n, _, _ in samples] + ["overview.png"], force, [checkpoint, dataset])
-    written, grid = [], []
-    for name, q, sample in samples:
-        score, maps = saliency(model, cfg, sample)
-        tiles = [overlay(sample[f"images/{v}"], maps[v]) for v in cfg.views]
-        grid.append((name, q, score, [sample[f"images/{v}"] for v in cfg.views], tiles))
-        path = out_dir / png(name)
-        with atomic_target(path, force) as tmp:
-            tmp.write_bytes(cv2.imencode(".png", np.concatenate(tiles, 1)[..., ::-1])[1].tobytes())
-        written.append(path)
+def _overview(grid: list, cfg, ref_id: int, level: int, path: Path, force: bool) -> None:
+    """The grid of every sample's views and saliency maps, as one PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib import pyplot as plt
+
     nv = len(cfg.views)
     fig, axes = plt.subplots(len(grid), 2 * nv, figsize=(2 * 2 * nv, 2 * len(grid)), squeeze=False)
     for r, (name, q, score, images, tiles) in enumerate(grid):
@@ -116,8 +130,6 @@ def gradient_maps(
         ax.set_yticks([])
     fig.suptitle(f"{cfg.task}-level reference {ref_id}, level {level}: input-gradient saliency", fontsize=9)
     fig.tight_layout()
-    overview = out_dir / "overview.png"
-    with atomic_target(overview, force) as tmp:
+    with atomic_target(path, force) as tmp:
         fig.savefig(tmp, format="png", dpi=100)
     plt.close(fig)
-    return written + [overview]

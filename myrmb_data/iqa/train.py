@@ -131,47 +131,29 @@ def train_iqa(
     digest = dataset_digest(dataset)
     _check_outputs(out, dataset, resume=resume, force=force)
     keys = cfg.input_keys + ("q",)
-    train_ds, val_ds = (MyRMBDataset(dataset, cfg.task, split, keys=keys) for split in ("train", "val"))
-    if len(train_ds) == 0 or len(val_ds) == 0:
-        raise MyRMBError(f"{dataset}: the {cfg.task}-level train and val splits must both be non-empty")
-    vrows = val_rows(len(val_ds), seed, cfg.task, tr.val_samples)
-    per_epoch = len(epoch_rows(len(train_ds), seed, cfg.task, 0, tr.samples_per_epoch))
+    train_ds, val_ds, vrows, per_epoch = _splits(dataset, cfg, tr, seed, keys)
     steps_per_epoch = -(-per_epoch // tr.batch)
 
     torch.manual_seed(seed)
     model = build_model(cfg, weights_dir)
     opt = Optimisation(tr.lr, tr.weight_decay, pct_start=0.1, bf16=tr.bf16)
     trainer = Trainer(model, opt, total_steps=tr.epochs * steps_per_epoch, device=device)
-    data = {
-        "dataset": str(dataset),
-        "dataset_digest": digest,
-        "seed": seed,
-        "train_samples": len(train_ds),
-        "val_samples": len(vrows),
-        "samples_per_epoch": per_epoch,
-    }
+    data = {"dataset": str(dataset), "dataset_digest": digest, "seed": seed, "train_samples": len(train_ds)}
+    data.update(val_samples=len(vrows), samples_per_epoch=per_epoch)
     info = {**new_info(cfg, {"preset": preset, **tr.to_dict()}, data), "trained_on": trainer.runs_on()}
     start_epoch = _resume(trainer, state_path, info, log) if resume else 0
-
-    def collate_from(ds: MyRMBDataset):
-        return lambda rows: to_batch([ds[int(i)] for i in rows], keys)
 
     for epoch in range(start_epoch, tr.epochs):
         t0 = time.perf_counter()
         order = epoch_rows(len(train_ds), seed, cfg.task, epoch, tr.samples_per_epoch)
-        means = trainer.run_epoch(order, tr.batch, collate_from(train_ds), mse_loss, progress=progress)
-        v = val_loss(trainer, collate_from(val_ds), vrows, tr)
+        means = trainer.run_epoch(order, tr.batch, _collate(train_ds, keys), mse_loss, progress=progress)
+        v = val_loss(trainer, _collate(val_ds, keys), vrows, tr)
         improved = trainer.end_epoch({"train_loss": means["loss"], "val_loss": v}, v, t0)
         info.update(history=trainer.history.epochs, best_val_loss=trainer.history.best)
-        if is_main():  # the best model so far, the resume state and the log, after every epoch
-            if improved:
-                save_iqa(best_so_far(out), model, {**info, "best_epoch": epoch + 1})
-            trainer.save_state(state_path, info, RESUME_FORMAT, trainable_state)
-            _write_csv(csv_path, info["history"])
-        log(
-            f"{cfg.task} epoch {epoch + 1}/{tr.epochs}: train {means['loss']:.5f}  val {v:.5f}"
-            + ("  (best)" if improved else "")
-        )
+        if is_main():
+            _save_epoch(out, model, trainer, info, epoch if improved else None)
+        best = "  (best)" if improved else ""
+        log(f"{cfg.task} epoch {epoch + 1}/{tr.epochs}: train {means['loss']:.5f}  val {v:.5f}{best}")
         if on_epoch:
             on_epoch(epoch + 1)
 
@@ -181,6 +163,29 @@ def train_iqa(
     best_so_far(out).unlink()
     state_path.unlink(missing_ok=True)
     return final
+
+
+def _collate(ds: MyRMBDataset, keys: tuple[str, ...]):
+    return lambda rows: to_batch([ds[int(i)] for i in rows], keys)
+
+
+def _splits(dataset: Path, cfg: IQAConfig, tr: IQATraining, seed: int, keys: tuple[str, ...]):
+    """(train Dataset, val Dataset, the val rows scored each epoch, samples per epoch)."""
+    train_ds, val_ds = (MyRMBDataset(dataset, cfg.task, split, keys=keys) for split in ("train", "val"))
+    if len(train_ds) == 0 or len(val_ds) == 0:
+        raise MyRMBError(f"{dataset}: the {cfg.task}-level train and val splits must both be non-empty")
+    vrows = val_rows(len(val_ds), seed, cfg.task, tr.val_samples)
+    per_epoch = len(epoch_rows(len(train_ds), seed, cfg.task, 0, tr.samples_per_epoch))
+    return train_ds, val_ds, vrows, per_epoch
+
+
+def _save_epoch(out: Path, model, trainer: Trainer, info: dict, best_epoch: int | None) -> None:
+    """After every epoch: the best model so far (when this epoch is it), the resume state and the log."""
+    state_path, csv_path = side_files(out)
+    if best_epoch is not None:
+        save_iqa(best_so_far(out), model, {**info, "best_epoch": best_epoch + 1})
+    trainer.save_state(state_path, info, RESUME_FORMAT, trainable_state)
+    _write_csv(csv_path, info["history"])
 
 
 def _write_csv(path: Path, history: list[dict]) -> None:

@@ -10,6 +10,7 @@ import json
 import os
 import shutil
 from collections.abc import Iterator
+from datetime import datetime, timezone
 from pathlib import Path
 
 import pandas as pd
@@ -198,6 +199,7 @@ def _submit(preds: Path, meta_path: Path, dataset: Path, board: Path, replace: b
         "predictions": f"{slug}.csv",
         "predictions_sha256": file_sha256(preds),
         "toolkit_version": __version__,
+        "submitted": datetime.now(timezone.utc).date().isoformat(),
     }
     with atomic_target(folder / f"{slug}.csv", force=True) as tmp:
         shutil.copyfile(preds, tmp)

@@ -21,6 +21,7 @@ from myrmb_data.leaderboard.records import (
     TRAINING_LABEL,
     Board,
     board_build,
+    reported_matches,
 )
 from myrmb_data.tasks import TASKS
 
@@ -34,6 +35,16 @@ def _cell(rec: dict, k: str) -> str:
     v = rec["result"]["criteria"][k]
     ci = rec["result"].get("intervals", {}).get(k)
     return f"{v:.4f}" + (f" [{ci[0]:.3f}, {ci[1]:.3f}]" if ci else "")
+
+
+def _flags(rec: dict) -> str:
+    """The marks an entry's method name carries: the maintainers' flag, a report the scores contradict."""
+    marks = []
+    if rec["meta"].get("unreliable"):
+        marks.append("unreliable")
+    if reported_matches(rec) is False:
+        marks.append("reported scores differ")
+    return f" ({'; '.join(marks)})" if marks else ""
 
 
 def _md_escape(s: str) -> str:
@@ -70,6 +81,7 @@ def render_markdown(recs: list[dict]) -> str:
             "architecture",
             *map(str.upper, COLUMNS),
             "n",
+            "submitted",
             "authors",
             "links",
         ]
@@ -78,10 +90,13 @@ def render_markdown(recs: list[dict]) -> str:
             m = r["meta"]
             links = " ".join(f"[{k}](<{m[k]}>)" for k in ("paper", "code") if m[k])
             lines.append(
-                f"| {i} | {_md_escape(m['method'])} | {'FR' if m['reference'] == 'full' else 'NR'} | "
+                f"| {i} | {_md_escape(m['method'])}{_flags(r)} | "
+                f"{'FR' if m['reference'] == 'full' else 'NR'} | "
                 f"{TRAINING_LABEL[m['training_data']]} | {_md_escape(m['architecture'])} | "
                 + " | ".join(_cell(r, k) for k in COLUMNS)
-                + f" | {r['result']['n']} | {_md_escape(', '.join(m['authors']))} | {links} |"
+                + f" | {r['result']['n']} | {r.get('submitted') or '-'}"
+                + f" | {_md_escape(', '.join(m['authors']))}"
+                + f" | {links} |"
             )
     return "\n".join(lines) + "\n"
 
@@ -99,7 +114,8 @@ td.num {{ text-align: right; font-variant-numeric: tabular-nums; }}
 small {{ color: #666; }}
 </style></head><body>
 <h1>MyRMB leaderboard</h1>
-<p>Test split; 95% bootstrap intervals over references. Click a column header to sort.</p>
+<p>Test split; 95% bootstrap intervals over references; every score verified by <code>myrmb submit</code>
+from the predictions. Click a column header to sort it, best first.</p>{digest}
 {tables}
 <script>
 function sortTable(th) {{
@@ -135,14 +151,25 @@ def render_html(recs: list[dict]) -> str:
             continue
         head = "".join(
             f"<th{' aria-sort=descending' if h == RANKED_BY else ''}"
-            f"{' data-better=low' if h in LOWER_IS_BETTER else ''}>{h.upper() if h in CRITERIA else h}</th>"
-            for h in ("method", "type", "trained on", *COLUMNS, "n", "authors")
+            f"{' data-better=low' if h in LOWER_IS_BETTER or h == '#' else ''}>"
+            f"{h.upper() if h in CRITERIA else h}</th>"
+            for h in (
+                "#",
+                "method",
+                "type",
+                "trained on",
+                "architecture",
+                *COLUMNS,
+                "n",
+                "submitted",
+                "authors",
+            )
         )
         body = []
-        for r in rows:
+        for rank, r in enumerate(rows, 1):
             m, c = r["meta"], r["result"]["criteria"]
             ci = r["result"].get("intervals", {})
-            name = e(m["method"])
+            name = e(m["method"]) + (f" <small>{e(_flags(r).strip())}</small>" if _flags(r) else "")
             for k in ("paper", "code"):
                 if m[k]:
                     name += f' <small><a href="{e(m[k])}">{k}</a></small>'
@@ -153,26 +180,44 @@ def render_html(recs: list[dict]) -> str:
                 for k in COLUMNS
             )
             body.append(
-                f"<tr><td>{name}</td><td>{'FR' if m['reference'] == 'full' else 'NR'}</td>"
-                f"<td>{TRAINING_LABEL[m['training_data']]}</td>{nums}"
+                f'<tr><td class="num" data-v="{rank}">{rank}</td><td>{name}</td>'
+                f"<td>{'FR' if m['reference'] == 'full' else 'NR'}</td>"
+                f"<td>{TRAINING_LABEL[m['training_data']]}</td><td>{e(m['architecture'])}</td>{nums}"
                 f'<td class="num" data-v="{r["result"]["n"]}">{r["result"]["n"]}</td>'
-                f"<td>{e(', '.join(m['authors']))}</td></tr>"
+                f"<td>{e(r.get('submitted') or '-')}</td><td>{e(', '.join(m['authors']))}</td></tr>"
             )
         parts.append(
             f'<table id="board-{task}"><thead><tr>{head}</tr></thead><tbody>{"".join(body)}</tbody></table>'
         )
-    return _HTML.format(tables="\n".join(parts))
+    digest = board_build(recs)
+    build = (
+        f"\n<p>Dataset content digest: <code>{e(digest)}</code> (one build per board).</p>" if digest else ""
+    )
+    return _HTML.format(tables="\n".join(parts), digest=build)
 
 
 def board_json(recs: list[dict]) -> dict:
     entries = []
     for task in TASKS:
         for rank, r in enumerate(_rows(recs, task), 1):
-            entry = {k: r[k] for k in _ENTRY_KEYS}
+            entry = {k: r.get(k) for k in _ENTRY_KEYS}
             entries.append(
-                {"task": task, "rank": rank, "slug": r["_path"].stem, "evaluation": "verified", **entry}
+                {
+                    "task": task,
+                    "rank": rank,
+                    "slug": r["_path"].stem,
+                    "evaluation": "verified",
+                    "reported_matches": reported_matches(r),
+                    **entry,
+                }
             )
-    board = {"format": BOARD_FORMAT, "split": BOARD_SPLIT, "n_boot": N_BOOT, "criteria": list(COLUMNS)}
+    board = {
+        "format": BOARD_FORMAT,
+        "dataset_digest": board_build(recs),
+        "split": BOARD_SPLIT,
+        "n_boot": N_BOOT,
+        "criteria": list(COLUMNS),
+    }
     board["entries"] = entries
     Board.model_validate(board)
     return board
@@ -189,7 +234,7 @@ def read_board_json(path: Path) -> list[dict]:
         ) from None
     return [
         {
-            **{k: e[k] for k in _ENTRY_KEYS},
+            **{k: e.get(k) for k in _ENTRY_KEYS},
             "format": SUBMISSION_FORMAT,
             "_path": path.parent / "submissions" / f"{e['slug']}.json",
         }

@@ -39,6 +39,15 @@ _UNSAFE = re.compile(r"[/\\\x00-\x1f\x7f]|\.\.")
 URL = re.compile(r"https?://[A-Za-z0-9\-._~:/?#@!$&*+,;=%]+")
 
 
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+
+Interval = tuple[Finite, Finite]
+
+# a reported score and the verified one differ when they disagree by more than this (rounding aside)
+REPORTED_TOLERANCE = 0.005
+
+
 class SubmissionMeta(BaseModel):
     """The metadata of a submission (``META.json``); unknown keys are refused."""
 
@@ -66,6 +75,16 @@ class SubmissionMeta(BaseModel):
     )
     venue: str = Field("", max_length=120, description="where the method was published, or empty")
     notes: str = Field("", max_length=500)
+    reported: dict[Literal[CRITERIA], Finite] = Field(  # type: ignore[valid-type]
+        {},
+        description="the test criteria the authors report (the board shows the verified ones beside)",
+        examples=[{"srcc": 0.71}],
+    )
+    unreliable: bool = Field(
+        False,
+        description="the maintainers' flag for an entry whose evaluation is known to mislead "
+        "(say why in notes)",
+    )
 
     @field_validator("method", "authors", "paper", "code", "architecture", "venue", "notes", mode="before")
     @classmethod
@@ -109,12 +128,6 @@ class SubmissionMeta(BaseModel):
         return v
 
 
-Finite = Annotated[float, Field(allow_inf_nan=False)]
-
-
-Interval = tuple[Finite, Finite]
-
-
 class StoredResult(BaseModel):
     """The scores a stored submission record holds (``_stable`` of an eval-iqa result)."""
 
@@ -144,6 +157,7 @@ class StoredSubmission(BaseModel):
     predictions: str = Field(pattern=r"^[a-z0-9][a-z0-9-]*\.csv$")
     predictions_sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
     toolkit_version: str
+    submitted: str | None = Field(None, pattern=r"^\d{4}-\d{2}-\d{2}$")  # UTC date `submit` scored it
 
 
 # Unicode categories no board field may hold: controls (C0 and C1), format characters (bidi overrides,
@@ -191,7 +205,8 @@ TRAINING_LABEL = {"none": "nothing", "myrmb-train": "MyRMB train", "external": "
 BOARD_FORMAT = "myrmb-board/1"
 
 
-_ENTRY_KEYS = ("meta", "result", "predictions", "predictions_sha256", "toolkit_version")  # record -> entry
+# record -> entry
+_ENTRY_KEYS = ("meta", "result", "predictions", "predictions_sha256", "toolkit_version", "submitted")
 
 
 class BoardEntry(BaseModel):
@@ -203,11 +218,13 @@ class BoardEntry(BaseModel):
     rank: int = Field(ge=1)
     slug: str = Field(pattern=r"^[a-z0-9][a-z0-9-]*$")
     evaluation: Literal["verified"]  # scored by `myrmb submit` from the predictions, never self-reported
+    reported_matches: bool | None  # whether meta.reported agrees with the verified criteria; None: none given
     meta: SubmissionMeta
     result: StoredResult
     predictions: str = Field(pattern=r"^[a-z0-9][a-z0-9-]*\.csv$")
     predictions_sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
     toolkit_version: str
+    submitted: str | None = None
 
 
 class Board(BaseModel):
@@ -216,10 +233,20 @@ class Board(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     format: Literal["myrmb-board/1"]
+    dataset_digest: str | None = None  # the one build every entry was scored on
     split: Literal["test"]
     n_boot: int
     criteria: list[str]
     entries: list[BoardEntry]
+
+
+def reported_matches(rec: dict) -> bool | None:
+    """Whether the criteria a submission reports agree with the verified ones (None: it reports none)."""
+    reported = rec["meta"].get("reported") or {}
+    if not reported:
+        return None
+    verified = rec["result"]["criteria"]
+    return all(abs(v - verified[k]) <= REPORTED_TOLERANCE for k, v in reported.items())
 
 
 def board_build(recs: list[dict]) -> str | None:

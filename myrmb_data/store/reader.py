@@ -12,9 +12,11 @@ from typing import TYPE_CHECKING
 import h5py
 import numpy as np
 
+from myrmb_data.distortions import BUILTIN_TYPES
 from myrmb_data.errors import MyRMBError
 from myrmb_data.sources.base import PROVENANCE, ReferenceBatch
 from myrmb_data.store.integrity import (
+    attr,
     check_layout,
     check_rows,
     decode,
@@ -126,6 +128,11 @@ class DatasetFile:
     @property
     def params(self) -> tuple[str, ...]:
         return file_params(self._open())
+
+    @property
+    def types(self) -> tuple[str, ...]:
+        """The distortion types the build used, in its order (the built-ins' for older files)."""
+        return tuple(attr(self._open(), "distortion_params") or BUILTIN_TYPES)
 
     @property
     def complete(self) -> bool:

@@ -1,0 +1,423 @@
+"""Where users already work: each output loaded with the library that reads it (Hugging Face datasets and
+huggingface_hub, pyiqa's dataset classes, LeRobot's layout, torchvision, albumentations, a DataLoader)."""
+
+import importlib.metadata
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+import myrmb_data as mr
+from myrmb_data import distortions as D
+from myrmb_data.dataset import key_name
+from myrmb_data.errors import MyRMBError
+from myrmb_data.store import DatasetFile
+from myrmb_data.tasks import SKILLS, task_spec
+from myrmb_data.transforms import MyRMBDistortion, corrupt, get_corruption_names
+
+
+def _rows(path: Path, task: str) -> pd.DataFrame:
+    with DatasetFile(path) as f:
+        idx = f.index(task)
+        idx["q"] = f.column(task, "q")
+        return idx
+
+
+def _image(path: Path, task: str, view: str, sample_id: str) -> np.ndarray:
+    with DatasetFile(path) as f:
+        row = int(np.flatnonzero(f.index(task)["sample_id"].to_numpy() == sample_id)[0])
+        return f.image(task, f"images/{view}", row)
+
+
+def _png(path: Path) -> np.ndarray:
+    return cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB)
+
+
+# ---- Hugging Face -----------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def hf_export(tiny_build, tmp_path_factory):
+    out = tmp_path_factory.mktemp("hf") / "tiny_hf"
+    mr.export(tiny_build[0], "hf", out)
+    return out
+
+
+def _load(out: Path, task: str, tmp_path: Path, **kw):
+    import datasets
+
+    return datasets.load_dataset(str(out), task, cache_dir=str(tmp_path / "cache"), **kw)
+
+
+@pytest.mark.slow
+def test_hf_export_is_typed_with_class_labels_and_the_hubs_split_names(tiny_build, hf_export, tmp_path):
+    import datasets
+
+    path, _ = tiny_build
+    val = _load(hf_export, "high", tmp_path, split="validation")  # the file's "val"
+    assert val.num_rows == int((_rows(path, "high")["split"] == "val").sum())
+    feats = val.features
+    assert feats["skill"].names == list(SKILLS) and feats["policy_skill"].names == list(SKILLS)
+    assert feats["level"].names == ["reference", "1", "2", "3", "4", "5"]
+    with DatasetFile(path) as f:
+        assert feats["distortion"].names == ["none", *f.types]
+    assert isinstance(feats["history"].feature, datasets.ClassLabel)
+    row = val[7]
+    assert feats["distortion"].int2str(row["distortion"]) == row["sample_id"].split("-")[2]
+    assert feats["split"].int2str(row["split"]) == "validation"
+    batch = val.with_format("torch")[:4]
+    assert batch["skill"].dtype == torch.int64  # ready for F.cross_entropy
+
+
+@pytest.mark.slow
+def test_hf_rows_carry_their_reference_for_full_reference_methods(tiny_build, hf_export, tmp_path):
+    path, _ = tiny_build
+    test = _load(hf_export, "low", tmp_path, split="test")
+    refs = {}
+    for row in test:
+        if row["level"] == 0:
+            refs[row["ref_id"]] = row
+    row = test[9]
+    assert row["level"] > 0
+    for v in task_spec("low").views:
+        ref = np.asarray(row[f"reference.images.{v}"])
+        assert np.array_equal(ref, np.asarray(refs[row["ref_id"]][f"images.{v}"]))
+        assert np.array_equal(np.asarray(row[f"images.{v}"]), _image(path, "low", v, row["sample_id"]))
+
+
+@pytest.mark.slow
+def test_hf_card_is_hub_metadata_that_huggingface_hub_parses(tiny_build, hf_export, tmp_path):
+    from datasets.info import DatasetInfosDict
+    from huggingface_hub import DatasetCard
+
+    card = DatasetCard.load(hf_export / "README.md")  # the Hub's own parser, no network
+    data = card.data.to_dict()
+    assert data["license"] == "mit" and data["size_categories"] == ["n<1K"]
+    assert {"robotics", "image-classification"} <= set(data["task_categories"])
+    assert [c["config_name"] for c in data["configs"]] == ["high", "low"]
+    assert "@article{wang_myrmb" in card.text and "## Fields" in card.text
+    infos = DatasetInfosDict.from_dataset_card_data(card.data)
+    loaded = _load(hf_export, "high", tmp_path)
+    assert infos["high"].features == loaded["train"].features
+    assert infos["high"].splits["validation"].num_examples == loaded["validation"].num_rows
+
+
+# ---- image folders: pyiqa and KADID-10k -------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def folder_export(tiny_build, tmp_path_factory):
+    out = tmp_path_factory.mktemp("folder") / "tiny_iqa"
+    mr.export(tiny_build[0], "iqa-folder", out)
+    return out
+
+
+def test_iqa_folder_loads_in_pyiqas_no_reference_and_full_reference_datasets(tiny_build, folder_export):
+    from pyiqa.data.general_fr_dataset import GeneralFRDataset
+    from pyiqa.data.general_nr_dataset import GeneralNRDataset
+
+    path, _ = tiny_build
+    rows = _rows(path, "high")
+    q = dict(zip(rows["sample_id"], rows["q"]))
+    common = {"dataroot_target": str(folder_export), "phase": "test", "split_index": "split"}
+    nr = GeneralNRDataset({**common, "meta_info_file": str(folder_export / "meta_info_nr.csv")})
+    n_test = sum(
+        int((_rows(path, t)["split"] == "test").sum()) * len(task_spec(t).views) for t in ("high", "low")
+    )
+    assert len(nr) == n_test  # references included
+    item = nr[0]
+    sid, view = Path(item["img_path"]).stem.rsplit("_", 1)
+    assert float(item["mos_label"]) == pytest.approx(q[sid], rel=1e-6)
+    got = (item["img"].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
+    assert np.array_equal(got, _image(path, "high", view, sid))
+    fr = GeneralFRDataset({**common, "meta_info_file": str(folder_export / "meta_info.csv")})
+    pair = fr[0]
+    assert float(pair["mos_label"]) == pytest.approx(
+        q[Path(pair["img_path"]).stem.rsplit("_", 1)[0]], rel=1e-6
+    )
+    assert Path(pair["ref_img_path"]).stem.split("-")[2] == "none"
+
+
+def test_iqa_folder_has_kadid10ks_dmos_csv(tiny_build, folder_export):
+    path, _ = tiny_build
+    dmos = pd.read_csv(folder_export / "dmos.csv")
+    assert list(dmos.columns) == ["dist_img", "ref_img", "dmos", "var"]
+    rows = pd.concat([_rows(path, t) for t in ("high", "low")])
+    q = dict(zip(rows["sample_id"], rows["q"]))
+    n = sum(int((_rows(path, t)["level"] > 0).sum()) * len(task_spec(t).views) for t in ("high", "low"))
+    assert len(dmos) == n and (dmos["var"] == 0).all()  # one judge: no spread between raters
+    for r in dmos.iloc[::61].itertuples():
+        task, name = r.dist_img.split("/")
+        sid, view = name[: -len(".png")].rsplit("_", 1)
+        assert r.dmos == pytest.approx(q[sid], rel=1e-6)
+        assert np.array_equal(_png(folder_export / "images" / r.dist_img), _image(path, task, view, sid))
+        ref_sid = r.ref_img.split("/")[1].rsplit("_", 1)[0]
+        assert np.array_equal(_png(folder_export / "images" / r.ref_img), _image(path, task, view, ref_sid))
+
+
+# ---- LeRobot ----------------------------------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_lerobot_export_follows_the_v3_layout(tiny_build, tmp_path, run_cli):
+    """Read back with pyarrow and checked against LeRobot v3.0's layout (the ``lerobot`` package itself
+    needs ``datasets<5``, which the pinned set cannot hold)."""
+    import datasets
+    import pyarrow.parquet as pq
+
+    path, summary = tiny_build
+    out = tmp_path / "tiny_lerobot"
+    code, _, err = run_cli("export", path, "--format", "lerobot", "--out", out)
+    assert code == 0, err
+    for task in ("high", "low"):
+        root = out / task
+        info = json.loads((root / "meta" / "info.json").read_text())
+        assert info["codebase_version"] == "v3.0" and info["video_path"] is None
+        rows = _rows(path, task)
+        assert info["total_frames"] == len(rows) and info["total_tasks"] == 1
+        feats = info["features"]
+        for v in task_spec(task).views:
+            assert feats[f"observation.images.{v}"]["dtype"] == "image"
+        assert {
+            "observation.state",
+            "action",
+            "timestamp",
+            "frame_index",
+            "episode_index",
+            "index",
+            "task_index",
+        } <= set(feats)
+        episodes = pd.read_parquet(root / "meta" / "episodes" / "chunk-000" / "file-000.parquet")
+        assert len(episodes) == info["total_episodes"]
+        assert (episodes["dataset_to_index"] - episodes["dataset_from_index"] == episodes["length"]).all()
+        assert episodes["dataset_from_index"].iloc[0] == 0
+        assert (
+            episodes["dataset_from_index"].to_numpy()[1:] == episodes["dataset_to_index"].to_numpy()[:-1]
+        ).all()
+        lo, hi = map(int, info["splits"]["validation"].split(":"))
+        assert episodes["length"].iloc[lo:hi].sum() == int((rows["split"] == "val").sum())
+        tasks = pd.read_parquet(root / "meta" / "tasks.parquet")
+        assert tasks.loc[task_spec(task).description, "task_index"] == 0
+        stats = json.loads((root / "meta" / "stats.json").read_text())
+        assert np.array(stats[f"observation.images.{task_spec(task).views[0]}"]["mean"]).shape == (3, 1, 1)
+        frames = []
+        for ep in episodes.itertuples():
+            file = root / info["data_path"].format(chunk_index=ep[4], file_index=ep[5])
+            frames.append(file)
+        table = pq.read_table(sorted(set(frames))[0])
+        schema_features = datasets.Features.from_arrow_schema(table.schema)  # the HF metadata LeRobot reads
+        assert isinstance(schema_features[f"observation.images.{task_spec(task).views[0]}"], datasets.Image)
+        data = table.to_pandas()
+        assert (data["index"].to_numpy() == np.arange(len(data))).all()
+        q = dict(zip(rows["sample_id"], rows["q"]))
+        first = data.iloc[0]
+        names = feats["distortion.type"]["names"]
+        levels = feats["distortion.level"]["names"]
+        matching = rows[
+            (rows["distortion"] == names[int(first["distortion.type"])])
+            & (rows["level"] == int(first["distortion.level"]))
+        ]
+        view = task_spec(task).views[0]
+        img = cv2.imdecode(
+            np.frombuffer(first[f"observation.images.{view}"]["bytes"], np.uint8), cv2.IMREAD_COLOR
+        )
+        hits = [
+            s for s in matching["sample_id"] if np.array_equal(_image(path, task, view, s), img[..., ::-1])
+        ]
+        assert len(hits) == 1 and float(first["quality.q"]) == pytest.approx(q[hits[0]], rel=1e-6)
+        assert levels[0] == "reference"
+    assert json.loads((out / "export.json").read_text())["source_content_digest"] == summary["content_digest"]
+
+
+# ---- transforms -------------------------------------------------------------------------------------
+
+
+def _picture() -> np.ndarray:
+    y, x = np.mgrid[0:48, 0:64]
+    return np.stack([x * 4, y * 5, (x + y) * 2], -1).clip(0, 255).astype(np.uint8)
+
+
+def test_the_transform_takes_pil_ndarray_grey_and_keeps_tv_tensors():
+    from PIL import Image
+    from torchvision import tv_tensors
+    from torchvision.transforms import v2
+
+    img = _picture()
+    t = MyRMBDistortion("agn", 3, seed=5)
+    want = MyRMBDistortion("agn", 3, seed=5)(img)  # call 0 of an identical transform
+    assert want.shape == img.shape and want.dtype == np.uint8 and not np.array_equal(want, img)
+    assert np.array_equal(np.asarray(t(Image.fromarray(img))), want)  # PIL in, PIL out, the same draw
+    chw = img.transpose(2, 0, 1)
+    assert MyRMBDistortion("gb", 2)(chw).shape == chw.shape  # CHW ndarray stays CHW
+    assert MyRMBDistortion("gb", 2)(img.astype(np.float32) / 255).dtype == np.float32
+    grey = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+    for g in (grey, grey[..., None], Image.fromarray(grey)):
+        out = MyRMBDistortion("gb", 4)(g)
+        assert np.asarray(out).shape == np.asarray(g).shape
+        assert np.abs(np.asarray(out, float) - np.asarray(g, float)).mean() > 0.5  # blurred
+    tv = tv_tensors.Image(torch.from_numpy(chw.copy()))
+    out = v2.Compose([MyRMBDistortion("jpeg", 5), v2.ToDtype(torch.float32, scale=True)])(tv)
+    assert isinstance(out, tv_tensors.Image) and out.dtype == torch.float32
+    assert isinstance(MyRMBDistortion("md", 2)(tv_tensors.Image(tv[:1])), tv_tensors.Image)  # one channel
+    with pytest.raises(MyRMBError, match="1 or 3 channels"):
+        MyRMBDistortion("gb", 2)(np.zeros((8, 8, 4), np.uint8))
+
+
+def test_the_transform_has_p_and_a_level_range():
+    img = _picture()
+    t = MyRMBDistortion("agn", (1, 5), seed=0, p=0.5)
+    changed = [not np.array_equal(t(img), img) for _ in range(200)]
+    assert 70 < sum(changed) < 130
+    levels = MyRMBDistortion("gb", (2, 4), seed=1)
+    blurs = {float(np.abs(levels(img).astype(float) - img).mean()).__round__(3) for _ in range(40)}
+    assert len(blurs) == 3  # three levels, each a fixed blur
+    assert MyRMBDistortion("gb", 3, p=0.0)(img) is not img and np.array_equal(
+        MyRMBDistortion("gb", 3, p=0.0)(img), img
+    )
+    for bad, msg in (((5, 2), "is empty"), ((0, 3), "outside 1..5")):
+        with pytest.raises(MyRMBError, match=msg):
+            MyRMBDistortion("gb", bad)
+    with pytest.raises(MyRMBError, match="one level and p=1"):
+        MyRMBDistortion("gb", (1, 3), seed=0, key=("high", 0, "side"))
+
+
+def test_imagecorruptions_call_and_names(tiny_build):
+    img = _picture()
+    assert get_corruption_names() == ["agn", "gb", "mb", "jpeg", "md"] == mr.get_corruption_names("common")
+    assert set(get_corruption_names("all")) >= set(get_corruption_names())
+    out = corrupt(img, severity=3, corruption_name="gb")
+    assert out.shape == img.shape and out.dtype == np.uint8
+    assert np.array_equal(corrupt(img, severity=3, corruption_number=1), out)  # "gb" is name 1
+    rng = D.image_rng(0, "agn", 2, ("k",))
+    want = corrupt(img, severity=2, corruption_name="agn", rng=D.image_rng(0, "agn", 2, ("k",)))
+    with pytest.warns(DeprecationWarning):
+        assert np.array_equal(corrupt(img, "agn", 2, rng), want)  # the old call, one release more
+    assert corrupt(img[..., 0], severity=1, corruption_name="jpeg").shape == img.shape[:2]
+    with pytest.raises(MyRMBError, match="corruption_number"):
+        corrupt(img, severity=1)
+
+
+def test_albumentations_pipeline_with_p_and_severity_range():
+    import albumentations as A
+
+    from myrmb_data.albu import AlbuDistortion
+
+    img = _picture()
+    make = lambda: A.Compose([AlbuDistortion("agn", severity=(1, 5), p=1.0)], seed=3)  # noqa: E731
+    a, b = make()(image=img)["image"], make()(image=img)["image"]
+    assert (
+        a.shape == img.shape and a.dtype == np.uint8 and np.array_equal(a, b) and not np.array_equal(a, img)
+    )
+    never = A.Compose([AlbuDistortion("agn", p=0.0)], seed=3)
+    assert np.array_equal(never(image=img)["image"], img)
+    some = A.Compose([AlbuDistortion("gb", severity=(1, 5), p=0.5)], seed=1)
+    changed = [not np.array_equal(some(image=img)["image"], img) for _ in range(60)]
+    assert 15 < sum(changed) < 45
+    grey = A.Compose([AlbuDistortion("gb", severity=2, p=1.0)])(image=img[..., :1])["image"]
+    assert grey.shape == (48, 64, 1)
+    assert mr.AlbuDistortion is AlbuDistortion
+
+
+class _Views(torch.utils.data.Dataset):
+    def __init__(self, n: int) -> None:
+        self.img = torch.from_numpy(_picture()).permute(2, 0, 1).contiguous()
+        self.t = MyRMBDistortion("agn", 3, seed=11)
+        self.n = n
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __getitem__(self, i: int) -> torch.Tensor:
+        return self.t(self.img)
+
+
+def test_seeded_noise_differs_between_dataloader_workers_and_epochs():
+    ds = _Views(4)
+
+    def epoch(loader) -> list[torch.Tensor]:
+        return [b[0] for b in loader]
+
+    torch.manual_seed(0)
+    loader = torch.utils.data.DataLoader(ds, batch_size=1, num_workers=2)
+    first, second = epoch(loader), epoch(loader)
+    assert not torch.equal(first[0], first[1])  # worker 0's first item and worker 1's
+    assert not torch.equal(first[0], second[0])  # another epoch, other draws
+    torch.manual_seed(0)
+    again = epoch(torch.utils.data.DataLoader(ds, batch_size=1, num_workers=2))
+    assert all(torch.equal(a, b) for a, b in zip(first, again))  # reproducible under torch.manual_seed
+
+
+# ---- the Dataset ------------------------------------------------------------------------------------
+
+
+def test_dataset_targets_are_int64_keys_match_the_exports_and_pairs_are_optional(tiny_build):
+    import torch.nn.functional as F
+
+    path, _ = tiny_build
+    ds = mr.MyRMBDataset(path, "high", "train", pair_reference=True)
+    batch = next(iter(torch.utils.data.DataLoader(ds, batch_size=6)))
+    assert batch["skill"].dtype == torch.int64 and batch["level"].dtype == torch.int64
+    assert float(F.cross_entropy(torch.zeros(6, len(SKILLS)), batch["skill"])) > 0
+    from myrmb_data.exports.hf import hf_features
+
+    with DatasetFile(path) as f:
+        columns = set(hf_features("high", f.params, f.types))
+    assert set(ds[0]) <= columns  # one naming: the Dataset's keys are the export's columns
+    assert "reference.images.side" in ds[0] and key_name("images/side") == "images.side"
+    ref = ds[0]["reference.images.side"]
+    with DatasetFile(path) as f:
+        row = f.reference_rows("high")[int(ds[0]["ref_id"])]
+        assert np.array_equal(ref.numpy(), f.image("high", "images/side", row))
+    with pytest.warns(DeprecationWarning, match="images.side"):
+        assert torch.equal(batch["images/side"], batch["images.side"])  # the file's spelling, an alias
+    assert set(mr.MyRMBDataset(path, "low", "test", keys=("images/wrist45", "q"))[0]) == {
+        "images.wrist45",
+        "q",
+    }
+
+
+# ---- the library ------------------------------------------------------------------------------------
+
+
+def test_the_library_is_typed_documented_and_described():
+    from importlib.resources import files
+
+    assert files("myrmb_data").joinpath("py.typed").is_file()
+    assert (
+        mr.Method.__module__ == "myrmb_data.iqa.base" and mr.MethodOptions.__module__ == "myrmb_data.iqa.base"
+    )
+    meta = importlib.metadata.metadata("myrmb")
+    assert "Typing :: Typed" in meta.get_all("Classifier")
+    assert any("rail.eecs.berkeley.edu" in u for u in meta.get_all("Project-URL"))
+    extra = [r for r in importlib.metadata.requires("myrmb") if 'extra == "pyiqa"' in r]
+    assert extra and not any(n in r for r in extra for n in ("opencv-python ", "transformers", "pyiqa>"))
+
+
+@pytest.mark.slow
+def test_the_api_reference_builds_from_the_docstrings(tmp_path):
+    res = subprocess.run(
+        [sys.executable, str(Path(__file__).parents[1] / "docs" / "api.py"), str(tmp_path / "api")],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert res.returncode == 0, res.stderr[-2000:]
+    page = (tmp_path / "api" / "myrmb_data" / "dataset.html").read_text()
+    assert "MyRMBDataset" in page and "opens the file lazily" in page
+    assert (tmp_path / "api" / "myrmb_data" / "exports" / "lerobot.html").is_file()
+    assert "corruption_name" in (tmp_path / "api" / "myrmb_data" / "transforms.html").read_text()
+
+
+def test_pyiqa_install_hint_keeps_opencv_headless(tiny_build, run_cli, monkeypatch):
+    from myrmb_data.errors import install_hint
+
+    assert "--no-deps" in install_hint("pyiqa") and install_hint("hf") == "pip install 'myrmb[hf]'"
+    monkeypatch.setitem(sys.modules, "pyiqa", None)
+    code, _, err = run_cli("eval-iqa", "--method", "pyiqa:psnr", "--dataset", tiny_build[0])
+    assert code == 2 and "pip install --no-deps 'pyiqa" in err
