@@ -43,8 +43,10 @@ from myrmb_data.store import (
     COMPRESSIONS,
     DEFAULT_COMPRESSION,
     DISTORTION_NONE,
+    JUDGE_PREFIX,
     KIND_DATASET,
     KIND_SHARD,
+    MAX_JUDGES,
     SPLITS,
     STRING,
     DatasetWriter,
@@ -71,6 +73,7 @@ class BuildConfig:
     label_threads: int = 2  # torch threads of the label embeddings (their last bits depend on it)
     trust_pickle: bool = False  # allow sources whose files are pickles (luo-raw)
     device: str = "cpu"  # policy training and label embeddings (recorded as ``label_device``)
+    judges: int = 1  # per task: judges trained from seeds seed .. seed + judges - 1; >1 labels by the panel
 
     def __post_init__(self) -> None:
         # resolved once, here, so that every shard and the file record the precision actually used
@@ -79,6 +82,8 @@ class BuildConfig:
             raise MyRMBError(f"unknown compression {self.compression!r}; valid: {', '.join(COMPRESSIONS)}")
         if not 1 <= self.label_threads <= MAX_LABEL_THREADS:  # torch.set_num_threads(10**5) segfaults
             raise MyRMBError(f"--label-threads must be 1..{MAX_LABEL_THREADS}, got {self.label_threads}")
+        if not 1 <= self.judges <= MAX_JUDGES:
+            raise MyRMBError(f"--judges must be 1..{MAX_JUDGES}, got {self.judges}")
 
     @property
     def per_reference(self) -> int:
@@ -113,13 +118,16 @@ def resolve_policy(
     timer: StageTimer,
     workers: int,
     log=print,
+    judge: int = 0,
 ) -> LoadedPolicy:
-    """Load ``given``, or the cached policy of this configuration, or train (and cache) one."""
+    """Load ``given``, or the cached policy of this configuration, or train (and cache) one; ``judge``
+    j of a panel is trained from seed ``cfg.seed + j``."""
     if given is not None:
         policy, info, sha = load_checkpoint(given, task)
         return LoadedPolicy(policy, info, sha, str(given))
     train = judge_training(cfg, task)
-    path = cache_dir() / f"{task}-{cache_key(task, source, cfg.seed, train, device=cfg.device)}.pt"
+    seed = cfg.seed + judge
+    path = cache_dir() / f"{task}-{cache_key(task, source, seed, train, device=cfg.device)}.pt"
     if path.exists():
         try:
             policy, info, sha = load_checkpoint(path, task)
@@ -131,17 +139,40 @@ def resolve_policy(
     except MyRMBError as exc:
         raise MyRMBError(f"{exc} (the policy cache: set $MYRMB_CACHE to a writable folder)") from None
     log(
-        f"training the {task}-level reference policy ({train.steps} steps, batch {train.batch}, "
+        f"training the {task}-level reference policy{f' {judge}' if judge else ''} (seed {seed}, "
+        f"{train.steps} steps, batch {train.batch}, "
         f"{'bf16' if training_on(train, cfg.device).bf16 else 'fp32'}) on {train.n_train + train.n_val} "
         f"clean samples, rendered first (its progress starts after them); cached at {path}"
     )
-    with timer.stage(f"train policy {task}", train.steps) as step:
+    with timer.stage(f"train policy {task}{f' {judge}' if judge else ''}", train.steps) as step:
         policy, info = train_reference_policy(
-            task, source, cfg.seed, train, workers=workers, device=cfg.device, progress=step
+            task, source, seed, train, workers=workers, device=cfg.device, progress=step
         )
     save_checkpoint(path, policy, info)
     policy, info, sha = load_checkpoint(path, task)
     return LoadedPolicy(policy, info, sha, str(path))
+
+
+def resolve_panel(
+    task: str,
+    cfg: BuildConfig,
+    source: ReferenceSource,
+    given: Path | list[Path] | None,
+    timer: StageTimer,
+    workers: int,
+    log=print,
+) -> list[LoadedPolicy]:
+    """The build's ``cfg.judges`` judges of ``task``: the checkpoints ``given`` (one per judge), or
+    each judge's cached or newly trained policy (``resolve_policy``)."""
+    paths = list(given) if isinstance(given, (list, tuple)) else ([] if given is None else [given])
+    if paths and len(paths) != cfg.judges:
+        raise MyRMBError(
+            f"{task}-level judges: {len(paths)} checkpoint(s) given for a panel of {cfg.judges}; "
+            "give one per judge, or none to train them"
+        )
+    if paths:
+        return [resolve_policy(task, cfg, source, p, timer, workers, log) for p in paths]
+    return [resolve_policy(task, cfg, source, None, timer, workers, log, judge=j) for j in range(cfg.judges)]
 
 
 def judge_training(cfg: BuildConfig, task: str) -> PolicyTraining:
@@ -204,10 +235,12 @@ def label_chunk(
     ref_ids: np.ndarray,
     cfg: BuildConfig,
     source: ReferenceSource,
-    policy: Policy,
+    judges: list[Policy],
     splits: np.ndarray,
 ) -> dict[str, np.ndarray]:
-    """All rows of the references ``ref_ids``: each reference, then its distorted versions."""
+    """All rows of the references ``ref_ids``: each reference, then its distorted versions, labelled by
+    ``judges`` (one, or a panel: then ``judge_ed/<j>`` too, and ``ed`` is judge 0's until the file is
+    finished and the panel's replaces it)."""
     spec = task_spec(task)
     refs = source.references(task, ref_ids, cfg.seed)
     per = cfg.per_reference
@@ -249,15 +282,26 @@ def label_chunk(
         ).encode()
     for v in spec.views:
         rows[f"images/{v}"] = images[v]
-    out, emb = run_policy(policy, rows, cfg.precision, cfg.label_threads, device=cfg.device)
-    ed = np.linalg.norm(emb - emb[base[rep]], axis=1).astype(np.float32)
-    ed[base] = 0.0
-    rows["ed"] = ed
+    out = _judge_rows(rows, judges, cfg, base[rep], base)
     for p, values in params.items():
         rows[f"params/{p}"] = values
-    decision = decide(policy.cfg, torch.from_numpy(out)).numpy()
+    decision = decide(judges[0].cfg, torch.from_numpy(out)).numpy()
     rows.update(decision_rows(task, decision, rows[spec.label]))
     return rows
+
+
+def _judge_rows(rows: dict, judges: list[Policy], cfg: BuildConfig, ref_row: np.ndarray, refs: np.ndarray):
+    """Each judge's ED of ``rows`` from its reference's (row ``ref_row``; the ``refs`` rows get 0) into
+    ``rows`` (``ed``; with a panel ``judge_ed/<j>`` too); returns judge 0's head outputs."""
+    for j, policy in enumerate(judges):
+        out_j, emb = run_policy(policy, rows, cfg.precision, cfg.label_threads, device=cfg.device)
+        ed = np.linalg.norm(emb - emb[ref_row], axis=1).astype(np.float32)
+        ed[refs] = 0.0
+        if j == 0:
+            rows["ed"], out = ed, out_j  # the decisions stored are judge 0's
+        if len(judges) > 1:
+            rows[f"{JUDGE_PREFIX}{j}"] = ed
+    return out
 
 
 def versions() -> dict[str, str]:
@@ -283,8 +327,10 @@ def shard_range(n_refs: int, chunk: int, index: int, count: int) -> range:
     return range(min(a * chunk, n_refs), min(b * chunk, n_refs))
 
 
-def build_attrs(cfg: BuildConfig, source: ReferenceSource, loaded: dict[str, LoadedPolicy]) -> dict:
-    """The file attributes that describe a build's configuration (the same in every shard of it)."""
+def build_attrs(cfg: BuildConfig, source: ReferenceSource, panel: dict[str, list[LoadedPolicy]]) -> dict:
+    """The file attributes that describe a build's configuration (the same in every shard of it);
+    ``panel`` holds each task's judges (judge 0 first)."""
+    loaded = {t: judges[0] for t, judges in panel.items()}
     return {
         "source": source.describe(),
         "source_spec": cfg.source,
@@ -311,6 +357,21 @@ def build_attrs(cfg: BuildConfig, source: ReferenceSource, loaded: dict[str, Loa
         },
         "counts": {t: cfg.preset.count(t) * cfg.per_reference for t in TASKS},
         "references": {t: cfg.preset.count(t) for t in TASKS},
+        **panel_attrs(cfg, panel),
+    }
+
+
+def panel_attrs(cfg: BuildConfig, panel: dict[str, list[LoadedPolicy]]) -> dict:
+    """A panel build's attributes (none for one judge, whose files stay as they were): its size and each
+    judge's checkpoint and seed."""
+    if cfg.judges == 1:
+        return {}
+    return {
+        "judges": cfg.judges,
+        "panel": {
+            t: [{"sha256": p.sha256, "seed": p.info.get("data", {}).get("seed")} for p in judges]
+            for t, judges in panel.items()
+        },
     }
 
 
@@ -331,12 +392,13 @@ def build_dataset(
     """
     out = Path(out)
     policies = policies or {}
-    check_writable(out, force, policies.values())
+    inputs = [p for v in policies.values() for p in (v if isinstance(v, (list, tuple)) else [v]) if p]
+    check_writable(out, force, inputs)
     kernels.require_pinned()
     timer = timer or StageTimer()
     source = get_source(cfg.source, cfg.trust_pickle)
-    loaded = {t: resolve_policy(t, cfg, source, policies.get(t), timer, workers, log) for t in TASKS}
-    attrs = build_attrs(cfg, source, loaded)
+    panel = {t: resolve_panel(t, cfg, source, policies.get(t), timer, workers, log) for t in TASKS}
+    attrs = build_attrs(cfg, source, panel)
     ranges = reference_ranges(cfg, shard)
     counts = {t: len(r) * cfg.per_reference for t, r in ranges.items()}
     if shard is not None:
@@ -345,15 +407,17 @@ def build_dataset(
             "count": shard[1],
             "ranges": {t: [r.start, r.stop] for t, r in ranges.items()},
         }
-    need = dataset_bytes(counts, D.param_names(cfg.preset.types)) if cfg.compression == "none" else 0
+    need = (
+        dataset_bytes(counts, D.param_names(cfg.preset.types), cfg.judges) if cfg.compression == "none" else 0
+    )
     kind = KIND_DATASET if shard is None else KIND_SHARD
     with (
-        atomic_target(out, force, policies.values(), need) as tmp,
+        atomic_target(out, force, inputs, need) as tmp,
         DatasetWriter(tmp, counts, attrs, cfg.compression, kind=kind) as writer,
     ):
         for task in TASKS:
-            policy = loaded[task].policy
-            _label_task(writer, task, ranges[task], cfg, source=source, policy=policy, timer=timer)
+            judges = [p.policy for p in panel[task]]
+            _label_task(writer, task, ranges[task], cfg, source=source, judges=judges, timer=timer)
         digest = writer.finish(normalise=shard is None, timer=timer)
     manifest = {
         "file": str(out),
@@ -381,14 +445,14 @@ def reference_ranges(cfg: BuildConfig, shard: tuple[int, int] | None) -> dict[st
 
 
 def _label_task(
-    writer: DatasetWriter, task: str, refs: range, cfg: BuildConfig, *, source, policy, timer
+    writer: DatasetWriter, task: str, refs: range, cfg: BuildConfig, *, source, judges, timer
 ) -> None:
     """Label the references ``refs`` of ``task`` chunk by chunk and write their rows."""
     splits = assign_splits(cfg.preset.count(task), cfg.seed, task, cfg.preset.split)
     with timer.stage(f"label {task}", len(refs)) as step:
         for a in range(refs.start, refs.stop, cfg.preset.chunk):
             ids = np.arange(a, min(refs.stop, a + cfg.preset.chunk))
-            rows = label_chunk(task, ids, cfg, source, policy, splits)
+            rows = label_chunk(task, ids, cfg, source, judges, splits)
             writer.write(task, (a - refs.start) * cfg.per_reference, rows)
             step(len(ids))
 
@@ -432,15 +496,17 @@ def create_dataset(
     *,
     force: bool = False,
     workers: int = 1,
+    judges: int = 1,
     log=print,
 ) -> dict:
     """Build a MyRMB dataset file, as ``myrmb build-dataset`` does; returns the build summary.
 
     ``preset`` is ``"paper"`` (56,992 samples) or ``"tiny"`` (520, about a minute on a laptop);
     ``source`` is ``"synthetic"`` (the embedded world), ``"luo-raw:PATH"`` or ``"rlds:PATH"``. The same
-    seed gives the same bytes. The frozen reference policies are trained (or taken from the cache).
+    seed gives the same bytes. The frozen reference policies are trained (or taken from the cache);
+    ``judges`` > 1 labels with a panel of that many per task.
     """
     from myrmb_data.presets import get_preset
 
-    cfg = BuildConfig(source, get_preset(preset), seed)
+    cfg = BuildConfig(source, get_preset(preset), seed, judges=judges)
     return build_dataset(Path(out), cfg, force=force, workers=workers, log=log)

@@ -20,7 +20,7 @@ import json
 import shutil
 from pathlib import Path
 
-from myrmb_data.build import BuildConfig, build_attrs, build_dataset, resolve_policy
+from myrmb_data.build import BuildConfig, build_attrs, build_dataset, resolve_panel
 from myrmb_data.errors import MyRMBError, require_extra
 from myrmb_data.fileio import atomic_target, check_writable, make_folder
 from myrmb_data.progress import StageTimer
@@ -33,7 +33,7 @@ def shard_path(folder: Path, index: int, count: int) -> Path:
     return Path(folder) / f"shard-{index}-of-{count}.h5"
 
 
-def build_shard(out: str, cfg: BuildConfig, policies: dict[str, str], index: int, count: int) -> str:
+def build_shard(out: str, cfg: BuildConfig, policies: dict[str, list[str]], index: int, count: int) -> str:
     """One Dask task: build shard ``index``/``count`` at ``out`` (starting over if a half file is there).
 
     The labels run on ``cfg.label_threads`` torch threads whatever the worker has, so they match the
@@ -41,7 +41,7 @@ def build_shard(out: str, cfg: BuildConfig, policies: dict[str, str], index: int
     build_dataset(
         Path(out),
         cfg,
-        {t: Path(p) for t, p in policies.items()},
+        {t: [Path(p) for p in paths] for t, paths in policies.items()},
         force=True,
         timer=StageTimer(show=False),
         log=lambda *_: None,
@@ -96,12 +96,9 @@ def build_with_dask(
     make_folder(folder)
     source = get_source(cfg.source, cfg.trust_pickle)
     policies = policies or {}
-    loaded = {
-        t: resolve_policy(t, cfg, source, policies.get(t), timer=timer, workers=workers, log=log)
-        for t in TASKS
-    }
-    shipped = _ship_policies(loaded, folder)
-    config = config_of(build_attrs(cfg, source, loaded))
+    panel = {t: resolve_panel(t, cfg, source, policies.get(t), timer, workers, log) for t in TASKS}
+    shipped = _ship_policies(panel, folder)
+    config = config_of(build_attrs(cfg, source, panel))
     paths = [shard_path(folder, i, shards) for i in range(1, shards + 1)]
     todo = [i for i in range(1, shards + 1) if not shard_matches(paths[i - 1], config, i, shards)]
     if len(todo) < shards:
@@ -125,15 +122,17 @@ def build_with_dask(
     return {**summary, "shard_dir": str(folder)}
 
 
-def _ship_policies(loaded: dict, folder: Path) -> dict[str, str]:
-    """Copy each task's policy into the shared shard folder, where the workers read it."""
+def _ship_policies(panel: dict, folder: Path) -> dict[str, list[str]]:
+    """Copy each task's judges into the shared shard folder, where the workers read them."""
     shipped = {}
-    for t, p in loaded.items():
-        dest = folder / f"policy-{t}-{p.sha256[:16]}.pt"
-        if not dest.exists():
-            with atomic_target(dest, force=True) as tmp:
-                shutil.copyfile(p.path, tmp)
-        shipped[t] = str(dest)
+    for t, judges in panel.items():
+        shipped[t] = []
+        for p in judges:
+            dest = folder / f"policy-{t}-{p.sha256[:16]}.pt"
+            if not dest.exists():
+                with atomic_target(dest, force=True) as tmp:
+                    shutil.copyfile(p.path, tmp)
+            shipped[t].append(str(dest))
     return shipped
 
 

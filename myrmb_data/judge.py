@@ -11,6 +11,10 @@ how far a second judge agrees with them.
   for "the distortion at least doubles the judge's action error" (low), each beside
   the same figure for PSNR (negated: lower PSNR, more harm); per cell, the Spearman of mean ED with the
   harm over the distorted cells and the worst cell's harm.
+- ``reliability`` (a panel build, ``--judges K``): as human IQA datasets report their raters', the
+  split-half agreement of the panel (even-numbered judges against odd-numbered ones, each half's label
+  made as the build makes the panel's) per sample and per cell, its Spearman-Brown step-up to the whole
+  panel, and the mean Spearman between two judges.
 - ``agreement`` (``myrmb judge-agreement``): a second, independently trained judge re-labels a seeded
   subset of references; the per-sample and per-cell Spearman of its ED with the build's, like the
   inter-rater agreement a human IQA dataset reports. It can write the second judge's labels (``q``
@@ -27,7 +31,7 @@ from scipy import stats as sps
 
 from myrmb_data.errors import MyRMBError
 from myrmb_data.seeding import shuffled
-from myrmb_data.store import DatasetFile, q_from_ed
+from myrmb_data.store import JUDGE_PREFIX, DatasetFile, panel_ed, q_from_ed
 from myrmb_data.tasks import SKILLS, task_spec
 
 Z_BINS = 10
@@ -140,6 +144,36 @@ def meaning(f: DatasetFile, task: str, psnr: np.ndarray) -> dict:
     return out
 
 
+def spearman_brown(r: float, factor: float = 2.0) -> float:
+    """The reliability of a panel ``factor`` times the size of one whose reliability is ``r``."""
+    return float(factor * r / (1 + (factor - 1) * r)) if np.isfinite(r) else float("nan")
+
+
+def reliability(f: DatasetFile, task: str) -> dict | None:
+    """A panel build's split-half reliability of ``task``'s labels (None for a one-judge build)."""
+    k = f.judges
+    if k < 2:
+        return None
+    idx = f.index(task)
+    distorted = idx["level"].to_numpy() > 0
+    eds = np.stack([f.column(task, f"{JUDGE_PREFIX}{j}").astype(np.float64) for j in range(k)], axis=1)
+    halves = [panel_ed(eds[:, h::2], distorted)[distorted] for h in (0, 1)]
+    cells = idx[distorted][["distortion", "level"]].assign(a=halves[0], b=halves[1])
+    means = cells.groupby(["distortion", "level"])[["a", "b"]].mean()
+    per_sample = spearman(*halves)
+    per_cell = spearman(means["a"].to_numpy(), means["b"].to_numpy())
+    pairs = [spearman(eds[distorted, i], eds[distorted, j]) for i in range(k) for j in range(i + 1, k)]
+    return {
+        "judges": k,
+        "split_half_per_sample": per_sample,
+        "split_half_per_cell": per_cell,
+        # the step-up from half the panel to all of it (the halves differ by one judge when k is odd)
+        "spearman_brown_per_sample": spearman_brown(per_sample),
+        "spearman_brown_per_cell": spearman_brown(per_cell),
+        "mean_pairwise_spearman": float(np.mean(pairs)),
+    }
+
+
 def judge_report(path: Path, psnr: dict[str, np.ndarray] | None = None) -> dict:
     """``competence`` and ``meaning`` of both tasks of a build. PSNR per row is computed here (the
     registry's ``psnr``) unless given."""
@@ -156,6 +190,9 @@ def judge_report(path: Path, psnr: dict[str, np.ndarray] | None = None) -> dict:
             else:
                 values = psnr[task]
             report[task] = {"competence": competence(f, task), "meaning": meaning(f, task, values)}
+            panel = reliability(f, task)
+            if panel is not None:
+                report[task]["reliability"] = panel
     return report
 
 
@@ -209,6 +246,15 @@ def format_judge(report: dict) -> list[str]:
             f"worst cell {w['cell']}: "
             f"harm {w['harm']:.4f} ({100 * (w['relative'] or 0):.0f}% of the reference's)"
         )
+        if "reliability" in r:
+            p = r["reliability"]
+            lines.append(
+                f"  panel of {p['judges']} judges: split-half Spearman per sample "
+                f"{num(p['split_half_per_sample'])} (Spearman-Brown, whole panel: "
+                f"{num(p['spearman_brown_per_sample'])}), per cell {num(p['split_half_per_cell'])} "
+                f"({num(p['spearman_brown_per_cell'])}); "
+                f"two judges agree at {num(p['mean_pairwise_spearman'])}"
+            )
     return lines
 
 
@@ -235,38 +281,42 @@ def agreement(
     stage=None,
 ) -> dict:
     """Re-label ``references`` seeded references per task with the judges ``policies`` (task ->
-    checkpoint); the per-sample and per-cell Spearman of their ED with the build's. With ``out``, a CSV
-    ``task,sample_id,ed,q`` of the second judge's labels."""
-    from myrmb_data.build import run_policy
+    checkpoint, or a list of them: an independent panel, whose label is made as a panel build's,
+    ``panel_ed`` over the subset); the per-sample and per-cell Spearman of their ED with the build's.
+    With ``out``, a CSV ``task,sample_id,ed,q`` of the second judge's (or panel's) labels."""
     from myrmb_data.fileio import atomic_target, check_writable
     from myrmb_data.progress import no_stage
     from myrmb_data.reference_policy import load_checkpoint
 
+    inputs = [path, *(p for v in policies.values() for p in (v if isinstance(v, (list, tuple)) else [v]))]
     if out is not None:
-        check_writable(out, force, [path, *policies.values()])
+        check_writable(out, force, inputs)
     stage = stage or no_stage
     report, tables = {}, []
     with DatasetFile(path, complete=True) as f:
         # the second judge labels the way the build's judge did: same precision and thread count
         threads = int(f.attrs.get("label_threads", 2))
         precision = str(f.attrs.get("precision", "fp32"))
-        for task, ckpt in policies.items():
-            policy, _, sha = load_checkpoint(ckpt, task)
-            if sha == (f.attrs.get("policies") or {}).get(task, {}).get("sha256"):
-                raise MyRMBError(f"{ckpt}: the {task}-level judge that labelled {path}; give another")
+        for task, ckpts in policies.items():
+            ckpts = list(ckpts) if isinstance(ckpts, (list, tuple)) else [ckpts]
+            own = {j["sha256"] for j in (f.attrs.get("panel") or {}).get(task, [])}
+            own.add((f.attrs.get("policies") or {}).get(task, {}).get("sha256"))
             idx = f.index(task)
             chosen, rows = agreement_rows(f, task, references, seed)
-            ref_of_row = idx["ref_id"].to_numpy()[rows]
-            ed2 = np.empty(len(rows))
-            ref_row = f.reference_rows(task)
-            with stage(f"relabel {task}", len(chosen)) as step:
-                for r in chosen:
-                    mine = np.flatnonzero(ref_of_row == r)
-                    arrays = next(f.blocks(task, policy.input_keys, rows[mine], size=len(mine)))
-                    _, emb = run_policy(policy, arrays, precision, threads, device=device)
-                    base = int(np.flatnonzero(rows[mine] == ref_row[int(r)])[0])
-                    ed2[mine] = np.linalg.norm(emb - emb[base], axis=1)
-                    step(1)
+            eds, shas = [], []
+            for ckpt in ckpts:
+                policy, _, sha = load_checkpoint(ckpt, task)
+                if sha in own:
+                    raise MyRMBError(f"{ckpt}: a {task}-level judge that labelled {path}; give another")
+                with stage(
+                    f"relabel {task}" + (f" ({len(shas) + 1}/{len(ckpts)})" if len(ckpts) > 1 else ""),
+                    len(chosen),
+                ) as step:
+                    eds.append(_relabel(f, task, policy, idx, chosen, rows, precision, threads, device, step))
+                shas.append(sha)
+            distorted = idx["level"].to_numpy()[rows] > 0
+            ed2 = eds[0] if len(eds) == 1 else panel_ed(np.stack(eds, axis=1), distorted)
+            sha = shas[0] if len(shas) == 1 else shas
             table = idx.iloc[rows][["sample_id", "distortion", "level"]].assign(
                 ed=f.column(task, "ed", rows).astype(np.float64), ed2=ed2
             )
@@ -274,12 +324,29 @@ def agreement(
             q2, _, _ = q_from_ed(ed2)  # normalised over the subset as the build normalises its rows
             tables.append(pd.DataFrame({"task": task, "sample_id": table["sample_id"], "ed": ed2, "q": q2}))
     if out is not None:
-        with atomic_target(out, force, [path, *policies.values()]) as tmp:
+        with atomic_target(out, force, inputs) as tmp:
             pd.concat(tables).to_csv(tmp, index=False, float_format="%.8g")
     return report
 
 
-def _agreement(table: pd.DataFrame, sha: str, n_refs: int) -> dict:
+def _relabel(f, task, policy, idx, chosen, rows, precision, threads, device, step) -> np.ndarray:
+    """One judge's ED of the file ``rows`` (the references ``chosen`` and their distorted versions)."""
+    from myrmb_data.build import run_policy
+
+    ref_of_row = idx["ref_id"].to_numpy()[rows]
+    ref_row = f.reference_rows(task)
+    ed = np.empty(len(rows))
+    for r in chosen:
+        mine = np.flatnonzero(ref_of_row == r)
+        arrays = next(f.blocks(task, policy.input_keys, rows[mine], size=len(mine)))
+        _, emb = run_policy(policy, arrays, precision, threads, device=device)
+        base = int(np.flatnonzero(rows[mine] == ref_row[int(r)])[0])
+        ed[mine] = np.linalg.norm(emb - emb[base], axis=1)
+        step(1)
+    return ed
+
+
+def _agreement(table: pd.DataFrame, sha: str | list[str], n_refs: int) -> dict:
     dist = table[table.level > 0]
     cells = dist.groupby(["distortion", "level"])[["ed", "ed2"]].mean()
     return {
@@ -291,9 +358,14 @@ def _agreement(table: pd.DataFrame, sha: str, n_refs: int) -> dict:
     }
 
 
+def _who(r: dict) -> str:
+    sha = r["second_judge_sha256"]
+    return f"an independent panel of {len(sha)} judges" if isinstance(sha, list) else "a second judge"
+
+
 def format_agreement(report: dict) -> list[str]:
     return [
-        f"{task}: a second judge on {r['references']} references ({r['samples']} distorted samples): "
+        f"{task}: {_who(r)} on {r['references']} references ({r['samples']} distorted samples): "
         f"Spearman of ED per sample {r['spearman_per_sample']:.3f}, per cell {r['spearman_per_cell']:.3f}"
         for task, r in report.items()
     ]

@@ -101,8 +101,9 @@ def build_dataset_cmd(
     trust_pickle: bool = o.TrustOpt,
     preset: o.BuildPreset = typer.Option("paper", "--preset", help="paper: 56,992 samples; tiny: 520"),
     seed: int = o.SeedOpt,
-    policy_high: Path = typer.Option(None, "--policy-high", help="high-level reference policy checkpoint"),
-    policy_low: Path = typer.Option(None, "--policy-low", help="low-level reference policy checkpoint"),
+    policy_high: list[Path] = o.PolicyHighOpt,
+    policy_low: list[Path] = o.PolicyLowOpt,
+    judges: int = o.JudgesOpt,
     precision: o.Precision = typer.Option(
         LABEL_PRECISION,
         "--precision",
@@ -135,6 +136,7 @@ def build_dataset_cmd(
         label_threads=label_threads,
         trust_pickle=trust_pickle,
         device=o.device(device),
+        judges=judges,
     )
     run = Execution(
         executor=executor,
@@ -145,7 +147,7 @@ def build_dataset_cmd(
         shard_dir=shard_dir,
     )
     timer = StageTimer()
-    policies = {"high": policy_high, "low": policy_low}
+    policies = {"high": policy_high or None, "low": policy_low or None}
     summary = run_build(out, cfg, run, policies=policies, force=force, timer=timer, log=typer.echo)
     what = f"shard {shard} " if shard else ""
     n = sum(summary["counts"].values())
@@ -277,8 +279,12 @@ def card(
 @app.command("judge-agreement")
 def judge_agreement(
     file: Path = o.FileArg,
-    policy_high: Path = typer.Option(None, "--policy-high", help="a second high-level judge's checkpoint"),
-    policy_low: Path = typer.Option(None, "--policy-low", help="a second low-level judge's checkpoint"),
+    policy_high: list[Path] = typer.Option(
+        None, "--policy-high", help="a second high-level judge's checkpoint; repeated: an independent panel"
+    ),
+    policy_low: list[Path] = typer.Option(
+        None, "--policy-low", help="a second low-level judge's checkpoint; repeated: an independent panel"
+    ),
     references: int = typer.Option(200, "--references", min=3, help="references re-labelled per task"),
     seed: int = typer.Option(0, "--seed", min=0, help="which references"),
     out: Path = typer.Option(None, "--out", help="CSV task,sample_id,ed,q: the second judge's labels"),
@@ -286,12 +292,13 @@ def judge_agreement(
     as_json: bool = o.JsonOpt,
     force: bool = o.ForceOpt,
 ) -> None:
-    """Label reliability: a second, independently trained judge re-labels a seeded subset of references;
-    the Spearman of its ED with the build's, per sample and per cell (like inter-rater agreement)."""
+    """Label reliability: a second, independently trained judge (or panel) re-labels a seeded subset of
+    references; the Spearman of its label with the build's, per sample and per cell (like inter-rater
+    agreement)."""
     from myrmb_data.judge import agreement, format_agreement
     from myrmb_data.progress import StageTimer
 
-    policies = {t: p for t, p in (("high", policy_high), ("low", policy_low)) if p is not None}
+    policies = {t: p for t, p in (("high", policy_high), ("low", policy_low)) if p}
     if not policies:
         raise MyRMBError(
             "give --policy-high and/or --policy-low (e.g. `myrmb train-reference-policy --seed 1`)"

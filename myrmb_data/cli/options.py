@@ -37,6 +37,18 @@ IQAModel = Literal["mviqa", "clipiqa+"]  # iqa.learned.MODELS
 Variant = Literal["baseline", "quality", "confidence"]  # confidence.VARIANTS
 
 TaskOpt = typer.Option("high", "--task", help="high (skill selection) or low (routing)")
+JudgesOpt = typer.Option(
+    1,
+    "--judges",
+    help="judges per task, trained from seeds SEED..SEED+K-1; with K > 1 the label is the panel's "
+    "(each judge's ED over its spread, averaged) and every judge's ED is stored",
+)
+PolicyHighOpt = typer.Option(
+    None, "--policy-high", help="high-level reference policy checkpoint (one per judge, repeated)"
+)
+PolicyLowOpt = typer.Option(
+    None, "--policy-low", help="low-level reference policy checkpoint (one per judge, repeated)"
+)
 SeedOpt = typer.Option(0, "--seed", min=0, help="dataset seed")
 SourceOpt = typer.Option(
     "synthetic",

@@ -41,13 +41,13 @@ def class_names(path: str, types: tuple[str, ...]) -> tuple[str, ...] | None:
     }.get(path)
 
 
-def hf_features(task: str, params: tuple[str, ...], types: tuple[str, ...]):
+def hf_features(task: str, params: tuple[str, ...], types: tuple[str, ...], judges: int = 1):
     """The ``datasets.Features`` of a task's rows: views (and their references) as ``Image``,
     categories as ``ClassLabel``, every other field by its dtype."""
     import datasets as ds
 
     out = {}
-    for p, fld in fields(task, params):
+    for p, fld in fields(task, params, judges):
         if p.startswith("images/"):
             out[key_name(p)] = ds.Image()
             continue
@@ -97,7 +97,7 @@ def write(f: DatasetFile, out: Path, progress=None) -> dict:
         counts[task] = {}
         files, splits_info = [], {}
         splits = f.index(task)["split"].to_numpy()
-        features = hf_features(task, f.params, f.types)
+        features = hf_features(task, f.params, f.types, f.judges)
         for split in SPLITS:
             n = int((splits == split).sum())
             counts[task][split] = n

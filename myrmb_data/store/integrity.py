@@ -23,6 +23,7 @@ from myrmb_data.store.schema import (
     DISTORTION_NONE,
     KIND_DATASET,
     KIND_SHARD,
+    MAX_JUDGES,
     MIB,
     ROW_COLUMNS,
     SCHEMA_VERSION,
@@ -41,6 +42,11 @@ def file_params(f: h5py.File) -> tuple[str, ...]:
     names), or the built-ins' for files written before it existed."""
     table = attr(f, "distortion_params")
     return DEFAULT_PARAMS if table is None else params_of(table)
+
+
+def file_judges(f: h5py.File) -> int:
+    """The size of the judge panel that labelled a file (1 where it records none)."""
+    return int(attr(f, "judges") or 1)
 
 
 def hdf5_versions() -> dict[str, str]:
@@ -175,6 +181,7 @@ ATTRIBUTES: dict[str, tuple[str, object]] = {
     "merged_from": ("a JSON list", lambda v: isinstance(v, list)),
     "seed": ("an integer", _is_int),
     "label_threads": ("an integer", _is_int),
+    "judges": (f"an integer 1..{MAX_JUDGES}", lambda v: _is_int(v) and 1 <= v <= MAX_JUDGES),
     "precision": ("a string", lambda v: isinstance(v, str)),
     "content_digest": ("a string", lambda v: isinstance(v, str)),
 }
@@ -323,10 +330,10 @@ def _validate(path: Path, stage) -> dict:
         if missing:
             raise MyRMBError(f"{path}: missing task group {missing[0]!r}")
         check_layout(path, f)
-        params = file_params(f)
+        params, judges = file_params(f), file_judges(f)
         for task in TASKS:
             g = f[task]
-            for p, field in fields(task, params):
+            for p, field in fields(task, params, judges):
                 if g[p].dtype.kind == "f" and not field.nullable:
                     bad = _count_nonfinite(g[p])
                     if bad:
@@ -366,14 +373,14 @@ def _count_nonfinite(ds: h5py.Dataset) -> int:
 def check_layout(path: Path, f: h5py.File) -> None:
     """Every field of each task group the file holds, at the schema's dtype and shape (metadata only:
     cheap enough for every open, so no reader meets a column it cannot use)."""
-    params = file_params(f)
+    params, judges = file_params(f), file_judges(f)
     for task in (t for t in TASKS if t in f):
         g = f[task]
         try:
             n = int(g.attrs["count"])
         except (KeyError, TypeError, ValueError):
             raise MyRMBError(f"{path}: task group {task!r} has no row count") from None
-        for p, field in fields(task, params):
+        for p, field in fields(task, params, judges):
             ds = g.get(p)
             if not isinstance(ds, h5py.Dataset):
                 raise MyRMBError(f"{path}: missing dataset {task}/{p}")

@@ -21,6 +21,7 @@ from myrmb_data.store.integrity import (
     check_rows,
     decode,
     distortion_names,
+    file_judges,
     file_params,
     open_file,
     read_attrs,
@@ -130,6 +131,11 @@ class DatasetFile:
         return file_params(self._open())
 
     @property
+    def judges(self) -> int:
+        """The size of the panel that labelled the file (1: one judge, ``ed`` its own)."""
+        return file_judges(self._open())
+
+    @property
     def types(self) -> tuple[str, ...]:
         """The distortion types the build used, in its order (the built-ins' for older files)."""
         return tuple(attr(self._open(), "distortion_params") or BUILTIN_TYPES)
@@ -153,7 +159,7 @@ class DatasetFile:
 
     def fields(self, task: str) -> list[str]:
         """The field names (paths inside the task) this file holds for ``task``."""
-        return [p for p, _ in fields(task, self.params)]
+        return [p for p, _ in fields(task, self.params, self.judges)]
 
     def count(self, task: str) -> int:
         return len(self._group(task)["level"])

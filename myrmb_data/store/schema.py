@@ -85,6 +85,33 @@ def _build_fields() -> tuple[Field, ...]:
     return tuple(merged.values()) + tuple(rest)
 
 
+MAX_JUDGES = 16
+JUDGE_PREFIX = "judge_ed/"
+
+
+def judge_fields(judges: int) -> tuple[Field, ...]:
+    """``judge_ed/<j>``, each panel judge's own ED, in a build labelled by a panel (``judges`` > 1);
+    ``ed`` is then the panel's (``panel_ed``). A one-judge build has no such fields."""
+    if judges <= 1:
+        return ()
+    return tuple(
+        _f(f"{JUDGE_PREFIX}{j}", np.float32, (), f"ED of panel judge {j} (trained from seed + {j})")
+        for j in range(judges)
+    )
+
+
+def panel_ed(eds: np.ndarray, distorted: np.ndarray) -> np.ndarray:
+    """The panel's label from its judges' ED (``eds``: rows x judges): each judge's ED divided by its
+    standard deviation over the ``distorted`` rows, averaged, on the judges' mean scale (float64).
+
+    As a MOS averages raters: no judge weighs more for embedding at a larger scale. References stay 0;
+    centring each judge too would shift the average by a constant, which q's min-max removes."""
+    eds = np.asarray(eds, np.float64)
+    sd = eds[distorted].std(axis=0)
+    sd = np.where(sd > 0, sd, 1.0)
+    return (eds / sd).mean(axis=1) * sd.mean()
+
+
 def param_fields(params: tuple[str, ...]) -> tuple[Field, ...]:
     """``params/<name>`` for each distortion parameter a build records."""
     return tuple(
@@ -104,11 +131,13 @@ def stored_path(field: Field, task: str) -> str:
     return field.path[len(prefix) :] if field.path.startswith(prefix) else field.path
 
 
-def fields(task: str, params: tuple[str, ...] = DEFAULT_PARAMS) -> list[tuple[str, Field]]:
+def fields(task: str, params: tuple[str, ...] = DEFAULT_PARAMS, judges: int = 1) -> list[tuple[str, Field]]:
     """(path inside the task group, field) for every field of ``task``; ``params`` are the distortion
-    parameters of the build (``file_params`` of a file, ``distortions.param_names(types)`` of a preset)."""
+    parameters of the build (``file_params`` of a file, ``distortions.param_names(types)`` of a preset),
+    ``judges`` the size of its judge panel (``file_judges``)."""
     task_spec(task)
-    return [(stored_path(f, task), f) for f in _BASE_FIELDS + param_fields(tuple(params)) if task in f.tasks]
+    extra = param_fields(tuple(params)) + judge_fields(judges)
+    return [(stored_path(f, task), f) for f in _BASE_FIELDS + extra if task in f.tasks]
 
 
 def params_of(table: dict[str, list[str]]) -> tuple[str, ...]:
@@ -134,12 +163,12 @@ def decision_rows(task: str, decision: np.ndarray, label: np.ndarray) -> dict[st
     return {"policy_action": act, "policy_mae": np.abs(act - label).mean(1).astype(np.float32)}
 
 
-def dataset_bytes(counts: dict[str, int], params: tuple[str, ...] = DEFAULT_PARAMS) -> int:
+def dataset_bytes(counts: dict[str, int], params: tuple[str, ...] = DEFAULT_PARAMS, judges: int = 1) -> int:
     """The uncompressed size of a dataset file's fields for ``counts`` rows per task (a space check)."""
     return sum(
         n * int(np.prod(field.shape, dtype=np.int64)) * field.dtype.itemsize
         for task, n in counts.items()
-        for _, field in fields(task, params)
+        for _, field in fields(task, params, judges)
     )
 
 

@@ -19,10 +19,12 @@ from myrmb_data.store.schema import (
     COMPRESSIONS,
     DEFAULT_COMPRESSION,
     DEFAULT_PARAMS,
+    JUDGE_PREFIX,
     KIND_DATASET,
     KIND_REFERENCES,
     SCHEMA_VERSION,
     fields,
+    panel_ed,
     params_of,
     q_from_ed,
 )
@@ -80,6 +82,7 @@ class DatasetWriter:
         self.f = h5py.File(path, "w", track_order=True)
         table = attrs.get("distortion_params")  # type -> parameter names, from build_attrs
         self.params = params_of(table) if table else DEFAULT_PARAMS
+        self.judges = int(attrs.get("judges", 1))
         try:
             self._create(counts, attrs, compression, kind)
         except BaseException:
@@ -101,7 +104,7 @@ class DatasetWriter:
         for task, n in counts.items():
             g = f.create_group(task, track_order=True)
             g.attrs["count"] = n
-            for path, field in fields(task, self.params):
+            for path, field in fields(task, self.params, self.judges):
                 shape = (n, *field.shape)
                 per_row = int(np.prod(field.shape, dtype=np.int64)) * field.dtype.itemsize
                 if not n:  # a shard may hold no rows of a task: an empty dataset takes no chunks
@@ -124,7 +127,7 @@ class DatasetWriter:
     def write(self, task: str, start: int, rows: dict[str, np.ndarray]) -> None:
         g = self.f[task]
         n = None
-        for path, field in fields(task, self.params):
+        for path, field in fields(task, self.params, self.judges):
             if path not in rows:
                 if field.nullable:
                     continue
@@ -140,6 +143,9 @@ class DatasetWriter:
         q from ed, the content digest, ``complete``, then the attribute digest over all of it. Returns
         the content digest."""
         stage = timer.stage if timer is not None else no_stage
+        if normalise and self.judges > 1:
+            with stage("panel ED"):
+                panel_labels(self.f, self.judges)
         if normalise:
             with stage("normalise q"):
                 self.f.attrs["ed_range"] = json.dumps(normalise_q(self.f))
@@ -149,6 +155,15 @@ class DatasetWriter:
         self.f.attrs["complete"] = True
         self.f.attrs["attrs_digest"] = attrs_digest(self.f)
         return digest
+
+
+def panel_labels(f: h5py.File, judges: int) -> None:
+    """``ed`` of every task from its judges' (``panel_ed``), once every row is written: the judges'
+    scales come from all of the task's distorted rows."""
+    for task in f:
+        g = f[task]
+        eds = np.stack([g[f"{JUDGE_PREFIX}{j}"][()] for j in range(judges)], axis=1)
+        g["ed"][()] = panel_ed(eds, g["level"][()] > 0).astype(np.float32)
 
 
 def normalise_q(f: h5py.File) -> dict[str, tuple[float, float]]:
