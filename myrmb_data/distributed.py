@@ -96,7 +96,10 @@ def build_with_dask(
     make_folder(folder)
     source = get_source(cfg.source, cfg.trust_pickle)
     policies = policies or {}
-    panel = {t: resolve_panel(t, cfg, source, policies.get(t), timer, workers, log) for t in TASKS}
+    panel = {
+        t: resolve_panel(t, cfg, source, policies.get(t), timer=timer, workers=workers, log=log)
+        for t in TASKS
+    }
     shipped = _ship_policies(panel, folder)
     config = config_of(build_attrs(cfg, source, panel))
     paths = [shard_path(folder, i, shards) for i in range(1, shards + 1)]

@@ -138,14 +138,8 @@ def build_dataset_cmd(
         device=o.device(device),
         judges=judges,
     )
-    run = Execution(
-        executor=executor,
-        shard=shard,
-        shards=shards,
-        workers=o.workers(workers),
-        scheduler=scheduler,
-        shard_dir=shard_dir,
-    )
+    where = dict(shard=shard, shards=shards, scheduler=scheduler, shard_dir=shard_dir)
+    run = Execution(executor=executor, workers=o.workers(workers), **where)
     timer = StageTimer()
     policies = {"high": policy_high or None, "low": policy_low or None}
     summary = run_build(out, cfg, run, policies=policies, force=force, timer=timer, log=typer.echo)
