@@ -24,66 +24,7 @@ from myrmb_data.store import DatasetFile, dataset_digest
 from myrmb_data.tasks import task_spec
 
 HERE = Path(__file__).parent
-PAPERS = {
-    "psnr": ("PSNR", ["(classical)"], ""),
-    "ssim": (
-        "SSIM",
-        ["Z. Wang", "A. C. Bovik", "H. R. Sheikh", "E. P. Simoncelli"],
-        "https://doi.org/10.1109/TIP.2003.819861",
-    ),
-    "gmsd": (
-        "GMSD (piq)",
-        ["W. Xue", "L. Zhang", "X. Mou", "A. C. Bovik"],
-        "https://doi.org/10.1109/TIP.2013.2293423",
-    ),
-    "haarpsi": (
-        "HaarPSI (piq)",
-        ["R. Reisenhofer", "S. Bosse", "G. Kutyniok", "T. Wiegand"],
-        "https://doi.org/10.1016/j.image.2017.11.001",
-    ),
-    "vif": ("VIF (piq)", ["H. R. Sheikh", "A. C. Bovik"], "https://doi.org/10.1109/TIP.2005.859378"),
-    "fsim": (
-        "FSIM (piq)",
-        ["L. Zhang", "L. Zhang", "X. Mou", "D. Zhang"],
-        "https://doi.org/10.1109/TIP.2011.2109730",
-    ),
-    "lpips": (
-        "LPIPS (alex)",
-        ["R. Zhang", "P. Isola", "A. A. Efros", "E. Shechtman", "O. Wang"],
-        "https://arxiv.org/abs/1801.03924",
-    ),
-    "dists": (
-        "DISTS",
-        ["K. Ding", "K. Ma", "S. Wang", "E. P. Simoncelli"],
-        "https://arxiv.org/abs/2004.07728",
-    ),
-    "clipiqa+": ("CLIP-IQA+", ["J. Wang", "K. C. K. Chan", "C. C. Loy"], "https://arxiv.org/abs/2207.12396"),
-}
-# the code that computes each method's scores: piq's implementations where the toolkit calls piq, the
-# reference implementations for the weighted metrics; empty where this toolkit's own code does (psnr, ssim)
-PIQ = "https://github.com/photosynthesis-team/piq"
-CODE = {
-    "gmsd": PIQ,
-    "haarpsi": PIQ,
-    "vif": PIQ,
-    "fsim": PIQ,
-    "lpips": "https://github.com/richzhang/PerceptualSimilarity",
-    "dists": PIQ,
-    "clipiqa+": "https://github.com/IceClear/CLIP-IQA",
-}
-# (architecture, venue) for the board's RobustBench-style fields; none of these methods is trained on MyRMB
-DESIGN = {
-    "psnr": ("hand-crafted (pixel MSE)", ""),
-    "ssim": ("hand-crafted (structural similarity)", "IEEE TIP 2004"),
-    "gmsd": ("hand-crafted (gradient magnitude similarity deviation)", "IEEE TIP 2014"),
-    "haarpsi": ("hand-crafted (Haar wavelet similarity)", "Signal Processing: Image Communication 2018"),
-    "vif": ("hand-crafted (visual information fidelity)", "IEEE TIP 2006"),
-    "fsim": ("hand-crafted (feature similarity)", "IEEE TIP 2011"),
-    "lpips": ("AlexNet features + learned linear weights", "CVPR 2018"),
-    "dists": ("VGG16 features + learned structure/texture weights", "IEEE TPAMI 2022"),
-    "clipiqa+": ("CLIP ResNet-50 + learned prompts", "AAAI 2023"),
-}
-LEARNED_ARCHITECTURE = "ResNet-18 (GroupNorm) per view, features concatenated, MLP"
+# who made each method, its paper, venue, architecture and code: the registry's (``Method.cite``)
 
 
 def non_image(task: str) -> str:
@@ -111,23 +52,23 @@ def main(argv: list[str] | None = None) -> None:
     out = Path(tmp.name)
     digest = dataset_digest(a.dataset)
     for m in a.methods:
-        name, authors, paper = PAPERS[m]
         spec = get_method(m)
+        cite = spec.cite
         for task in ("high", "low"):
             preds = out / f"{m}-{task}.csv"
             per_sample_scores(a.dataset, task, m).to_csv(preds, index=False, float_format="%.10g")
             meta = {
-                "method": name,
-                "authors": authors,
-                "paper": paper,
-                "code": CODE.get(m, ""),
+                "method": cite.title,
+                "authors": list(cite.authors),
+                "paper": cite.paper,
+                "code": cite.code,
                 "task": task,
                 "reference": "full" if spec.kind == "fr" else "no",
                 "higher_is_better": spec.higher_is_better,
                 "dataset_digest": digest,
                 "training_data": "none",
-                "architecture": DESIGN[m][0],
-                "venue": DESIGN[m][1],
+                "architecture": cite.architecture,
+                "venue": cite.venue,
                 "notes": "baseline, scored by the toolkit",
             }
             enter(preds, meta, a.dataset, a.board)
@@ -137,8 +78,9 @@ def main(argv: list[str] | None = None) -> None:
         with DatasetFile(a.dataset) as f:
             rows = select_rows(f, cfg.task, "test", False)
         scores = predict_rows(model, cfg, a.dataset, rows.index)
+        cite = get_method("learned").cite
         label = (
-            "MyRMB multi-view IQA"
+            cite.title
             + (" (multi-modal)" if cfg.multimodal else "")
             + f", {info['training']['preset']} preset"
         )
@@ -148,15 +90,15 @@ def main(argv: list[str] | None = None) -> None:
         )
         meta = {
             "method": label,
-            "authors": ["MyRMB toolkit"],
-            "paper": "",
-            "code": "",  # this toolkit: myrmb_data.iqa.learned
+            "authors": list(cite.authors),
+            "paper": cite.paper,
+            "code": cite.code,
             "task": cfg.task,
             "reference": "no",
             "higher_is_better": True,
             "dataset_digest": digest,
             "training_data": "myrmb-train",
-            "architecture": LEARNED_ARCHITECTURE + (f" (+ {non_image(cfg.task)})" if cfg.multimodal else ""),
+            "architecture": cite.architecture + (f" (+ {non_image(cfg.task)})" if cfg.multimodal else ""),
             "venue": "",
             "notes": f"checkpoint sha256 {sha[:16]}, best val loss {info['best_val_loss']:.5f}",
         }

@@ -486,3 +486,19 @@ def test_baselines_paired_compares_entries_on_the_same_rows(tiny_build, tmp_path
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     lines = [x for x in res.stderr.splitlines() if x.strip()]
     assert res.returncode == 2 and len(lines) == 1 and "no low-level entry 'nosuch'" in lines[0], res.stderr
+
+
+def test_the_published_entries_cite_what_the_registry_says_of_each_method():
+    """Methods describe themselves (``Method.cite``); baselines/submit.py enters them from it."""
+    from myrmb_data.iqa.registry import BUILTINS
+
+    assert all(m.cite is not None for m in BUILTINS)  # every built-in says who made it
+    by_title = {m.cite.title: m.cite for m in BUILTINS}
+    records = sorted((Path(__file__).parents[1] / "leaderboard" / "submissions").glob("*.json"))
+    assert len(records) >= 12
+    for path in records:
+        meta = json.loads(path.read_text())["meta"]
+        title = meta["method"] if meta["method"] in by_title else "MyRMB multi-view IQA"
+        cite = by_title[title]
+        assert meta["authors"] == list(cite.authors) and meta["code"] == cite.code, path.name
+        assert meta["paper"] == cite.paper and meta["architecture"].startswith(cite.architecture), path.name

@@ -35,6 +35,18 @@ class SampleScorer(Protocol):
 
 
 @dataclass(frozen=True)
+class Citation:
+    """Who made a method, where it is described and what runs it: what its leaderboard entry shows."""
+
+    title: str  # the method's name on the board
+    authors: tuple[str, ...]
+    paper: str = ""  # URL
+    venue: str = ""
+    architecture: str = ""
+    code: str = ""  # URL of the implementation the toolkit runs (empty: this toolkit's own code)
+
+
+@dataclass(frozen=True)
 class Method:
     name: str
     kind: str  # "fr" or "nr"
@@ -51,6 +63,7 @@ class Method:
     options: tuple[str, ...] = ()
     # scores with a model trained per task, given by ``--checkpoint`` (``eval-iqa`` needs one per task)
     checkpoint: bool = False
+    cite: Citation | None = None
 
 
 # piq's weight-free full-reference metrics (extra baselines): name -> (piq function, higher is better,

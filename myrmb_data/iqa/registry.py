@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from myrmb_data.errors import MyRMBError, install_hint
-from myrmb_data.iqa.base import PIQ_FR, Method, MethodOptions
+from myrmb_data.iqa.base import PIQ_FR, Citation, Method, MethodOptions
 
 METHODS: dict[str, Method] = {}
 
@@ -141,6 +141,82 @@ def _lpips_weights(opts: MethodOptions) -> tuple[str, ...]:
     return (LPIPS_BACKBONES[opts.net][0],)
 
 
+# Who made each built-in method and where it is described (a leaderboard entry shows it); ``code`` is the
+# implementation the toolkit runs, empty where it is the toolkit's own (PSNR, SSIM: ``iqa.classic``).
+PIQ = "https://github.com/photosynthesis-team/piq"
+CITATIONS: dict[str, Citation] = {
+    "psnr": Citation("PSNR", ("(classical)",), architecture="hand-crafted (pixel MSE)"),
+    "ssim": Citation(
+        "SSIM",
+        ("Z. Wang", "A. C. Bovik", "H. R. Sheikh", "E. P. Simoncelli"),
+        "https://doi.org/10.1109/TIP.2003.819861",
+        "IEEE TIP 2004",
+        "hand-crafted (structural similarity)",
+    ),
+    "gmsd": Citation(
+        "GMSD (piq)",
+        ("W. Xue", "L. Zhang", "X. Mou", "A. C. Bovik"),
+        "https://doi.org/10.1109/TIP.2013.2293423",
+        "IEEE TIP 2014",
+        "hand-crafted (gradient magnitude similarity deviation)",
+        PIQ,
+    ),
+    "haarpsi": Citation(
+        "HaarPSI (piq)",
+        ("R. Reisenhofer", "S. Bosse", "G. Kutyniok", "T. Wiegand"),
+        "https://doi.org/10.1016/j.image.2017.11.001",
+        "Signal Processing: Image Communication 2018",
+        "hand-crafted (Haar wavelet similarity)",
+        PIQ,
+    ),
+    "vif": Citation(
+        "VIF (piq)",
+        ("H. R. Sheikh", "A. C. Bovik"),
+        "https://doi.org/10.1109/TIP.2005.859378",
+        "IEEE TIP 2006",
+        "hand-crafted (visual information fidelity)",
+        PIQ,
+    ),
+    "fsim": Citation(
+        "FSIM (piq)",
+        ("L. Zhang", "L. Zhang", "X. Mou", "D. Zhang"),
+        "https://doi.org/10.1109/TIP.2011.2109730",
+        "IEEE TIP 2011",
+        "hand-crafted (feature similarity)",
+        PIQ,
+    ),
+    "lpips": Citation(
+        "LPIPS (alex)",
+        ("R. Zhang", "P. Isola", "A. A. Efros", "E. Shechtman", "O. Wang"),
+        "https://arxiv.org/abs/1801.03924",
+        "CVPR 2018",
+        "AlexNet features + learned linear weights",
+        "https://github.com/richzhang/PerceptualSimilarity",
+    ),
+    "dists": Citation(
+        "DISTS",
+        ("K. Ding", "K. Ma", "S. Wang", "E. P. Simoncelli"),
+        "https://arxiv.org/abs/2004.07728",
+        "IEEE TPAMI 2022",
+        "VGG16 features + learned structure/texture weights",
+        PIQ,
+    ),
+    "clipiqa+": Citation(
+        "CLIP-IQA+",
+        ("J. Wang", "K. C. K. Chan", "C. C. Loy"),
+        "https://arxiv.org/abs/2207.12396",
+        "AAAI 2023",
+        "CLIP ResNet-50 + learned prompts",
+        "https://github.com/IceClear/CLIP-IQA",
+    ),
+    "learned": Citation(
+        "MyRMB multi-view IQA",
+        ("MyRMB toolkit",),
+        architecture="ResNet-18 (GroupNorm) per view, features concatenated, MLP",
+    ),
+}
+
+
 # The built-in methods. Implementations are imported when a method is made, so that listing the registry
 # (``myrmb methods``, the CLI's help) does not import torch.
 BUILTINS: tuple[Method, ...] = (
@@ -150,6 +226,7 @@ BUILTINS: tuple[Method, ...] = (
         True,
         lambda o: _Classic(_classic().psnr),
         description="peak signal-to-noise ratio over RGB, dB",
+        cite=CITATIONS["psnr"],
     ),
     Method(
         "ssim",
@@ -157,6 +234,7 @@ BUILTINS: tuple[Method, ...] = (
         True,
         lambda o: _Classic(_classic().ssim),
         description="SSIM, 11x11 Gaussian (sigma 1.5), per RGB channel, valid region",
+        cite=CITATIONS["ssim"],
         unit_scale=True,
     ),
     Method(
@@ -166,6 +244,7 @@ BUILTINS: tuple[Method, ...] = (
         lambda o: _deep().LPIPSScorer(o.net, o.weights_dir, o.device),
         weights=_lpips_weights,
         description="LPIPS v0.1 (lpips package), AlexNet by default",
+        cite=CITATIONS["lpips"],
         options=("net",),
     ),
     Method(
@@ -175,6 +254,7 @@ BUILTINS: tuple[Method, ...] = (
         lambda o: _deep().DISTSScorer(o.weights_dir, o.device),
         weights=lambda o: ("vgg16", "dists"),
         description="DISTS (piq)",
+        cite=CITATIONS["dists"],
     ),
     Method(
         "clipiqa+",
@@ -183,6 +263,7 @@ BUILTINS: tuple[Method, ...] = (
         lambda o: _deep().CLIPIQAScorer(o.weights_dir, o.device),
         weights=lambda o: ("clip_rn50", "clipiqa_plus_prompts"),
         description="CLIP-IQA+ (RN50, pyiqa's prompts)",
+        cite=CITATIONS["clipiqa+"],
         requires=("open_clip", "clip"),
         unit_scale=True,
     ),
@@ -192,6 +273,7 @@ BUILTINS: tuple[Method, ...] = (
         True,
         lambda o: _learned().LearnedScorer(o.checkpoint, o.weights_dir, o.device),
         description="a model trained by `myrmb train-iqa` (mviqa or fine-tuned clipiqa+), --checkpoint",
+        cite=CITATIONS["learned"],
         scope="sample",
         unit_scale=True,
         checkpoint=True,
@@ -204,6 +286,7 @@ BUILTINS: tuple[Method, ...] = (
             lambda o, n=name: _deep().PiqScorer(n, o.device),
             description=f"piq.{fn} (extra baseline)",
             unit_scale=unit,
+            cite=CITATIONS[name],
         )
         for name, (fn, hib, unit) in PIQ_FR.items()
     ),
