@@ -247,15 +247,28 @@ def test_given_checkpoints_are_used_and_wrong_ones_refused(tiny_build, tmp_path,
     )
     out = tmp_path / "given.h5"
     code, _, err = run_cli(
-        "build-dataset", "--preset", "tiny", "--out", out, "--policy-high", high, "--policy-low", low
+        "build-dataset",
+        "--preset",
+        "tiny",
+        "--out",
+        out,
+        "--policy",
+        f"low={low}",
+        "--policy",
+        f"high={high}",
     )
     assert code == 0, err
     with h5py.File(out) as f:
         assert f.attrs["content_digest"] == summary["content_digest"]
     code, _, err = run_cli(
         "build-dataset", "--preset", "tiny", "--out", tmp_path / "w.h5", "--policy-high", low
-    )
+    )  # the option before --policy TASK=PATH, an alias
     assert code == 2 and "low-level policy, but a high-level one is needed" in err
+    for bad, msg in (("middle=x.pt", "unknown task 'middle'"), ("low", "expected TASK=CHECKPOINT")):
+        code, _, err = run_cli(
+            "build-dataset", "--preset", "tiny", "--out", tmp_path / "b.h5", "--policy", bad
+        )
+        assert code == 2 and msg in err
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"not a checkpoint")
     code, _, err = run_cli(

@@ -101,6 +101,7 @@ def build_dataset_cmd(
     trust_pickle: bool = o.TrustOpt,
     preset: o.BuildPreset = typer.Option("paper", "--preset", help="paper: 56,992 samples; tiny: 520"),
     seed: int = o.SeedOpt,
+    policy: list[str] = o.PolicyOpt,
     policy_high: list[Path] = o.PolicyHighOpt,
     policy_low: list[Path] = o.PolicyLowOpt,
     judges: int = o.JudgesOpt,
@@ -141,7 +142,7 @@ def build_dataset_cmd(
     where = dict(shard=shard, shards=shards, scheduler=scheduler, shard_dir=shard_dir)
     run = Execution(executor=executor, workers=o.workers(workers), **where)
     timer = StageTimer()
-    policies = {"high": policy_high or None, "low": policy_low or None}
+    policies = o.policies(policy, policy_high, policy_low)
     summary = run_build(out, cfg, run, policies=policies, force=force, timer=timer, log=typer.echo)
     what = f"shard {shard} " if shard else ""
     n = sum(summary["counts"].values())
@@ -273,12 +274,11 @@ def card(
 @app.command("judge-agreement")
 def judge_agreement(
     file: Path = o.FileArg,
-    policy_high: list[Path] = typer.Option(
-        None, "--policy-high", help="a second high-level judge's checkpoint; repeated: an independent panel"
+    policy: list[str] = typer.Option(
+        None, "--policy", help="TASK=CHECKPOINT, a second judge; repeated per task: an independent panel"
     ),
-    policy_low: list[Path] = typer.Option(
-        None, "--policy-low", help="a second low-level judge's checkpoint; repeated: an independent panel"
-    ),
+    policy_high: list[Path] = o.PolicyHighOpt,
+    policy_low: list[Path] = o.PolicyLowOpt,
     references: int = typer.Option(200, "--references", min=3, help="references re-labelled per task"),
     seed: int = typer.Option(0, "--seed", min=0, help="which references"),
     out: Path = typer.Option(None, "--out", help="CSV task,sample_id,ed,q: the second judge's labels"),
@@ -292,11 +292,9 @@ def judge_agreement(
     from myrmb_data.judge import agreement, format_agreement
     from myrmb_data.progress import StageTimer
 
-    policies = {t: p for t, p in (("high", policy_high), ("low", policy_low)) if p}
+    policies = o.policies(policy, policy_high, policy_low)
     if not policies:
-        raise MyRMBError(
-            "give --policy-high and/or --policy-low (e.g. `myrmb train-reference-policy --seed 1`)"
-        )
+        raise MyRMBError("give --policy TASK=CHECKPOINT (e.g. from `myrmb train-reference-policy --seed 1`)")
     kw = dict(references=references, seed=seed, device=o.device(device), out=out, force=force)
     rep = agreement(file, policies, stage=StageTimer().stage, **kw)
     typer.echo(json.dumps(rep, indent=2) if as_json else "\n".join(format_agreement(rep)))

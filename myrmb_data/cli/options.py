@@ -17,6 +17,7 @@ from typing import Literal
 import typer
 
 from myrmb_data.devices import DEVICE_HELP, resolve_device
+from myrmb_data.errors import MyRMBError
 from myrmb_data.exports import FORMATS
 from myrmb_data.iqa.registry import METHODS
 from myrmb_data.presets import IQA_PRESETS, PRESETS
@@ -43,12 +44,13 @@ JudgesOpt = typer.Option(
     help="judges per task, trained from seeds SEED..SEED+K-1; with K > 1 the label is the panel's "
     "(each judge's ED over its spread, averaged) and every judge's ED is stored",
 )
-PolicyHighOpt = typer.Option(
-    None, "--policy-high", help="high-level reference policy checkpoint (one per judge, repeated)"
+PolicyOpt = typer.Option(
+    None,
+    "--policy",
+    help="TASK=CHECKPOINT, a task's reference policy (repeated: one per judge of a panel, and per task)",
 )
-PolicyLowOpt = typer.Option(
-    None, "--policy-low", help="low-level reference policy checkpoint (one per judge, repeated)"
-)
+PolicyHighOpt = typer.Option(None, "--policy-high", help="alias of --policy high=CHECKPOINT (kept for 0.2)")
+PolicyLowOpt = typer.Option(None, "--policy-low", help="alias of --policy low=CHECKPOINT (kept for 0.2)")
 SeedOpt = typer.Option(0, "--seed", min=0, help="dataset seed")
 SourceOpt = typer.Option(
     "synthetic",
@@ -85,6 +87,26 @@ LabelsOpt = typer.Option(
     None, "--labels", help="score against these labels (task,sample_id,q; `myrmb judge-agreement --out`)"
 )
 METHOD_HELP = f"an IQA method: {', '.join(METHODS)} (`myrmb methods` lists them)"
+
+
+def policies(
+    specs: list[str] | None, high: list[Path] | None, low: list[Path] | None
+) -> dict[str, list[Path]]:
+    """``--policy TASK=PATH`` (repeated) and the older ``--policy-high`` / ``--policy-low``, as task ->
+    checkpoints in the order given; a task the registry does not know is one line."""
+    from myrmb_data.tasks import TASKS
+
+    out: dict[str, list[Path]] = {}
+    for spec in specs or []:
+        task, sep, path = spec.partition("=")
+        if not sep or not path:
+            raise MyRMBError(f"--policy {spec!r}: expected TASK=CHECKPOINT, e.g. low=judge.pt")
+        if task not in TASKS:
+            raise MyRMBError(f"--policy {spec!r}: unknown task {task!r}; valid tasks: {', '.join(TASKS)}")
+        out.setdefault(task, []).append(Path(path))
+    for task, paths in (("high", high), ("low", low)):
+        out.setdefault(task, []).extend(paths or [])
+    return {t: p for t, p in out.items() if p}
 
 
 def workers(n: int | None) -> int:
