@@ -110,3 +110,16 @@ def test_panel_sizes_and_checkpoint_counts_are_checked(tmp_path, policy_cache, r
         f.attrs["judges"] = 10**9  # would ask for a billion fields
     code, _, err = run_cli("validate", bad)
     assert code == 2 and "judges" in err and "1..16" in err
+
+
+@pytest.mark.slow
+def test_a_sharded_panel_build_merges_to_the_single_build(panel_build, tmp_path):
+    """Shards keep every judge's raw ED; the merge computes the panel over all rows, as one build does."""
+    from myrmb_data.shards import merge
+
+    cfg = BuildConfig("synthetic", get_preset("tiny"), seed=0, judges=2)
+    parts = [tmp_path / f"s{i}.h5" for i in (1, 2)]
+    for i, part in enumerate(parts, 1):
+        build_dataset(part, cfg, log=lambda *_: None, shard=(i, 2))
+    summary = merge(parts[::-1], tmp_path / "merged.h5")
+    assert summary["content_digest"] == panel_build[1]["content_digest"]
