@@ -16,7 +16,7 @@ import numpy as np
 
 from myrmb_data import distortions as D
 from myrmb_data.errors import require_extra
-from myrmb_data.transforms import _as_rgb_uint8, _restore
+from myrmb_data.transforms import corrupt
 
 A = require_extra("albumentations", "albumentations", "myrmb_data.albu")
 
@@ -37,10 +37,7 @@ class AlbuDistortion(A.ImageOnlyTransform):
         return {"level": self.py_random.randint(lo, hi), "seed": int(self.random_generator.integers(2**63))}
 
     def apply(self, img: np.ndarray, level: int = 1, seed: int = 0, **params: Any) -> np.ndarray:
-        spec = D.get_distortion(self.distortion)
-        rgb, how = _as_rgb_uint8(img, "AlbuDistortion")
-        out, _ = spec.fn(rgb[0], spec.params(level), np.random.default_rng(seed))
-        return _restore(out[None], how)
+        return corrupt(img, severity=level, corruption_name=self.distortion, rng=np.random.default_rng(seed))
 
     def get_transform_init_args_names(self) -> tuple[str, ...]:
         return ("distortion", "severity")

@@ -153,6 +153,13 @@ def resolve_policy(
     return LoadedPolicy(policy, info, sha, str(path))
 
 
+def checkpoint_list(given: Path | list[Path] | None) -> list[Path]:
+    """A task's given checkpoints as a list: one path, one per judge of a panel, or none."""
+    if given is None:
+        return []
+    return list(given) if isinstance(given, (list, tuple)) else [given]
+
+
 def resolve_panel(
     task: str,
     cfg: BuildConfig,
@@ -164,7 +171,7 @@ def resolve_panel(
 ) -> list[LoadedPolicy]:
     """The build's ``cfg.judges`` judges of ``task``: the checkpoints ``given`` (one per judge), or
     each judge's cached or newly trained policy (``resolve_policy``)."""
-    paths = list(given) if isinstance(given, (list, tuple)) else ([] if given is None else [given])
+    paths = checkpoint_list(given)
     if paths and len(paths) != cfg.judges:
         raise MyRMBError(
             f"{task}-level judges: {len(paths)} checkpoint(s) given for a panel of {cfg.judges}; "
@@ -392,7 +399,7 @@ def build_dataset(
     """
     out = Path(out)
     policies = policies or {}
-    inputs = [p for v in policies.values() for p in (v if isinstance(v, (list, tuple)) else [v]) if p]
+    inputs = [p for v in policies.values() for p in checkpoint_list(v)]
     check_writable(out, force, inputs)
     kernels.require_pinned()
     timer = timer or StageTimer()

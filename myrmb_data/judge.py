@@ -284,11 +284,12 @@ def agreement(
     checkpoint, or a list of them: an independent panel, whose label is made as a panel build's,
     ``panel_ed`` over the subset); the per-sample and per-cell Spearman of their ED with the build's.
     With ``out``, a CSV ``task,sample_id,ed,q`` of the second judge's (or panel's) labels."""
+    from myrmb_data.build import checkpoint_list
     from myrmb_data.fileio import atomic_target, check_writable
     from myrmb_data.progress import no_stage
     from myrmb_data.reference_policy import load_checkpoint
 
-    inputs = [path, *(p for v in policies.values() for p in (v if isinstance(v, (list, tuple)) else [v]))]
+    inputs = [path, *(p for v in policies.values() for p in checkpoint_list(v))]
     if out is not None:
         check_writable(out, force, inputs)
     stage = stage or no_stage
@@ -298,7 +299,7 @@ def agreement(
         threads = int(f.attrs.get("label_threads", 2))
         precision = str(f.attrs.get("precision", "fp32"))
         for task, ckpts in policies.items():
-            ckpts = list(ckpts) if isinstance(ckpts, (list, tuple)) else [ckpts]
+            ckpts = checkpoint_list(ckpts)
             own = {j["sha256"] for j in (f.attrs.get("panel") or {}).get(task, [])}
             own.add((f.attrs.get("policies") or {}).get(task, {}).get("sha256"))
             idx = f.index(task)

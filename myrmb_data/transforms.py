@@ -186,9 +186,8 @@ class MyRMBDistortion(torch.nn.Module):
             )
         if not (img.dtype == torch.uint8 or img.is_floating_point()):
             raise MyRMBError(f"MyRMBDistortion: expected uint8 or float images, got {img.dtype}")
-        batch = img.detach() if img.ndim == 4 else img.detach()[None]
-        arr = batch.permute(0, 2, 3, 1).cpu().float().numpy() if img.is_floating_point() else None
-        nhwc = arr if arr is not None else batch.permute(0, 2, 3, 1).cpu().numpy()
+        batch = (img.detach() if img.ndim == 4 else img.detach()[None]).permute(0, 2, 3, 1).cpu()
+        nhwc = (batch.float() if img.is_floating_point() else batch).numpy()
         out = torch.from_numpy(self._distort_array(nhwc)).permute(0, 3, 1, 2).to(img.device, img.dtype)
         out = out.contiguous() if img.ndim == 4 else out[0].contiguous()
         from torchvision import tv_tensors
@@ -211,22 +210,18 @@ class MyRMBDistortion(torch.nn.Module):
         """(N, H, W, 3) uint8 -> the same, each image drawn its level and whether it is distorted."""
         n = len(images)
         if self.seed is None:
-            choice = np.random.default_rng()
-            rngs = [np.random.default_rng() for _ in range(n)]
-            keys = [None] * n
+            choice, keys = np.random.default_rng(), None
         else:
             keys = self._keys(n)
             choice = make_rng(self.seed, "transform-choice", *keys[0])
-            rngs = [None] * n
         levels = choice.integers(self.levels[0], self.levels[1] + 1, n)
         apply = choice.random(n) < self.p if self.p < 1.0 else np.ones(n, bool)
         out = images.copy()
         for lv in np.unique(levels[apply]):
             rows = np.flatnonzero(apply & (levels == lv))
-            if self.seed is None:
-                spec = D.get_distortion(self.type)
+            if keys is None:  # fresh draws: one image at a time, imagecorruptions' call
                 for i in rows:
-                    out[i] = spec.fn(images[i], spec.params(int(lv)), rngs[i])[0]
+                    out[i] = corrupt(images[i], severity=int(lv), corruption_name=self.type)
             else:
                 picked = [keys[i] for i in rows]
                 out[rows] = D.distort(images[rows], self.type, int(lv), seed=self.seed, keys=picked).images

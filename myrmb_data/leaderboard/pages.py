@@ -25,6 +25,10 @@ from myrmb_data.leaderboard.records import (
 )
 from myrmb_data.tasks import TASKS
 
+# the columns of both pages' tables either side of the criteria
+LEFT_COLUMNS = ("#", "method", "type", "trained on", "architecture")
+RIGHT_COLUMNS = ("n", "submitted", "authors")
+
 
 def _rows(recs: list[dict], task: str) -> list[dict]:
     rows = [r for r in recs if r["meta"]["task"] == task]
@@ -73,18 +77,7 @@ def render_markdown(recs: list[dict]) -> str:
         if not rows:
             lines.append("No submissions yet.")
             continue
-        head = [
-            "#",
-            "method",
-            "type",
-            "trained on",
-            "architecture",
-            *map(str.upper, COLUMNS),
-            "n",
-            "submitted",
-            "authors",
-            "links",
-        ]
+        head = [*LEFT_COLUMNS, *map(str.upper, COLUMNS), *RIGHT_COLUMNS, "links"]
         lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         for i, r in enumerate(rows, 1):
             m = r["meta"]
@@ -153,23 +146,14 @@ def render_html(recs: list[dict]) -> str:
             f"<th{' aria-sort=descending' if h == RANKED_BY else ''}"
             f"{' data-better=low' if h in LOWER_IS_BETTER or h == '#' else ''}>"
             f"{h.upper() if h in CRITERIA else h}</th>"
-            for h in (
-                "#",
-                "method",
-                "type",
-                "trained on",
-                "architecture",
-                *COLUMNS,
-                "n",
-                "submitted",
-                "authors",
-            )
+            for h in (*LEFT_COLUMNS, *COLUMNS, *RIGHT_COLUMNS)
         )
         body = []
         for rank, r in enumerate(rows, 1):
             m, c = r["meta"], r["result"]["criteria"]
             ci = r["result"].get("intervals", {})
-            name = e(m["method"]) + (f" <small>{e(_flags(r).strip())}</small>" if _flags(r) else "")
+            flags = _flags(r)
+            name = e(m["method"]) + (f" <small>{e(flags.strip())}</small>" if flags else "")
             for k in ("paper", "code"):
                 if m[k]:
                     name += f' <small><a href="{e(m[k])}">{k}</a></small>'
