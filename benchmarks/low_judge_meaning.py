@@ -35,7 +35,7 @@ import torch
 
 from myrmb_data.build import run_policy
 from myrmb_data.judge import agreement_rows, auc, harmful, spearman
-from myrmb_data.policy import PolicyConfig, action_mean
+from myrmb_data.policy import PolicyConfig, decide
 from myrmb_data.reference_policy import load_checkpoint
 from myrmb_data.store import DatasetFile
 from myrmb_data.tasks import task_spec
@@ -91,7 +91,7 @@ def main() -> None:
         policy, _, _ = load_checkpoint(ckpt, "low")
         out, emb = run_policy(policy, arrays, precision, threads)
         judges[str(ckpt)] = (
-            action_mean(torch.from_numpy(out)).numpy(),
+            decide(policy.cfg, torch.from_numpy(out)).numpy(),
             np.linalg.norm(emb - emb[base], axis=1),
         )
     dist = level > 0

@@ -217,12 +217,8 @@ def constant_baseline(dataset: Path, task: str, tr: DecisionTraining) -> float:
         train = f.column(task, label, f.rows(task, "train"))
         test_rows = f.rows(task, "test")
         truth = f.column(task, label, test_rows[fixed_test_subset(len(test_rows), tr, task)])
-    if pcfg.categorical:
-        values, counts = np.unique(train, return_counts=True)
-        guess = np.full(len(truth), values[np.argmax(counts)])
-    else:
-        guess = np.repeat(np.median(train, axis=0, keepdims=True), len(truth), axis=0)
-        guess, truth = guess.astype(np.float64), truth.astype(np.float64)
+    guess = pcfg.decision_head.constant_guess(train, len(truth))
+    truth = truth if guess.dtype.kind in "iu" else truth.astype(np.float64)
     return float(decision_score(pcfg, torch.from_numpy(guess), torch.from_numpy(truth)).mean())
 
 

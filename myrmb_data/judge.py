@@ -30,9 +30,10 @@ import pandas as pd
 from scipy import stats as sps
 
 from myrmb_data.errors import MyRMBError
+from myrmb_data.heads import Categorical
 from myrmb_data.seeding import shuffled
 from myrmb_data.store import JUDGE_PREFIX, DatasetFile, panel_ed, q_from_ed
-from myrmb_data.tasks import SKILLS, task_spec
+from myrmb_data.tasks import task_spec
 
 Z_BINS = 10
 
@@ -72,17 +73,19 @@ def competence(f: DatasetFile, task: str) -> dict:
     fit, held = _held_out(idx)
     score = f.decision_score(task)
     label = f.column(task, spec.label)
-    if spec.head == "categorical":
+    if isinstance(spec.head, Categorical):
+        classes, noun = spec.head.classes, spec.head.noun
         refs = np.concatenate([fit, held])
-        counts = np.bincount(label[fit].astype(int), minlength=len(SKILLS))
+        counts = np.bincount(label[fit].astype(int), minlength=len(classes))
         return {
             "references": int(len(refs)),
             "accuracy": float(score[refs].mean()),
             "recall": {
                 s: float(score[refs][label[refs] == k].mean()) if (label[refs] == k).any() else None
-                for k, s in enumerate(SKILLS)
+                for k, s in enumerate(classes)
             },
-            "majority_skill": SKILLS[int(counts.argmax())],
+            "noun": noun,
+            f"majority_{noun}": classes[int(counts.argmax())],
             "majority_accuracy": float((label[refs] == counts.argmax()).mean()),
         }
     z = f.column(task, "z")
@@ -112,7 +115,7 @@ def meaning(f: DatasetFile, task: str, psnr: np.ndarray) -> dict:
     harm = spec.harm(score[base], score)  # per row, against its own reference
     dist = level > 0
     out: dict = {}
-    if spec.head == "categorical":
+    if isinstance(spec.head, Categorical):
         eligible = dist & (score[base] == 1.0)  # the judge was right on the reference
         flipped = score[eligible] == 0.0
         out["right_to_wrong"] = int(flipped.sum())
@@ -216,7 +219,7 @@ def format_judge(report: dict) -> list[str]:
             recall = ", ".join(f"{k} {v:.2f}" if v is not None else f"{k} -" for k, v in c["recall"].items())
             lines.append(
                 f"{task} judge: clean accuracy {c['accuracy']:.3f} (recall {recall}); "
-                f"majority skill ({c['majority_skill']}) {c['majority_accuracy']:.3f}"
+                f"majority {c['noun']} ({c['majority_' + c['noun']]}) {c['majority_accuracy']:.3f}"
             )
             none = "no flips" if not m["right_to_wrong"] else "every decision flips"
             lines.append(

@@ -11,36 +11,34 @@ one ResNet-18 with GroupNorm (32 groups) per camera view, not shared, global ave
 The label embedding of MyRMB is the output of the MLP's second hidden layer (256-d, after its ReLU): the
 last representation before the skill or action head, so its change is the change that reaches the decision.
 
-Two additions make the judges learn their visual cues within the CPU budget (issue 18; 2-core CPU, batch
-32, AdamW one-cycle to 1e-3, bf16). Trained from scratch, a ResNet-GN's pooled features barely vary from
-image to image at first (per-feature std 0.07 around a mean of 0.8), and through the bare MLP the tangle
-that calls for Perturb was never learnt: Perturb recall 0.00 after 400, 600 and 300-of-1,000 steps.
-- A LayerNorm over the MLP's input (``Policy.norm``). Route vs Perturb from one wrist view: the bare MLP
-  stayed at the majority rate for 150 steps, with the LayerNorm 0.94 at step 100 (a linear head: 0.89 at
-  step 50).
-- Deep supervision while training (Lee et al., "Deeply-Supervised Nets", AISTATS 2015): each view's
+Two additions make the judges learn their visual cues within a CPU budget. Trained from scratch, a
+ResNet-GN's pooled features barely vary from image to image at first, and through the bare MLP the
+tangle that calls for Perturb is not learnt (Perturb recall 0.00 after 400-600 steps):
+- a LayerNorm over the MLP's input (``Policy.norm``): Route vs Perturb from one wrist view stayed at the
+  majority rate for 150 steps without it, 0.94 at step 100 with it;
+- deep supervision while training (Lee et al., "Deeply-Supervised Nets", AISTATS 2015): each view's
   feature also predicts the decision through a linear readout (``ViewReadouts``), whose loss is added to
   the policy's; the readouts are dropped after training. Both together: Perturb recall 0.91 and accuracy
-  0.89 at step 200 of 1,000, where the policy without them had 0.00 and 0.73.
+  0.89 at step 200 of 1,000, against 0.00 and 0.73 without them.
+
+What the head outputs, its loss, its decision and the decision's score are the task's
+(``TaskSpec.head``, ``heads``); the functions at the end of this module apply them to a batch.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass
 
 import torch
 from torch import nn
-from torch.nn import functional as F
 
-from myrmb_data.presets import PAPER_WIDTH
+from myrmb_data.heads import Head
+from myrmb_data.recipes import PAPER_WIDTH
 from myrmb_data.tasks import HISTORY_LEN, SKILLS, task_spec
 
 Z_DIM = 64
 HIST_EMB = 4
 HIDDEN = (256, 256)
-LOG_STD_RANGE = (-20.0, 2.0)
-ACTION_DIM = 4
 # Images are uint8 RGB; the encoders see (x / 255 - 0.5) / 0.25.
 PIXEL_MEAN, PIXEL_STD = 0.5, 0.25
 
@@ -67,9 +65,9 @@ class PolicyConfig:
         return tuple(f"images/{v}" for v in self.views) + ("z",) + (("history",) if self.history else ())
 
     @property
-    def categorical(self) -> bool:
-        """A skill classifier (logits) rather than an action distribution (Gaussian parameters)."""
-        return task_spec(self.task).head == "categorical"
+    def decision_head(self) -> Head:
+        """The task's decision head: what the policy outputs and how it decides (``heads``)."""
+        return task_spec(self.task).head
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -212,11 +210,11 @@ class Policy(nn.Module):
         self.z_fc = nn.Linear(1, Z_DIM)
         width = self.encoder.out_dim + Z_DIM + extra_dim
         if cfg.history:
-            self.hist_emb = nn.Embedding(len(SKILLS) + 1, HIST_EMB)
+            self.hist_emb = nn.Embedding(len(SKILLS) + 1, HIST_EMB)  # history token k + 1 is skill k
             width += HIST_EMB * HISTORY_LEN
         self.norm = nn.LayerNorm(width)  # see the module docstring
         self.mlp = mlp(width)
-        self.head = nn.Linear(HIDDEN[-1], len(SKILLS) if cfg.categorical else 2 * ACTION_DIM)
+        self.head = nn.Linear(HIDDEN[-1], cfg.decision_head.out_dim)
 
     @property
     def input_keys(self) -> tuple[str, ...]:
@@ -248,15 +246,8 @@ class Policy(nn.Module):
         return self.head_output(emb), emb
 
     def head_output(self, emb: torch.Tensor) -> torch.Tensor:
-        """Skill logits, or the action Gaussian's (mean, log-std) rows."""
-        if self.cfg.categorical:
-            return self.head(emb)
-        # The log-std rows read a detached embedding: the features learn from the mean's error alone
-        # (``decision_loss``), and the std is a readout fitted to the residuals.
-        w, b = self.head.weight, self.head.bias
-        mean = F.linear(emb, w[:ACTION_DIM], b[:ACTION_DIM])
-        log_std = F.linear(emb.detach(), w[ACTION_DIM:], b[ACTION_DIM:])
-        return torch.cat([mean, log_std], dim=1)
+        """The decision head's output (skill logits, or the action Gaussian's (mean, log-std) rows)."""
+        return self.cfg.decision_head.output(self.head, emb)
 
 
 class ViewReadouts(nn.Module):
@@ -267,7 +258,7 @@ class ViewReadouts(nn.Module):
     def __init__(self, policy: Policy) -> None:
         super().__init__()
         self.policy = policy
-        out = len(SKILLS) if policy.cfg.categorical else ACTION_DIM
+        out = policy.cfg.decision_head.readout_dim
         self.readouts = nn.ModuleDict(
             {v: nn.Linear(policy.encoder.feature_dim, out) for v in policy.cfg.views}
         )
@@ -279,56 +270,20 @@ class ViewReadouts(nn.Module):
         return (self.policy.head_output(emb), readouts), emb
 
 
-def gaussian_params(out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    mean, log_std = out.float().chunk(2, dim=1)
-    return mean, log_std.clamp(*LOG_STD_RANGE)
-
-
-def tanh_gaussian_log_prob(out: torch.Tensor, action: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
-    """log pi(a) of the tanh-squashed diagonal Gaussian, per sample; actions are clipped into (-1, 1)."""
-    mean, log_std = gaussian_params(out)
-    a = action.float().clamp(-1 + eps, 1 - eps)
-    u = torch.atanh(a)
-    normal = -0.5 * ((u - mean) / log_std.exp()) ** 2 - log_std - 0.5 * math.log(2 * math.pi)
-    return (normal - torch.log1p(-a.pow(2))).sum(dim=1)
-
-
-def action_mean(out: torch.Tensor) -> torch.Tensor:
-    """The squashed mean tanh(mu): the policy's deterministic action."""
-    return torch.tanh(gaussian_params(out)[0])
-
-
 def neg_log_likelihood(cfg: PolicyConfig, out: torch.Tensor, batch: dict[str, torch.Tensor]) -> torch.Tensor:
     """Per-sample -log pi(a* | obs): cross-entropy (skills) or tanh-Gaussian NLL (actions)."""
-    label = batch[task_spec(cfg.task).label]
-    if cfg.categorical:
-        return F.cross_entropy(out.float(), label.long(), reduction="none")
-    return -tanh_gaussian_log_prob(out, label)
+    return cfg.decision_head.nll(out, batch[task_spec(cfg.task).label])
 
 
 def decision_loss(cfg: PolicyConfig, out: torch.Tensor, batch: dict[str, torch.Tensor]) -> torch.Tensor:
-    """Per-sample training loss of a policy: cross-entropy (skills); for actions, the squared error of
-    the squashed mean plus the tanh-Gaussian NLL of the std around the detached mean.
-
-    Plain Gaussian NLL divides the mean's gradient by the predicted variance, so hard samples are
-    learnt with a large std instead of a better mean (Seitzer et al., "On the pitfalls of heteroscedastic
-    uncertainty estimation with probabilistic neural networks", ICLR 2022), and actions at the edge of
-    [-1, 1] become atanh outliers; measured on the synthetic world's Route steps (300 steps): held-out
-    MAE 0.197 with NLL, 0.120 with the squared error, against 0.225 for the median action.
-    """
-    if cfg.categorical:
-        return neg_log_likelihood(cfg, out, batch)
-    mean, log_std = out.float().chunk(2, dim=1)
-    nll_of_std = neg_log_likelihood(cfg, torch.cat([mean.detach(), log_std], dim=1), batch)
-    return mean_loss(cfg, mean, batch) + nll_of_std
+    """Per-sample training loss of a policy (``Head.loss``: cross-entropy for skills; for actions the
+    squared error of the squashed mean plus the NLL of the std around the detached mean)."""
+    return cfg.decision_head.loss(out, batch[task_spec(cfg.task).label])
 
 
 def mean_loss(cfg: PolicyConfig, out: torch.Tensor, batch: dict[str, torch.Tensor]) -> torch.Tensor:
-    """Per sample, the loss of a decision without its spread: cross-entropy of skill logits, or the
-    squared error of a squashed action mean tanh(out)."""
-    if cfg.categorical:
-        return neg_log_likelihood(cfg, out, batch)
-    return (torch.tanh(out.float()) - batch[task_spec(cfg.task).label].float()).pow(2).sum(1)
+    """Per sample, the loss of a decision without its spread (a ``ViewReadouts`` readout's)."""
+    return cfg.decision_head.mean_loss(out, batch[task_spec(cfg.task).label])
 
 
 def readout_loss(cfg: PolicyConfig, out, batch: dict[str, torch.Tensor]) -> torch.Tensor:
@@ -341,12 +296,10 @@ def readout_loss(cfg: PolicyConfig, out, batch: dict[str, torch.Tensor]) -> torc
 
 def decide(cfg: PolicyConfig, out: torch.Tensor) -> torch.Tensor:
     """The policy's deterministic decision: the most likely skill, or the squashed mean action."""
-    return out.argmax(1) if cfg.categorical else action_mean(out)
+    return cfg.decision_head.decide(out)
 
 
 def decision_score(cfg: PolicyConfig, decision: torch.Tensor, label: torch.Tensor) -> torch.Tensor:
     """Per sample, the task's metric (``TaskSpec.metric``): 1.0 if the skill is right, else the mean
     absolute error of the action."""
-    if cfg.categorical:
-        return (decision == label.long()).float()
-    return (decision - label.float()).abs().mean(1)
+    return cfg.decision_head.score(decision, label)

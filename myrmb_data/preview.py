@@ -9,6 +9,7 @@ import numpy as np
 
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import atomic_target, check_writable
+from myrmb_data.heads import Categorical
 from myrmb_data.sources.base import ReferenceBatch
 from myrmb_data.tasks import SKILLS, task_spec
 
@@ -22,10 +23,12 @@ def _caption(tile: np.ndarray, text: str) -> np.ndarray:
 
 
 def sample_label(batch: ReferenceBatch, i: int) -> str:
-    a = batch.arrays
-    if batch.spec.label == "skill":
-        return f"#{i} {SKILLS[int(a['skill'][i])]} z={a['z'][i]:.3f} after {history_text(a['history'][i])}"
-    act = " ".join(f"{v:+.2f}" for v in a["action"][i])
+    a, spec = batch.arrays, batch.spec
+    label = a[spec.label][i]
+    if isinstance(spec.head, Categorical):
+        text = f"#{i} {spec.head.classes[int(label)]} z={a['z'][i]:.3f}"
+        return text + (f" after {history_text(a['history'][i])}" if "history" in a else "")
+    act = " ".join(f"{v:+.2f}" for v in label)
     return f"#{i} z={a['z'][i]:.3f} a=[{act}]"
 
 

@@ -1,13 +1,27 @@
-"""The two MyRMB tasks and the features of their reference samples, stated once.
+"""The MyRMB tasks: each one ``TaskSpec`` (its views and features, its decision head, its numbers in
+every preset), registered in ``TASKS``.
 
-The source interface, the HDF5 store, the Dataset and DATASET_CARD.md all read this table.
+The source interface, the HDF5 store, the policies, the Dataset and DATASET_CARD.md all read this table;
+adding a task is one ``register_task`` here and a sampler for the synthetic world
+(``sources.synthetic.world.register_sampler``).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 
 import numpy as np
+
+from myrmb_data.heads import Categorical, Head, TanhGaussian
+from myrmb_data.recipes import (
+    DECISION_CPU_WIDTH,
+    JUDGE_WIDTH,
+    TINY_WIDTH,
+    DecisionTraining,
+    IQATraining,
+    PolicyTraining,
+)
 
 IMAGE_SIZE = 128
 HISTORY_LEN = 6
@@ -24,14 +38,22 @@ class Feature:
 
 
 @dataclass(frozen=True)
-class TaskSpec:
-    """What a task is: its inputs, its label, and how a decision on it is judged.
+class BuildNumbers:
+    """A task's part of a build preset: how many references, and how its judge is trained."""
 
-    ``label`` is the expert's target; the policy's ``head`` is a categorical over the skills or a
-    tanh-squashed Gaussian over the action; ``metric`` is how a decision is scored per sample (accuracy:
-    1 if the skill is right; mae: mean absolute action error), ``higher_is_better`` its direction;
-    ``fusion`` is how the policy combines its views (Luo et al.: averaged at the high level,
-    concatenated at the low level).
+    references: int
+    policy: PolicyTraining
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """What a task is: its inputs, its label, how a decision on it is made and judged, and its numbers.
+
+    ``label`` is the expert's target; ``head`` the policy's decision head (``heads``: a categorical over
+    classes, or a tanh-squashed Gaussian over an action), which also scores a decision per sample
+    (``metric``: accuracy or mae); ``fusion`` is how the policy combines its views (Luo et al.: averaged
+    at the high level, concatenated at the low level). ``build``, ``iqa`` and ``decision`` are the task's
+    numbers in each preset of ``build-dataset``, ``train-iqa`` and ``train-policy`` / ``experiment``.
     """
 
     name: str
@@ -39,15 +61,24 @@ class TaskSpec:
     features: tuple[Feature, ...]  # non-image features; each view is an image feature too
     description: str
     label: str
-    head: str  # "categorical" or "tanh-gaussian"
-    metric: str  # "accuracy" or "mae"
-    higher_is_better: bool
+    head: Head
     fusion: str  # "mean" or "concat"
+    build: Mapping[str, BuildNumbers] = field(default_factory=dict)
+    iqa: Mapping[str, IQATraining] = field(default_factory=dict)
+    decision: Mapping[str, DecisionTraining] = field(default_factory=dict)
 
     def image_feature(self, view: str) -> Feature:
         return Feature(
             f"images/{view}", np.dtype(np.uint8), (IMAGE_SIZE, IMAGE_SIZE, 3), f"{view} camera, RGB"
         )
+
+    @property
+    def metric(self) -> str:
+        return self.head.metric
+
+    @property
+    def higher_is_better(self) -> bool:
+        return self.head.higher_is_better
 
     @property
     def metric_label(self) -> str:
@@ -70,11 +101,75 @@ class TaskSpec:
     def all_features(self) -> tuple[Feature, ...]:
         return tuple(self.image_feature(v) for v in self.views) + self.features
 
+    def build_numbers(self, preset: str) -> BuildNumbers:
+        return self.preset_numbers("build", preset)
+
+    def preset_numbers(self, kind: str, preset: str):
+        """The task's numbers in preset ``preset`` of ``kind`` (build, iqa or decision)."""
+        table = getattr(self, kind)
+        if preset not in table:
+            from myrmb_data.errors import MyRMBError
+
+            valid = ", ".join(table) or "none"
+            raise MyRMBError(f"unknown {kind} preset {preset!r} for task {self.name}; valid presets: {valid}")
+        return table[preset]
+
 
 _Z = Feature("z", np.dtype(np.float32), (), "end-effector (fingertip) height, metres")
 
-TASKS: dict[str, TaskSpec] = {
-    "high": TaskSpec(
+# Judges: AdamW, batch 32, a one-cycle schedule with peak lr 1e-3, on clean samples rendered once, deeply
+# supervised (``policy.ViewReadouts``). Without the readouts and the MLP-input LayerNorm, 600 steps taught
+# the high level everything but Perturb (recall 0.00); with them, step 200 of 1,000 already had accuracy
+# 0.89 and Perturb recall 0.91. Fewer than 500 steps do not keep the judges competent: 300 gave accuracy
+# 0.822 (Perturb recall 0.26) against 0.979 (0.99) at 500, and a low-level MAE of 0.097 against 0.083.
+_TINY_JUDGE = PolicyTraining(n_train=48, n_val=24, steps=4, batch=8, lr=1e-3, width=TINY_WIDTH)
+# The learned IQA model. The paper: 100 epochs; batch 128, lr 3e-4 high level; 256, 1e-3 low. ``cpu`` is
+# sized to train in under 20 minutes on a 2-core CPU with AMX (27 high / 40 low samples/s at batch 32,
+# bf16): batch 32, lr 3e-4, 6 epochs, each a fresh seeded subset of the train split (about a sixth / a
+# quarter of it), validation on a fixed subset.
+_TINY_IQA = IQATraining(epochs=3, batch=8, lr=1e-3, samples_per_epoch=24, val_samples=16, width=TINY_WIDTH)
+# Decision models of the confidence framework. The paper's numbers as above. ``cpu`` is sized so that
+# ``myrmb experiment decision --seeds 3`` (24 trainings) runs in about an hour on a 2-core CPU with models
+# that learn from their inputs: width-16 ResNet-18s, 3 epochs of 3,200 samples, batch 32 (300 steps);
+# validation on 256 and test on 1,200 fixed samples. With 60 steps at width 64 the low level learnt
+# nothing (every variant's MAE worse than the median action's); with these every run beat the input-blind
+# predictor (accuracy 0.76-0.87 against the majority's 0.465, MAE 0.102-0.126 against 0.189).
+_CPU_DECISION = DecisionTraining(
+    epochs=3,
+    batch=32,
+    lr=1e-3,
+    samples_per_epoch=3200,
+    val_samples=256,
+    test_samples=1200,
+    bf16=True,
+    width=DECISION_CPU_WIDTH,
+)
+_TINY_DECISION = DecisionTraining(
+    epochs=2, batch=8, lr=1e-3, samples_per_epoch=16, val_samples=16, test_samples=24, width=TINY_WIDTH
+)
+
+TASKS: dict[str, TaskSpec] = {}
+
+
+def register_task(spec: TaskSpec) -> TaskSpec:
+    """Add a task to the registry (every build, reader and command then knows it); refuses a name in use
+    and a spec whose label is not one of its features."""
+    from myrmb_data.errors import MyRMBError
+
+    if spec.name in TASKS:
+        raise MyRMBError(f"task {spec.name!r} is already registered")
+    if not spec.name.isidentifier() or not spec.views:
+        raise MyRMBError(f"task {spec.name!r}: a task needs an identifier for a name and at least one view")
+    if spec.label not in {f.name for f in spec.features}:
+        raise MyRMBError(f"task {spec.name!r}: its label {spec.label!r} is not one of its features")
+    if spec.fusion not in ("mean", "concat"):
+        raise MyRMBError(f"task {spec.name!r}: fusion must be mean or concat, got {spec.fusion!r}")
+    TASKS[spec.name] = spec
+    return spec
+
+
+register_task(
+    TaskSpec(
         "high",
         ("side", "wrist45", "wrist225"),
         (
@@ -91,12 +186,30 @@ TASKS: dict[str, TaskSpec] = {
         ),
         "high-level skill selection",
         label="skill",
-        head="categorical",
-        metric="accuracy",
-        higher_is_better=True,
+        head=Categorical(SKILLS, "skill"),
         fusion="mean",
-    ),
-    "low": TaskSpec(
+        build={
+            "paper": BuildNumbers(
+                1192, PolicyTraining(n_train=6000, n_val=400, steps=500, batch=32, lr=1e-3, width=JUDGE_WIDTH)
+            ),
+            "tiny": BuildNumbers(10, _TINY_JUDGE),
+        },
+        iqa={
+            "paper": IQATraining(epochs=100, batch=128, lr=3e-4),
+            "cpu": IQATraining(
+                epochs=6, batch=32, lr=3e-4, samples_per_epoch=3072, val_samples=768, bf16=True
+            ),
+            "tiny": _TINY_IQA,
+        },
+        decision={
+            "paper": DecisionTraining(epochs=100, batch=128, lr=3e-4),
+            "cpu": _CPU_DECISION,
+            "tiny": _TINY_DECISION,
+        },
+    )
+)
+register_task(
+    TaskSpec(
         "low",
         ("wrist45", "wrist225"),
         (
@@ -107,12 +220,28 @@ TASKS: dict[str, TaskSpec] = {
         ),
         "low-level cable routing",
         label="action",
-        head="tanh-gaussian",
-        metric="mae",
-        higher_is_better=False,
+        head=TanhGaussian(ACTION_NAMES),
         fusion="concat",
-    ),
-}
+        build={
+            "paper": BuildNumbers(
+                1000, PolicyTraining(n_train=5000, n_val=400, steps=500, batch=32, lr=1e-3, width=JUDGE_WIDTH)
+            ),
+            "tiny": BuildNumbers(10, _TINY_JUDGE),
+        },
+        iqa={
+            "paper": IQATraining(epochs=100, batch=256, lr=1e-3),
+            "cpu": IQATraining(
+                epochs=6, batch=32, lr=3e-4, samples_per_epoch=4096, val_samples=1024, bf16=True
+            ),
+            "tiny": _TINY_IQA,
+        },
+        decision={
+            "paper": DecisionTraining(epochs=100, batch=256, lr=1e-3),
+            "cpu": _CPU_DECISION,
+            "tiny": _TINY_DECISION,
+        },
+    )
+)
 
 
 def task_spec(name: str) -> TaskSpec:

@@ -312,15 +312,15 @@ def test_checkpoint_loads_without_pickle_and_records_what_it_saw(policy_cache):
     ckpt = next(cache_dir().glob("low-*.pt"))
     payload = torch.load(ckpt, weights_only=True)
     info = json.loads(payload["info_json"])
-    assert info["data"]["stream"] == "policy" and info["data"]["n_train"] == TINY.policy_low.n_train
-    assert info["training"]["steps"] == TINY.policy_low.steps and "mae" in info["metrics"]
+    assert info["data"]["stream"] == "policy" and info["data"]["n_train"] == TINY.policy("low").n_train
+    assert info["training"]["steps"] == TINY.policy("low").steps and "mae" in info["metrics"]
     # where it was trained; the thread count changes the weights, though not the cache key: shards
     # built on one thread (test_shards.py) label with the judge a two-thread build cached
     where = info["trained_on"]
     assert where["device"] == "cpu" and where["processes"] == 1 and where["threads"] >= 1
     assert where["precision"] == "fp32" and where["kernels"] == torch.backends.cpu.get_cpu_capability()
     # the tiny preset's judges are narrow ResNet-18s, and the checkpoint says so
-    assert info["config"]["width"] == TINY.policy_low.width == 16
+    assert info["config"]["width"] == TINY.policy("low").width == 16
     assert payload["state_dict"]["encoder.nets.wrist45.conv1.weight"].shape == (16, 3, 7, 7)
 
 

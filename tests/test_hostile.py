@@ -458,6 +458,17 @@ def _writers(path: Path, psnr: Path, tmp: Path) -> dict[str, tuple[list, Path]]:
     }
 
 
+def _assert_whole(name: str, out: Path) -> None:
+    """A writer's published output is complete: never a half file under the final name."""
+    if name == "export":
+        # export.json is written last, inside the folder that is published whole
+        info = json.loads((out / "export.json").read_text())
+        assert info["format"] == "iqa-folder" and (out / "meta_info.csv").is_file(), info
+    else:
+        with h5py.File(out, "r") as f:
+            assert len(f["low/z"]) == 40, list(f)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "name, sig",
@@ -487,8 +498,10 @@ def test_a_signal_in_a_writing_command_leaves_no_half_file_and_a_rerun_works(
     if proc.returncode != 0:
         assert proc.returncode == (130 if sig == signal.SIGINT else -signal.SIGKILL), err
         assert "Traceback" not in err
-        if name != "submit":  # submit's output is a board folder, made before its first record
-            assert not out.exists(), f"{name} left {out} after {sig.name}"
+        # submit's output is a board folder, made before its first record; another output that exists
+        # was published whole before the signal came, and the command had not yet exited
+        if name != "submit" and out.exists():
+            _assert_whole(name, out)
     res = myrmb(*args, *([] if name == "submit" or not out.exists() else ["--force"]))
     if name == "submit" and res.returncode == 2:
         refused(res, "exists (pass --replace)")  # the signal came after the record was stored

@@ -3,7 +3,6 @@
 import torch
 
 from myrmb_data.policy import (
-    ACTION_DIM,
     GroupNorm,
     Policy,
     PolicyConfig,
@@ -12,8 +11,11 @@ from myrmb_data.policy import (
     mean_loss,
     neg_log_likelihood,
     readout_loss,
-    tanh_gaussian_log_prob,
 )
+from myrmb_data.tasks import task_spec
+
+HEAD = task_spec("low").head
+ACTION_DIM = HEAD.dim
 
 
 def _batch(n: int = 4) -> dict[str, torch.Tensor]:
@@ -31,7 +33,7 @@ def test_action_loss_is_squared_error_of_the_mean_plus_the_std_nll_around_it():
     out = torch.randn(4, 2 * ACTION_DIM)
     batch = _batch()
     a = batch["action"]
-    expected = (torch.tanh(out[:, :ACTION_DIM]) - a).pow(2).sum(1) - tanh_gaussian_log_prob(out, a)
+    expected = (torch.tanh(out[:, :ACTION_DIM]) - a).pow(2).sum(1) - HEAD.log_prob(out, a)
     assert torch.allclose(decision_loss(cfg, out, batch), expected)
 
 

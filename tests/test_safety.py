@@ -4,6 +4,7 @@ hostile TFRecord files."""
 import contextlib
 import json
 import os
+import re
 import resource
 import shutil
 import signal
@@ -30,8 +31,12 @@ from myrmb_data.store import validate
 MYRMB = shutil.which("myrmb")
 
 
+_PROGRESS = re.compile(r"^[\w ./-]+: \d+/\d+ \(\d+ s\)$")  # progress.py's line on a slow machine
+
+
 def _one_error_line(err: str) -> str:
-    lines = [line for line in err.splitlines() if line.strip()]
+    """The one error line; progress lines the work printed before it found the damage may precede it."""
+    lines = [line for line in err.splitlines() if line.strip() and not _PROGRESS.match(line)]
     assert len(lines) == 1 and lines[0].startswith("myrmb: error: "), err
     return lines[0]
 

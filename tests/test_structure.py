@@ -41,19 +41,34 @@ def test_only_the_store_opens_hdf5_files():
     assert offenders == []
 
 
+def _is_task_name(node: ast.AST) -> bool:
+    return isinstance(node, ast.Constant) and node.value in ("high", "low")
+
+
 def task_branches(tree: ast.Module) -> list[str]:
-    """Every `x == "high"` / `x != "low"` comparison of a module."""
+    """Every place a module knows a task by name: `x == "high"`, `x in ("high", "low")`, a dict keyed
+    by a task name, `d["low"]`, or a tuple of task names."""
     found = []
     for node in ast.walk(tree):
-        if isinstance(node, ast.Compare) and all(isinstance(op, (ast.Eq, ast.NotEq)) for op in node.ops):
-            sides = [node.left, *node.comparators]
-            if any(isinstance(s, ast.Constant) and s.value in ("high", "low") for s in sides):
-                found.append(f"{node.lineno} {ast.unparse(node)}")
+        hit = False
+        if isinstance(node, ast.Compare):
+            for side in [node.left, *node.comparators]:
+                items = side.elts if isinstance(side, (ast.Tuple, ast.List, ast.Set)) else [side]
+                hit |= any(_is_task_name(i) for i in items)
+        elif isinstance(node, ast.Dict):
+            hit = any(k is not None and _is_task_name(k) for k in node.keys)
+        elif isinstance(node, ast.Subscript):
+            hit = _is_task_name(node.slice)
+        elif isinstance(node, (ast.Tuple, ast.List, ast.Set)):
+            hit = sum(_is_task_name(e) for e in node.elts) >= 2
+        if hit:
+            found.append(f"{node.lineno} {ast.unparse(node)[:60]}")
     return found
 
 
 def test_task_meaning_lives_in_tasks_py():
-    """No `task == "high"` (or "low") outside tasks.py, except where a source reads its own files."""
+    """No task known by name outside tasks.py (see ``task_branches``), except where a source reads its
+    own files."""
     offenders = []
     for path in MODULES:
         rel = _rel(path)

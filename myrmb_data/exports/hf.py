@@ -20,6 +20,7 @@ from myrmb_data.dataset import REFERENCE_PREFIX, key_name
 from myrmb_data.distortions import MAX_LEVEL, table_markdown
 from myrmb_data.errors import MyRMBError
 from myrmb_data.exports import BLOCK, png_bytes
+from myrmb_data.heads import Categorical
 from myrmb_data.store import DISTORTION_NONE, SPLITS, DatasetFile, fields
 from myrmb_data.tasks import SKILLS, TASKS, task_spec
 
@@ -29,11 +30,16 @@ LEVEL_NAMES = ("reference", *(str(i) for i in range(1, MAX_LEVEL + 1)))
 HISTORY_NAMES = ("padding", *SKILLS)  # history token k + 1 is skill k
 
 
-def class_names(path: str, types: tuple[str, ...]) -> tuple[str, ...] | None:
-    """The ``ClassLabel`` names of a categorical field, or None for every other field."""
+def class_names(task: str, path: str, types: tuple[str, ...]) -> tuple[str, ...] | None:
+    """The ``ClassLabel`` names of a categorical field of ``task``, or None for every other field."""
+    head = task_spec(task).head
+    label = (
+        {task_spec(task).label: head.classes, f"policy_{head.noun}": head.classes}
+        if isinstance(head, Categorical)
+        else {}
+    )
     return {
-        "skill": SKILLS,
-        "policy_skill": SKILLS,
+        **label,
         "history": HISTORY_NAMES,
         "level": LEVEL_NAMES,
         "distortion": (DISTORTION_NONE, *types),
@@ -51,7 +57,7 @@ def hf_features(task: str, params: tuple[str, ...], types: tuple[str, ...], judg
         if p.startswith("images/"):
             out[key_name(p)] = ds.Image()
             continue
-        names = class_names(p, types)
+        names = class_names(task, p, types)
         kind = {"S": "string", "b": "bool"}.get(fld.dtype.kind, fld.dtype.name)
         value = ds.ClassLabel(names=list(names)) if names else ds.Value(kind)
         listing = getattr(ds, "List", None) or ds.Sequence  # datasets 4 renamed Sequence to List

@@ -26,8 +26,9 @@ import pandas as pd
 
 from myrmb_data.exports import png_bytes
 from myrmb_data.exports.hf import HF_SPLITS, LEVEL_NAMES
+from myrmb_data.heads import Categorical
 from myrmb_data.store import DISTORTION_NONE, SPLITS, DatasetFile
-from myrmb_data.tasks import ACTION_NAMES, HISTORY_LEN, IMAGE_SIZE, SKILLS, TASKS, task_spec
+from myrmb_data.tasks import HISTORY_LEN, IMAGE_SIZE, TASKS, task_spec
 
 CODEBASE_VERSION = "v3.0"
 FPS = 10
@@ -51,7 +52,7 @@ def _features(task: str, types: tuple[str, ...]) -> dict:
         feats["observation.skill_history"] = {"dtype": "int64", "shape": [HISTORY_LEN], "names": None}
     label = next(ft for ft in spec.features if ft.name == spec.label)  # the expert's decision: the action
     if label.shape:
-        feats["action"] = {"dtype": "float32", "shape": list(label.shape), "names": list(ACTION_NAMES)}
+        feats["action"] = {"dtype": "float32", "shape": list(label.shape), "names": list(spec.head.names)}
     else:
         feats["action"] = {"dtype": "int64", "shape": [1], "names": [spec.label]}
     feats["quality.q"] = {"dtype": "float32", "shape": [1], "names": None}
@@ -247,10 +248,15 @@ def _write_meta(f: DatasetFile, task: str, out: Path, rows: list[dict], feats: d
         "data_path": "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
         "video_path": None,
         "features": feats,
-        "myrmb": {"source_content_digest": f.digest, "task": task, "skills": list(SKILLS)},
+        "myrmb": {"source_content_digest": f.digest, "task": task, **_classes(task_spec(task))},
     }
     (out / "meta" / "info.json").write_text(json.dumps(info, indent=2) + "\n")
     (out / "meta" / "stats.json").write_text(json.dumps(stats.to_json(first), indent=1) + "\n")
+
+
+def _classes(spec) -> dict:
+    """A categorical task's class names (``"skills": [...]`` for the high level), for a reader's labels."""
+    return {f"{spec.head.noun}s": list(spec.head.classes)} if isinstance(spec.head, Categorical) else {}
 
 
 def write(f: DatasetFile, out: Path, progress=None) -> dict:

@@ -47,6 +47,22 @@ class Citation:
 
 
 @dataclass(frozen=True)
+class WeightFile:
+    """A pretrained weight file a method loads: its canonical name, the cache it lives in, where it is
+    published and its checksum (``iqa.weights`` finds and checks it)."""
+
+    key: str
+    filename: str  # the canonical name
+    cache: str  # "torch_hub", "pyiqa" or "clip"
+    url: str
+    sha256: str | None  # full digest, or the published prefix; None: the publisher gives none
+    description: str
+    # with no published checksum: the tensors (name, shape) the file must hold to be imported
+    tensors: tuple[tuple[str, tuple[int, ...]], ...] = ()
+
+
+
+@dataclass(frozen=True)
 class Method:
     name: str
     kind: str  # "fr" or "nr"
@@ -64,6 +80,8 @@ class Method:
     # scores with a model trained per task, given by ``--checkpoint`` (``eval-iqa`` needs one per task)
     checkpoint: bool = False
     cite: Citation | None = None
+    # weight files the method brings that the toolkit does not already know (``weights``' keys name them)
+    weight_files: tuple[WeightFile, ...] = ()
 
 
 # piq's weight-free full-reference metrics (extra baselines): name -> (piq function, higher is better,

@@ -15,6 +15,7 @@ import numpy as np
 
 from myrmb_data.errors import MyRMBError, install_hint
 from myrmb_data.iqa.base import PIQ_FR, Citation, Method, MethodOptions
+from myrmb_data.iqa.weights import register_weight_file
 
 METHODS: dict[str, Method] = {}
 
@@ -26,6 +27,8 @@ def register_method(method: Method, replace: bool = False) -> Method:
         raise MyRMBError(f"method {method.name!r}: kind must be 'fr' or 'nr', got {method.kind!r}")
     if method.name in METHODS and not replace:
         raise MyRMBError(f"method {method.name!r} is already registered")
+    for w in method.weight_files:
+        register_weight_file(w)
     METHODS[method.name] = method
     return method
 

@@ -9,6 +9,7 @@ import pandas as pd
 from myrmb_data.criteria import CRITERIA
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import atomic_target, check_writable, read_json, same_file
+from myrmb_data.tasks import TASKS
 
 # What a result was scored against: one table compares methods on the same build, split and labels.
 SCORED_ON = ("dataset_digest", "split", "labels", "include_references")
@@ -29,7 +30,7 @@ def load_results(paths: list[Path]) -> list[dict]:
             if not isinstance(r, dict) or not {"method", "task", "criteria"} <= set(r):
                 raise MyRMBError(f"{p}: not an eval-iqa result (needs method, task, criteria)")
             crit = r["criteria"]
-            if r["task"] not in ("high", "low") or not (
+            if r["task"] not in TASKS or not (
                 isinstance(crit, dict)
                 and all(
                     isinstance(crit.get(k), (int, float)) and not isinstance(crit.get(k), bool)
@@ -37,7 +38,7 @@ def load_results(paths: list[Path]) -> list[dict]:
                 )
             ):
                 raise MyRMBError(
-                    f"{p}: not an eval-iqa result (task must be high or low, criteria must give "
+                    f"{p}: not an eval-iqa result (task must be {' or '.join(TASKS)}, criteria must give "
                     f"{', '.join(CRITERIA)} as numbers)"
                 )
             on = {k: r.get(k) for k in SCORED_ON}
@@ -74,7 +75,7 @@ def table(results: list[dict]) -> pd.DataFrame:
         for r in results
     ]
     df = pd.DataFrame(rows)
-    order = {"high": 0, "low": 1}
+    order = {t: i for i, t in enumerate(TASKS)}
     return df.sort_values(["level", "SRCC"], key=lambda s: s.map(order) if s.name == "level" else -s)
 
 

@@ -17,86 +17,84 @@ from __future__ import annotations
 import json
 import os
 import shutil
-from dataclasses import dataclass
 from pathlib import Path
-
-import torch
 
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import atomic_target, file_sha256, make_folder, read_json, require_file
-
-
-@dataclass(frozen=True)
-class WeightFile:
-    key: str
-    filename: str  # the canonical name
-    cache: str  # "torch_hub", "pyiqa" or "clip"
-    url: str
-    sha256: str | None  # full digest, or the published prefix; None: the publisher gives none
-    description: str
-    # with no published checksum: the tensors (name, shape) the file must hold to be imported
-    tensors: tuple[tuple[str, tuple[int, ...]], ...] = ()
-
+from myrmb_data.iqa.base import WeightFile
 
 WEIGHTS: dict[str, WeightFile] = {
     w.key: w
     for w in (
         WeightFile(
-            "alexnet",
-            "alexnet-owt-7be5be79.pth",
-            "torch_hub",
-            "https://download.pytorch.org/models/alexnet-owt-7be5be79.pth",
-            "7be5be79",
-            "torchvision AlexNet, ImageNet (LPIPS alex backbone)",
+            key="alexnet",
+            filename="alexnet-owt-7be5be79.pth",
+            cache="torch_hub",
+            url="https://download.pytorch.org/models/alexnet-owt-7be5be79.pth",
+            sha256="7be5be79",
+            description="torchvision AlexNet, ImageNet (LPIPS alex backbone)",
         ),
         WeightFile(
-            "vgg16",
-            "vgg16-397923af.pth",
-            "torch_hub",
-            "https://download.pytorch.org/models/vgg16-397923af.pth",
-            "397923af8e79cdbb6a7127f12361acd7a2f83e06b05044ddf496e83de57a5bf0",
-            "torchvision VGG16, ImageNet (LPIPS vgg and DISTS backbone)",
+            key="vgg16",
+            filename="vgg16-397923af.pth",
+            cache="torch_hub",
+            url="https://download.pytorch.org/models/vgg16-397923af.pth",
+            sha256="397923af8e79cdbb6a7127f12361acd7a2f83e06b05044ddf496e83de57a5bf0",
+            description="torchvision VGG16, ImageNet (LPIPS vgg and DISTS backbone)",
         ),
         WeightFile(
-            "squeezenet1_1",
-            "squeezenet1_1-b8a52dc0.pth",
-            "torch_hub",
-            "https://download.pytorch.org/models/squeezenet1_1-b8a52dc0.pth",
-            "b8a52dc0",
-            "torchvision SqueezeNet 1.1, ImageNet (LPIPS squeeze backbone)",
+            key="squeezenet1_1",
+            filename="squeezenet1_1-b8a52dc0.pth",
+            cache="torch_hub",
+            url="https://download.pytorch.org/models/squeezenet1_1-b8a52dc0.pth",
+            sha256="b8a52dc0",
+            description="torchvision SqueezeNet 1.1, ImageNet (LPIPS squeeze backbone)",
         ),
         WeightFile(
-            "dists",
-            "dists_weights.pt",
-            "torch_hub",
-            "https://github.com/photosynthesis-team/piq/releases/download/v0.4.1/dists_weights.pt",
-            None,
-            "DISTS alpha/beta layer weights, as piq releases them",
+            key="dists",
+            filename="dists_weights.pt",
+            cache="torch_hub",
+            url="https://github.com/photosynthesis-team/piq/releases/download/v0.4.1/dists_weights.pt",
+            sha256=None,
+            description="DISTS alpha/beta layer weights, as piq releases them",
             tensors=(("alpha", (1, 1475, 1, 1)), ("beta", (1, 1475, 1, 1))),  # 1475: VGG16's channels + RGB
         ),
         WeightFile(
-            "clip_rn50",
-            "RN50.pt",
-            "clip",
-            "https://openaipublic.azureedge.net/clip/models/"
+            key="clip_rn50",
+            filename="RN50.pt",
+            cache="clip",
+            url="https://openaipublic.azureedge.net/clip/models/"
             "afeb0e10f9e5a86da6080e35cf09123aca3b358a0c3e3b6c78a7b63bc04b6762/RN50.pt",
-            "afeb0e10f9e5a86da6080e35cf09123aca3b358a0c3e3b6c78a7b63bc04b6762",
-            "OpenAI CLIP ResNet-50 (CLIP-IQA+ backbone)",
+            sha256="afeb0e10f9e5a86da6080e35cf09123aca3b358a0c3e3b6c78a7b63bc04b6762",
+            description="OpenAI CLIP ResNet-50 (CLIP-IQA+ backbone)",
         ),
         WeightFile(
-            "clipiqa_plus_prompts",
+            key="clipiqa_plus_prompts",
+            filename="CLIP-IQA+_learned_prompts-603f3273.pth",
+            cache="pyiqa",
+            url="https://github.com/chaofengc/IQA-PyTorch/releases/download/v0.1-weights/"
             "CLIP-IQA+_learned_prompts-603f3273.pth",
-            "pyiqa",
-            "https://github.com/chaofengc/IQA-PyTorch/releases/download/v0.1-weights/"
-            "CLIP-IQA+_learned_prompts-603f3273.pth",
-            "603f3273",
-            "CLIP-IQA+ learned prompt context, as pyiqa releases it",
+            sha256="603f3273",
+            description="CLIP-IQA+ learned prompt context, as pyiqa releases it",
         ),
     )
 }
 
 
+def register_weight_file(w: WeightFile) -> WeightFile:
+    """Make a weight file known (``weights status``, ``weights import``, ``locate``): a method brings its
+    own (``Method.weight_files``); a key already known with other facts is refused."""
+    if WEIGHTS.get(w.key, w) != w:
+        raise MyRMBError(f"weight file {w.key!r} is already registered with other facts")
+    if any(o.filename == w.filename and o.key != w.key for o in WEIGHTS.values()):
+        raise MyRMBError(f"weight file {w.filename!r} is already registered under another key")
+    WEIGHTS[w.key] = w
+    return w
+
+
 def cache_dirs() -> dict[str, Path]:
+    import torch  # here: listing what a method needs should not load torch
+
     hub = Path(torch.hub.get_dir())  # honours $TORCH_HOME
     clip = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "clip"
     return {"torch_hub": hub / "checkpoints", "pyiqa": hub / "pyiqa", "clip": clip}
@@ -204,6 +202,8 @@ def status(weights_dir: Path | None = None) -> list[dict]:
 def _check_content(w: WeightFile, src: Path) -> None:
     """A file whose publisher gives no checksum must at least be the tensors its method reads."""
     try:
+        import torch
+
         state = torch.load(src, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many kinds (UnpicklingError, RuntimeError, EOFError, ...)
         raise MyRMBError(

@@ -27,7 +27,6 @@ from myrmb_data.store.integrity import (
     read_attrs,
 )
 from myrmb_data.store.schema import (
-    _DECISION_FIELD,
     INDEX_COLUMNS,
     KIND_DATASET,
     KIND_REFERENCES,
@@ -218,8 +217,7 @@ class DatasetFile:
 
     def decision_score(self, task: str) -> np.ndarray:
         """The frozen policy's per-sample decision score in the task's metric (1/0 correct, or MAE)."""
-        spec = task_spec(task)
-        return self.column(task, _DECISION_FIELD[spec.metric]).astype(np.float64)
+        return self.column(task, task_spec(task).head.score_field).astype(np.float64)
 
     def block(self, task: str, keys, lo: int, hi: int, raw: bool = False) -> dict[str, np.ndarray]:
         """Rows ``lo:hi`` of ``keys`` (decoded unless ``raw``: the stored bytes, for copying)."""

@@ -42,15 +42,19 @@ class Field:
     dtype: np.dtype
     shape: tuple[int, ...]  # per row
     description: str
-    tasks: tuple[str, ...] = ("high", "low")
+    tasks: tuple[str, ...] = ()  # the tasks that have it (``_f``: every registered task)
     nullable: bool = False  # NaN allowed (parameters a distortion did not use; q in an un-merged shard)
 
 
-def _f(path, dtype, shape, description, tasks=("high", "low"), nullable=False) -> Field:
-    return Field(path, np.dtype(dtype), shape, description, tasks, nullable)
+def _f(path, dtype, shape, description, tasks=None, nullable=False) -> Field:
+    return Field(
+        path, np.dtype(dtype), shape, description, tuple(TASKS) if tasks is None else tasks, nullable
+    )
 
 
 def _build_fields() -> tuple[Field, ...]:
+    """Every field of the registered tasks but the distortion parameters and the panel's, in the order a
+    file stores them: the tasks' features, the rows' provenance and label, then each task's decisions."""
     out: list[Field] = []
     for name, spec in TASKS.items():
         for feat in spec.all_features:
@@ -77,12 +81,13 @@ def _build_fields() -> tuple[Field, ...]:
         _f("split", f"S{STRING['split']}", (), "train, val or test, by reference"),
         _f("episode", np.int32, (), "source episode the reference came from"),
         _f("step", np.int32, (), "step within that episode"),
-        _f("high_policy_skill", np.int8, (), "frozen policy's predicted skill", ("high",)),
-        _f("high_policy_correct", np.bool_, (), "predicted skill equals the expert's", ("high",)),
-        _f("low_policy_action", np.float32, (4,), "frozen policy's action mean tanh(mu)", ("low",)),
-        _f("low_policy_mae", np.float32, (), "mean absolute error of the policy's action", ("low",)),
     ]
-    return tuple(merged.values()) + tuple(rest)
+    decisions = [  # flat in the table as <task>_policy_...; stored as <task>/policy_...
+        _f(f"{task}_{d.name}", d.dtype, d.shape, d.description, (task,))
+        for task, spec in TASKS.items()
+        for d in spec.head.decision_fields
+    ]
+    return tuple(merged.values()) + tuple(rest) + tuple(decisions)
 
 
 MAX_JUDGES = 16
@@ -120,15 +125,13 @@ def param_fields(params: tuple[str, ...]) -> tuple[Field, ...]:
     )
 
 
-_BASE_FIELDS = _build_fields()
-FIELDS: tuple[Field, ...] = _BASE_FIELDS + param_fields(DEFAULT_PARAMS)  # a build of the built-in types
-# The policy fields are stored as <task>/policy_skill etc.; the prefix only keeps FIELDS flat.
-_POLICY_PREFIX = {"high": "high_", "low": "low_"}
+FIELDS: tuple[Field, ...] = _build_fields() + param_fields(DEFAULT_PARAMS)  # the built-in tasks and types
 
 
 def stored_path(field: Field, task: str) -> str:
-    prefix = _POLICY_PREFIX[task]
-    return field.path[len(prefix) :] if field.path.startswith(prefix) else field.path
+    """Where ``field`` lies inside ``task``'s group (a decision field loses its task prefix)."""
+    prefix = f"{task}_policy_"
+    return field.path[len(task) + 1 :] if field.path.startswith(prefix) else field.path
 
 
 def fields(task: str, params: tuple[str, ...] = DEFAULT_PARAMS, judges: int = 1) -> list[tuple[str, Field]]:
@@ -137,7 +140,7 @@ def fields(task: str, params: tuple[str, ...] = DEFAULT_PARAMS, judges: int = 1)
     ``judges`` the size of its judge panel (``file_judges``)."""
     task_spec(task)
     extra = param_fields(tuple(params)) + judge_fields(judges)
-    return [(stored_path(f, task), f) for f in _BASE_FIELDS + extra if task in f.tasks]
+    return [(stored_path(f, task), f) for f in _build_fields() + extra if task in f.tasks]
 
 
 def params_of(table: dict[str, list[str]]) -> tuple[str, ...]:
@@ -150,17 +153,11 @@ def sample_id(task: str, ref_id: int, distortion: str, level: int) -> str:
 
 
 INDEX_COLUMNS = ("sample_id", "ref_id", "distortion", "level", "split")
-# the per-sample score of the frozen policy's decision, by the task's decision metric
-_DECISION_FIELD = {"accuracy": "policy_correct", "mae": "policy_mae"}
 
 
 def decision_rows(task: str, decision: np.ndarray, label: np.ndarray) -> dict[str, np.ndarray]:
     """The stored fields of the frozen policy's decisions (``policy.decide``) against the labels."""
-    if task_spec(task).metric == "accuracy":
-        pred = decision.astype(np.int8)
-        return {"policy_skill": pred, "policy_correct": pred == label}
-    act = decision.astype(np.float32)
-    return {"policy_action": act, "policy_mae": np.abs(act - label).mean(1).astype(np.float32)}
+    return task_spec(task).head.decision_rows(decision, label)
 
 
 def dataset_bytes(counts: dict[str, int], params: tuple[str, ...] = DEFAULT_PARAMS, judges: int = 1) -> int:

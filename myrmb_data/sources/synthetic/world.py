@@ -108,7 +108,30 @@ def _low_sample(world: World, seed: int, stream: str, i: int, draw: bool) -> dic
     return out
 
 
-_SAMPLERS: dict[str, Callable[..., dict[str, np.ndarray]]] = {"high": _high_sample, "low": _low_sample}
+# sampler(world, seed, stream, i, draw) -> sample i's features (its views too if ``draw``), episode, step
+Sampler = Callable[[World, int, str, int, bool], dict[str, np.ndarray]]
+_SAMPLERS: dict[str, Sampler] = {}
+
+
+def register_sampler(task: str, sampler: Sampler) -> None:
+    """Let the synthetic world make samples of ``task`` (a registered ``tasks.TaskSpec``): ``sampler``
+    draws sample ``i`` of (seed, stream) from its own random stream (``seeding.make_rng``), so that any
+    index range can be made alone, in any order and in worker processes."""
+    spec = task_spec(task)
+    if task in _SAMPLERS:
+        raise MyRMBError(f"the synthetic world already has a sampler for task {task!r}")
+    if not callable(sampler):
+        raise MyRMBError(f"the sampler of task {spec.name!r} must be callable, got {sampler!r}")
+    _SAMPLERS[task] = sampler
+
+
+def unregister_sampler(task: str) -> None:
+    """Remove a task's sampler (a test's or a plug-in's clean-up)."""
+    _SAMPLERS.pop(task, None)
+
+
+register_sampler("high", _high_sample)
+register_sampler("low", _low_sample)
 
 
 def _columns(task: str, n: int, draw: bool) -> dict[str, np.ndarray]:
@@ -130,9 +153,9 @@ def _chunk_args(args: tuple) -> dict[str, np.ndarray]:
 def _chunk(
     world: World, task: str, seed: int, stream: str, indices: Sequence[int], draw: bool
 ) -> dict[str, np.ndarray]:
-    cols = _columns(task, len(indices), draw)
+    cols, sampler = _columns(task, len(indices), draw), _SAMPLERS[task]
     for row, i in enumerate(indices):
-        for key, value in _SAMPLERS[task](world, seed, stream, int(i), draw).items():
+        for key, value in sampler(world, seed, stream, int(i), draw).items():
             cols[key][row] = value
     return cols
 
@@ -166,6 +189,8 @@ class SyntheticSource:
     ) -> ReferenceBatch:
         """Samples ``indices`` of ``task``; ``render_images=False`` gives the labels alone (fast)."""
         spec = task_spec(task)
+        if task not in _SAMPLERS:
+            raise MyRMBError(f"the synthetic world has no sampler for task {task!r} (world.register_sampler)")
         indices = [int(i) for i in indices]
         # each chunk's samples are copied into columns of the whole batch as they arrive: a build's
         # policy data (6,400 high-level samples, ~0.9 GB) is held once, not once in parts and once joined
