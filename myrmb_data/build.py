@@ -21,7 +21,7 @@ import torch
 
 from myrmb_data import __version__, kernels
 from myrmb_data import distortions as D
-from myrmb_data.devices import device_name, label_kernels, physical_memory, resolve_precision
+from myrmb_data.devices import device_name, label_kernels, physical_memory, resolve_precision, torch_threads
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import atomic_target, check_writable, make_folder
 from myrmb_data.policy import Policy, decide
@@ -186,17 +186,6 @@ def judge_training(cfg: BuildConfig, task: str) -> PolicyTraining:
     """The preset's training of ``task``'s judge at the build's precision (bf16 only when asked for)."""
     train = cfg.preset.policy(task)
     return replace(train, bf16=train.bf16 or cfg.precision == "bf16")
-
-
-@contextlib.contextmanager
-def torch_threads(n: int):
-    """Run the enclosed torch work on exactly ``n`` intra-op threads."""
-    old = torch.get_num_threads()
-    torch.set_num_threads(n)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(old)
 
 
 @torch.inference_mode()

@@ -9,7 +9,7 @@ RMSE; SRCC and KRCC are rank criteria and are unchanged by a monotonic map.
 from __future__ import annotations
 
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 
 import numpy as np
 from scipy import optimize, stats
@@ -94,18 +94,70 @@ def bootstrap(
     level: float = 0.95,
     progress: Callable[[int], None] | None = None,
 ) -> dict[str, tuple[float, float]]:
-    """Percentile intervals of each criterion, resampling whole references (``groups``) with replacement."""
+    """Percentile intervals of each criterion, resampling whole references (``groups``) with replacement.
+
+    A resample holds each row as often as its reference was drawn, so without a fitted mapping its
+    PLCC, SRCC and RMSE are those of the rows weighted by that count (``resample_criteria``: the values
+    scipy gives the concatenated resample, to rounding), computed for many draws at once; its KRCC is
+    scipy's on the resample. With ``fit="logistic4"`` each resample is fitted and scored alone."""
+    pred, q = np.asarray(pred, np.float64), np.asarray(q, np.float64)
     gen = seeding.rng(seed, "bootstrap")
     uniq, inverse = np.unique(groups, return_inverse=True)
-    members: Sequence[np.ndarray] = [np.flatnonzero(inverse == g) for g in range(len(uniq))]
+    picks = np.stack([gen.integers(0, len(uniq), len(uniq)) for _ in range(n)]) if n else np.zeros((0, 0))
     draws = {c: [] for c in CRITERIA}
-    for _ in range(n):
-        pick = gen.integers(0, len(uniq), len(uniq))
-        idx = np.concatenate([members[g] for g in pick])
-        res = criteria(pred[idx], q[idx], fit)
+    for a in range(0, n, BOOTSTRAP_BLOCK):
+        counts = np.stack([np.bincount(p, minlength=len(uniq)) for p in picks[a : a + BOOTSTRAP_BLOCK]])
+        weights = counts[:, inverse]  # (draws, rows): how often each row is in each resample
+        if fit == "none":
+            res = resample_criteria(pred, q, weights)
+        else:
+            rows = [np.repeat(np.arange(len(q)), w) for w in weights]
+            res = {c: [criteria(pred[r], q[r], fit)[c] for r in rows] for c in CRITERIA}
         for c in CRITERIA:
-            draws[c].append(res[c])
+            draws[c].extend(float(v) for v in res[c])
         if progress:
-            progress(1)
-    a = (1 - level) / 2
-    return {c: (float(np.quantile(v, a)), float(np.quantile(v, 1 - a))) for c, v in draws.items()}
+            progress(len(weights))
+    lo = (1 - level) / 2
+    return {c: (float(np.quantile(v, lo)), float(np.quantile(v, 1 - lo))) for c, v in draws.items()}
+
+
+BOOTSTRAP_BLOCK = 100  # resamples computed together (memory: rows x this many float64)
+
+
+def resample_criteria(pred: np.ndarray, q: np.ndarray, weights: np.ndarray) -> dict[str, np.ndarray]:
+    """PLCC, SRCC, KRCC and RMSE of ``pred`` against ``q`` in each resample that holds row i
+    ``weights[d, i]`` times (no fitted mapping)."""
+    with np.errstate(invalid="ignore", divide="ignore"):  # a constant resample: nan, as scipy gives
+        plcc = weighted_pearson(pred, q, weights)
+        srcc = weighted_pearson(weighted_ranks(pred, weights), weighted_ranks(q, weights), weights)
+    rows = np.arange(len(q))
+    krcc = [stats.kendalltau(pred[r], q[r]).statistic for r in (np.repeat(rows, w) for w in weights)]
+    mse = (weights * (pred - q) ** 2).sum(1) / weights.sum(1)
+    return {
+        "plcc": plcc,
+        "srcc": srcc,
+        "krcc": np.array(krcc),
+        "rmse": np.sqrt(mse),
+    }
+
+
+def weighted_ranks(x: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Per resample (a row of ``weights``: how often each element of ``x`` is in it), each element's
+    average rank among the resample's values: scipy.stats.rankdata of the resample, element by element."""
+    order = np.argsort(x, kind="stable")
+    xs = x[order]
+    tie = np.cumsum(np.r_[True, xs[1:] != xs[:-1]]) - 1  # sorted position -> its run of equal values
+    tied = np.zeros((len(weights), tie[-1] + 1))
+    np.add.at(tied.T, tie, weights[:, order].T)  # each run's count in each resample
+    below = np.cumsum(tied, axis=1) - tied
+    ranks = np.empty(weights.shape)
+    ranks[:, order] = below[:, tie] + (tied[:, tie] + 1) / 2
+    return ranks
+
+
+def weighted_pearson(a: np.ndarray, b: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Pearson's r of ``a`` and ``b`` (elements, or one row per resample) in each weighted resample."""
+    total = weights.sum(1, keepdims=True)
+    da = a - (weights * a).sum(1, keepdims=True) / total
+    db = b - (weights * b).sum(1, keepdims=True) / total
+    return (weights * da * db).sum(1) / np.sqrt((weights * da * da).sum(1) * (weights * db * db).sum(1))

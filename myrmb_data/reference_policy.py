@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from contextlib import nullcontext
 from dataclasses import asdict, replace
 from pathlib import Path
 
@@ -57,6 +58,13 @@ def training_on(train: PolicyTraining, device: str) -> PolicyTraining:
     return replace(train, bf16=train.bf16 and devices.bf16_native(device))
 
 
+# CPU threads a judge trains on, whatever the machine has: oneDNN splits a convolution's gradient sums by
+# thread, so the trained weights depend on the count (a tiny low-level judge: another SHA-256 on one
+# thread than on two). Fixed, a judge and the dataset it labels are the same on a 2-core laptop and a
+# 64-core server; ``trained_on.threads`` records it. Two: the CPU the published builds were made on.
+JUDGE_THREADS = 2
+
+
 def train_reference_policy(
     task: str,
     source: ReferenceSource,
@@ -71,7 +79,13 @@ def train_reference_policy(
     """Train a policy of ``task`` on ``train.n_train`` clean samples of the source's policy stream:
     ``train.steps`` AdamW steps of ``train.batch`` rows drawn with replacement (one "epoch" of the
     training loop), deeply supervised through ``ViewReadouts``, then its held-out metric on
-    ``train.n_val`` samples."""
+    ``train.n_val`` samples. On a CPU it trains on ``JUDGE_THREADS`` threads."""
+    threads = devices.torch_threads(JUDGE_THREADS) if torch.device(device).type == "cpu" else nullcontext()
+    with threads:
+        return _train(task, source, seed, train, workers=workers, device=device, progress=progress, log=log)
+
+
+def _train(task, source, seed, train, *, workers, device, progress, log) -> tuple[Policy, dict]:
     train = training_on(train, device)
     data = source.references(task, range(train.n_train), seed, stream="policy", workers=workers).arrays
     val = source.references(task, range(train.n_val), seed, stream="policy-val", workers=workers).arrays

@@ -1,9 +1,16 @@
+import os
+
+# Before torch starts: one intra-op thread per test process. The suite runs a worker per core (-n auto),
+# and each worker's torch (and every `myrmb` it starts) would otherwise take every core: on 2 cores,
+# test_confidence.py and test_learned.py took 201 s oversubscribed and 119 s like this. What defines a
+# dataset runs on its own fixed thread count (judges: JUDGE_THREADS, labels: label_threads).
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
 # first: importing myrmb_data pins the CPU kernels (myrmb_data.kernels) before numpy, cv2 and torch start
-import myrmb_data  # noqa: F401
+import myrmb_data  # noqa: E402, F401
 
 # isort: split
 import dataclasses
-import os
 import subprocess
 import sys
 

@@ -11,7 +11,8 @@ from scipy import stats
 from skimage.metrics import peak_signal_noise_ratio, structural_similarity
 
 from myrmb_data import distortions as D
-from myrmb_data.criteria import bootstrap, criteria, fit_logistic4, minmax
+from myrmb_data import seeding
+from myrmb_data.criteria import CRITERIA, bootstrap, criteria, fit_logistic4, minmax
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import file_sha256
 from myrmb_data.iqa import classic, weights
@@ -103,6 +104,33 @@ def test_bootstrap_is_seeded_and_resamples_references():
     # with one reference, every resample is the same set: a zero-width interval
     one = bootstrap(pred[:25], q[:25], groups[:25], n=10, seed=0)
     assert all(lo == pytest.approx(hi) for lo, hi in one.values())
+
+
+def _scipy_bootstrap(pred, q, groups, n, seed):
+    """The bootstrap as its definition reads: draw references, concatenate their rows, ask scipy."""
+    gen = seeding.rng(seed, "bootstrap")
+    uniq = np.unique(groups)
+    out = {c: [] for c in CRITERIA}
+    for _ in range(n):
+        idx = np.concatenate(
+            [np.flatnonzero(groups == uniq[g]) for g in gen.integers(0, len(uniq), len(uniq))]
+        )
+        p, t = pred[idx], q[idx]
+        out["plcc"].append(stats.pearsonr(p, t).statistic)
+        out["srcc"].append(stats.spearmanr(p, t).statistic)
+        out["krcc"].append(stats.kendalltau(p, t).statistic)
+        out["rmse"].append(np.sqrt(np.mean((p - t) ** 2)))
+    return {c: (np.quantile(v, 0.025), np.quantile(v, 0.975)) for c, v in out.items()}
+
+
+def test_the_batched_bootstrap_equals_scipy_on_each_concatenated_resample():
+    rng = np.random.default_rng(5)
+    groups = rng.permutation(np.repeat(np.arange(30), 7))  # references' rows interleaved, as in a split
+    q = np.round(rng.random(210), 2)  # ties in both, as q and PSNR of identical images have
+    pred = np.round(q + 0.4 * rng.random(210), 1)
+    ours = bootstrap(pred, q, groups, n=250, seed=2)
+    for c, (lo, hi) in _scipy_bootstrap(pred, q, groups, 250, 2).items():
+        assert ours[c] == (pytest.approx(lo, abs=1e-12), pytest.approx(hi, abs=1e-12)), c
 
 
 @pytest.fixture()

@@ -12,6 +12,7 @@ from installed import myrmb, ok, refused
 from myrmb_data import devices, kernels
 from myrmb_data.build import BuildConfig, judge_training
 from myrmb_data.compare import compare, label_agreement
+from myrmb_data.fileio import file_sha256
 from myrmb_data.presets import get_preset
 from myrmb_data.reference_policy import cache_key, training_on
 from myrmb_data.sources import get_source
@@ -42,6 +43,19 @@ def test_the_file_records_the_kernels_that_computed_it(tiny_build):
     for task in ("high", "low"):
         assert policies[task]["trained_on"]["kernels"] == rec["aten_cpu_capability"]
         assert policies[task]["trained_on"]["precision"] == "fp32"
+
+
+def test_a_judge_trains_to_the_same_bytes_whatever_threads_the_machine_offers(tmp_path):
+    # a machine's core count sets torch's default threads, and oneDNN's gradient sums follow it
+    shas = set()
+    for threads in ("1", "3"):
+        out = tmp_path / f"judge{threads}.pt"
+        env = {"OMP_NUM_THREADS": threads, "MYRMB_CACHE": str(tmp_path / "cache")}
+        ok(myrmb("train-reference-policy", "--task", "low", "--preset", "tiny", "--out", out, env=env))
+        payload = torch.load(out, weights_only=True)
+        assert json.loads(payload["info_json"])["trained_on"]["threads"] == 2
+        shas.add(file_sha256(out))
+    assert len(shas) == 1
 
 
 @pytest.mark.slow

@@ -61,7 +61,6 @@ class WeightFile:
     tensors: tuple[tuple[str, tuple[int, ...]], ...] = ()
 
 
-
 @dataclass(frozen=True)
 class Method:
     name: str
