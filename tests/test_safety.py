@@ -648,6 +648,7 @@ def test_a_full_published_checksum_is_checked_in_full(weight_home):
     assert weights.locate("vgg16") == path
 
 
+@pytest.mark.slow
 def test_train_iqa_force_keeps_the_old_checkpoint_until_the_new_one_is_complete(tiny_build, tmp_path):
     from myrmb_data.iqa.learned import IQAConfig
     from myrmb_data.iqa.train import train_iqa

@@ -27,6 +27,7 @@ def test_shard_ranges_tile_whole_chunks():
         shard_range(10, 4, 0, 3)
 
 
+@pytest.mark.slow
 def test_shards_from_separate_processes_merge_in_any_order(tiny_build, process_shards, tmp_path, run_cli):
     path, summary = tiny_build
     with h5py.File(process_shards[1], "r") as f:
@@ -44,6 +45,7 @@ def test_shards_from_separate_processes_merge_in_any_order(tiny_build, process_s
     assert code == 0, err
 
 
+@pytest.mark.slow
 def test_merge_refuses_bad_shard_sets(tiny_build, process_shards, tmp_path, policy_cache, run_cli):
     s1, s2, s3 = process_shards
     out = tmp_path / "m.h5"
