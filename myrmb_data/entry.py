@@ -1,7 +1,10 @@
 """The ``myrmb`` executable's entry point: the signals before and after the command's own work.
 
 Loading the command line (torch, OpenCV) takes a second or more; a Ctrl-C or SIGTERM in that time ends
-the run like one during the work, with one line and status 130 or 143, since nothing is written yet.
+the run like one during the work, with one line and status 130 or 143, since nothing is written yet. The
+signal is noted and acted on once loading is over, not raised where it lands: raised inside torch's or
+OpenCV's module initialisation (C++ calling Python through pybind11), an exception cannot unwind and the
+process aborts (status -6, "terminate called after throwing an instance of 'pybind11::error_already_set'").
 Once the command has returned, its outputs are complete and its status decided: a signal during the
 interpreter's shutdown (which puts the default handlers back, so it would kill the process silently
 with -2) is ignored."""
@@ -11,25 +14,22 @@ from __future__ import annotations
 import signal
 import sys
 
-
-def _loading_stopped(signum: int, frame: object) -> None:
-    raise KeyboardInterrupt if signum == signal.SIGINT else SystemExit(143)
+_STOPPED = {signal.SIGINT: ("interrupted", 130), signal.SIGTERM: ("terminated", 143)}
 
 
 def main() -> None:
     """Load the command line, then run it (``myrmb_data.cli.main``)."""
-    previous = signal.signal(signal.SIGTERM, _loading_stopped)
+    noted: list[int] = []
+    previous = {s: signal.signal(s, lambda signum, frame: noted.append(signum)) for s in _STOPPED}
     try:
         from myrmb_data.cli import main as run
-    except KeyboardInterrupt:
-        print("myrmb: interrupted", file=sys.stderr)
-        sys.exit(130)
-    except SystemExit as stop:
-        if stop.code == 143:
-            print("myrmb: terminated", file=sys.stderr)
-        raise
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    if noted:
+        word, status = _STOPPED[noted[0]]
+        print(f"myrmb: {word}", file=sys.stderr)
+        sys.exit(status)
     try:
         run()
     finally:
