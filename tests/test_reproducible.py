@@ -45,6 +45,7 @@ def test_the_file_records_the_kernels_that_computed_it(tiny_build):
         assert policies[task]["trained_on"]["precision"] == "fp32"
 
 
+@pytest.mark.slow
 def test_a_judge_trains_to_the_same_bytes_whatever_threads_the_machine_offers(tmp_path):
     # a machine's core count sets torch's default threads, and oneDNN's gradient sums follow it
     shas = set()
