@@ -218,8 +218,8 @@ def constant_baseline(dataset: Path, task: str, tr: DecisionTraining) -> float:
         test_rows = f.rows(task, "test")
         truth = f.column(task, label, test_rows[fixed_test_subset(len(test_rows), tr, task)])
     guess = pcfg.decision_head.constant_guess(train, len(truth))
-    truth = truth if guess.dtype.kind in "iu" else truth.astype(np.float64)
-    return float(decision_score(pcfg, torch.from_numpy(guess), torch.from_numpy(truth)).mean())
+    truth = torch.from_numpy(truth.astype(np.float64))
+    return float(decision_score(pcfg, torch.from_numpy(guess), truth).mean())
 
 
 class DecisionData:

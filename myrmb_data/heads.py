@@ -67,19 +67,24 @@ class Categorical:
     def score(self, decision, label):
         return (decision == label.long()).float()
 
+    score_field = "policy_correct"  # the stored per-sample score (``DatasetFile.decision_score``)
+
+    @property
+    def choice_field(self) -> str:
+        """The stored field of the class the policy chose (``policy_skill`` at the high level)."""
+        return f"policy_{self.noun}"
+
     @property
     def decision_fields(self) -> tuple[DecisionField, ...]:
         n = self.noun
         return (
-            DecisionField(f"policy_{n}", np.dtype(np.int8), (), f"frozen policy's predicted {n}"),
-            DecisionField("policy_correct", np.dtype(np.bool_), (), f"predicted {n} equals the expert's"),
+            DecisionField(self.choice_field, np.dtype(np.int8), (), f"frozen policy's predicted {n}"),
+            DecisionField(self.score_field, np.dtype(np.bool_), (), f"predicted {n} equals the expert's"),
         )
-
-    score_field = "policy_correct"  # the stored per-sample score (``DatasetFile.decision_score``)
 
     def decision_rows(self, decision: np.ndarray, label: np.ndarray) -> dict[str, np.ndarray]:
         pred = decision.astype(np.int8)
-        return {f"policy_{self.noun}": pred, "policy_correct": pred == label}
+        return {self.choice_field: pred, self.score_field: pred == label}
 
     def constant_guess(self, train: np.ndarray, n: int) -> np.ndarray:
         """The best input-blind decision fitted on ``train`` labels, ``n`` times: the majority class."""
@@ -165,6 +170,8 @@ class TanhGaussian:
     def score(self, decision, label):
         return (decision - label.float()).abs().mean(1)
 
+    score_field = "policy_mae"
+
     @property
     def decision_fields(self) -> tuple[DecisionField, ...]:
         return (
@@ -172,15 +179,13 @@ class TanhGaussian:
                 "policy_action", np.dtype(np.float32), (self.dim,), "frozen policy's action mean tanh(mu)"
             ),
             DecisionField(
-                "policy_mae", np.dtype(np.float32), (), "mean absolute error of the policy's action"
+                self.score_field, np.dtype(np.float32), (), "mean absolute error of the policy's action"
             ),
         )
 
-    score_field = "policy_mae"
-
     def decision_rows(self, decision: np.ndarray, label: np.ndarray) -> dict[str, np.ndarray]:
         act = decision.astype(np.float32)
-        return {"policy_action": act, "policy_mae": np.abs(act - label).mean(1).astype(np.float32)}
+        return {"policy_action": act, self.score_field: np.abs(act - label).mean(1).astype(np.float32)}
 
     def constant_guess(self, train: np.ndarray, n: int) -> np.ndarray:
         """The per-component median action of ``train``, ``n`` times: it minimises the MAE."""

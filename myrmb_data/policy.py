@@ -34,7 +34,7 @@ from torch import nn
 
 from myrmb_data.heads import Head
 from myrmb_data.recipes import PAPER_WIDTH
-from myrmb_data.tasks import HISTORY_LEN, SKILLS, task_spec
+from myrmb_data.tasks import FUSIONS, HISTORY_LEN, SKILLS, task_spec
 
 Z_DIM = 64
 HIST_EMB = 4
@@ -181,8 +181,8 @@ class MultiViewEncoder(nn.Module):
 
     def __init__(self, views: tuple[str, ...], fusion: str, width: int = PAPER_WIDTH) -> None:
         super().__init__()
-        if fusion not in ("mean", "concat"):
-            raise ValueError(f"fusion must be mean or concat, got {fusion!r}")
+        if fusion not in FUSIONS:
+            raise ValueError(f"fusion must be {' or '.join(FUSIONS)}, got {fusion!r}")
         self.views, self.fusion = views, fusion
         self.nets = nn.ModuleDict({v: resnet18_gn(width) for v in views})
         self.feature_dim = 8 * width  # one view's pooled feature

@@ -38,8 +38,23 @@ class PolicyTraining:
     width: int = PAPER_WIDTH  # the ResNet-18s' base width (``policy.resnet18_gn``)
 
 
+class _EpochTraining:
+    """What an epoch-based training (the learned IQA model's, a decision model's) derives from its fields."""
+
+    epochs: int
+    batch: int
+    samples_per_epoch: int | None
+
+    def steps(self) -> int | None:
+        """Optimiser steps of the whole run (a progress bar's total); None where it depends on the data."""
+        return self.epochs * -(-self.samples_per_epoch // self.batch) if self.samples_per_epoch else None
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
 @dataclass(frozen=True)
-class IQATraining:
+class IQATraining(_EpochTraining):
     """How a learned IQA model is trained on a MyRMB build (train split; best val loss is kept)."""
 
     epochs: int
@@ -51,16 +66,9 @@ class IQATraining:
     bf16: bool = False  # bf16 autocast (CPU AMX / GPU); the paper's settings train in fp32
     width: int = PAPER_WIDTH  # the mviqa model's ResNet-18 base width (``policy.resnet18_gn``)
 
-    def steps(self) -> int | None:
-        """Optimiser steps of the whole run (a progress bar's total); None where it depends on the data."""
-        return self.epochs * -(-self.samples_per_epoch // self.batch) if self.samples_per_epoch else None
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
 
 @dataclass(frozen=True)
-class DecisionTraining:
+class DecisionTraining(_EpochTraining):
     """How a decision model (and its confidence generator) is trained on the distorted train split."""
 
     epochs: int
@@ -73,10 +81,3 @@ class DecisionTraining:
     test_samples: int | None = None
     bf16: bool = False
     width: int = PAPER_WIDTH  # the decision model's ResNet-18 base width (``policy.resnet18_gn``)
-
-    def steps(self) -> int | None:
-        """Optimiser steps of the whole run (a progress bar's total); None where it depends on the data."""
-        return self.epochs * -(-self.samples_per_epoch // self.batch) if self.samples_per_epoch else None
-
-    def to_dict(self) -> dict:
-        return asdict(self)

@@ -27,6 +27,7 @@ IMAGE_SIZE = 128
 HISTORY_LEN = 6
 SKILLS = ("route", "pickup", "perturb", "go_next")  # skill id k; history token k + 1, 0 = padding
 ACTION_NAMES = ("vx", "vy", "vz", "wz")
+FUSIONS = ("mean", "concat")  # how a policy combines its views' features (``policy.MultiViewEncoder``)
 
 
 @dataclass(frozen=True)
@@ -162,8 +163,8 @@ def register_task(spec: TaskSpec) -> TaskSpec:
         raise MyRMBError(f"task {spec.name!r}: a task needs an identifier for a name and at least one view")
     if spec.label not in {f.name for f in spec.features}:
         raise MyRMBError(f"task {spec.name!r}: its label {spec.label!r} is not one of its features")
-    if spec.fusion not in ("mean", "concat"):
-        raise MyRMBError(f"task {spec.name!r}: fusion must be mean or concat, got {spec.fusion!r}")
+    if spec.fusion not in FUSIONS:
+        raise MyRMBError(f"task {spec.name!r}: fusion must be {' or '.join(FUSIONS)}, got {spec.fusion!r}")
     TASKS[spec.name] = spec
     return spec
 

@@ -32,11 +32,10 @@ HISTORY_NAMES = ("padding", *SKILLS)  # history token k + 1 is skill k
 
 def class_names(task: str, path: str, types: tuple[str, ...]) -> tuple[str, ...] | None:
     """The ``ClassLabel`` names of a categorical field of ``task``, or None for every other field."""
-    head = task_spec(task).head
+    spec = task_spec(task)
+    head = spec.head
     label = (
-        {task_spec(task).label: head.classes, f"policy_{head.noun}": head.classes}
-        if isinstance(head, Categorical)
-        else {}
+        {spec.label: head.classes, head.choice_field: head.classes} if isinstance(head, Categorical) else {}
     )
     return {
         **label,

@@ -201,9 +201,9 @@ def status(weights_dir: Path | None = None) -> list[dict]:
 
 def _check_content(w: WeightFile, src: Path) -> None:
     """A file whose publisher gives no checksum must at least be the tensors its method reads."""
-    try:
-        import torch
+    import torch
 
+    try:
         state = torch.load(src, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many kinds (UnpicklingError, RuntimeError, EOFError, ...)
         raise MyRMBError(

@@ -117,11 +117,11 @@ def register_sampler(task: str, sampler: Sampler) -> None:
     """Let the synthetic world make samples of ``task`` (a registered ``tasks.TaskSpec``): ``sampler``
     draws sample ``i`` of (seed, stream) from its own random stream (``seeding.make_rng``), so that any
     index range can be made alone, in any order and in worker processes."""
-    spec = task_spec(task)
+    task_spec(task)  # a registered task, or the one-line error naming the valid ones
     if task in _SAMPLERS:
         raise MyRMBError(f"the synthetic world already has a sampler for task {task!r}")
     if not callable(sampler):
-        raise MyRMBError(f"the sampler of task {spec.name!r} must be callable, got {sampler!r}")
+        raise MyRMBError(f"the sampler of task {task!r} must be callable, got {sampler!r}")
     _SAMPLERS[task] = sampler
 
 
