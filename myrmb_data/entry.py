@@ -20,7 +20,11 @@ _STOPPED = {signal.SIGINT: ("interrupted", 130), signal.SIGTERM: ("terminated", 
 def main() -> None:
     """Load the command line, then run it (``myrmb_data.cli.main``)."""
     noted: list[int] = []
-    previous = {s: signal.signal(s, lambda signum, frame: noted.append(signum)) for s in _STOPPED}
+    previous = {  # a signal the caller ignores (nohup, a background job) stays ignored
+        s: signal.signal(s, lambda signum, frame: noted.append(signum))
+        for s in _STOPPED
+        if signal.getsignal(s) is not signal.SIG_IGN
+    }
     try:
         from myrmb_data.cli import main as run
     finally:
