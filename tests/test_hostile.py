@@ -534,6 +534,68 @@ def test_a_signal_while_the_command_line_loads_is_one_line(tiny_build, sig, stat
     assert err.strip() in ("myrmb: interrupted", "myrmb: terminated"), err
 
 
+_SLOW_IMPORT = """
+import os, signal, sys, threading, time
+from myrmb_data.cli import _on_signal
+signal.signal(signal.{sig}, _on_signal)
+threading.Timer(0.2, os.kill, (os.getpid(), signal.{sig})).start()
+try:
+    import slowmod
+    print("imported", slowmod.done, flush=True)
+    time.sleep(10)
+    print("not stopped")
+except BaseException as exc:
+    print(type(exc).__name__, "after the import" if "slowmod" in sys.modules else "inside the import")
+"""
+
+
+@pytest.mark.parametrize("sig, raised", [("SIGINT", "KeyboardInterrupt"), ("SIGTERM", "Terminated")])
+def test_a_signal_inside_a_commands_import_stops_it_after_the_import(tmp_path, sig, raised):
+    # commands import torch when they need it; a signal raised inside a module's initialisation aborts
+    # the process where C++ calls Python (pybind11), so the handler lets the import finish first
+    slow = "import time\nfor _ in range(20):\n    time.sleep(0.05)\ndone = True\n"
+    (tmp_path / "slowmod.py").write_text(slow)
+    env = {**os.environ, "PYTHONPATH": f"{tmp_path}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
+    res = subprocess.run(
+        ["python", "-c", _SLOW_IMPORT.format(sig=sig)], capture_output=True, text=True, env=env, timeout=60
+    )
+    assert res.stdout.splitlines() == ["imported True", f"{raised} after the import"], res.stdout + res.stderr
+
+
+_SIGNAL_IN_A_CALLBACK = """
+import os, signal, sys, time
+import h5py
+from myrmb_data.cli import _on_signal, run
+for s in (signal.SIGINT, signal.SIGTERM):
+    signal.signal(s, _on_signal)
+visit_links = h5py.Group.visititems_links
+
+def visit_with_a_signal(self, func):
+    def each(name, link):
+        os.kill(os.getpid(), signal.{sig})
+        time.sleep(0.2)
+        return func(name, link)
+    return visit_links(self, each)
+
+h5py.Group.visititems_links = visit_with_a_signal
+sys.exit(run(["info", sys.argv[1]]))
+"""
+
+
+@pytest.mark.parametrize(
+    "sig, status, word", [("SIGINT", 130, "interrupted"), ("SIGTERM", 143, "terminated")]
+)
+def test_a_signal_inside_a_c_callback_is_a_clean_stop(tiny_build, sig, status, word):
+    # raised inside h5py's visit of a file's links, the exception comes back as a SystemError
+    res = subprocess.run(
+        ["python", "-c", _SIGNAL_IN_A_CALLBACK.format(sig=sig), str(tiny_build[0])],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert (res.returncode, res.stderr.strip()) == (status, f"myrmb: {word}"), res.stderr
+
+
 @pytest.mark.slow
 def test_an_output_on_a_read_only_file_system_is_one_line(tiny_build):
     refused(myrmb("export", tiny_build[0], "--format", "iqa-folder", "--out", "/proc/myrmb-export"))

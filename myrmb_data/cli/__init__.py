@@ -19,6 +19,7 @@ import os
 import signal
 import sys
 import threading
+from types import FrameType
 
 from myrmb_data.cli import data, iqa, leaderboard, learning, weights  # noqa: F401  (they register commands)
 from myrmb_data.cli.app import app
@@ -41,12 +42,32 @@ def _exception_types(name: str) -> tuple[type[BaseException], ...]:
     return tuple(found)
 
 
-_terminating = False
+_received: list[int] = []  # the signals that raised, for errors a C callback made of them
 
 
-def _on_sigterm(signum: int, frame: object) -> None:
-    global _terminating
-    _terminating = True
+def _importing(frame: FrameType | None) -> bool:
+    """Whether Python is inside an import (``importlib``'s frozen bootstrap is on the stack)."""
+    while frame is not None:
+        if frame.f_code.co_filename.startswith("<frozen importlib"):
+            return True
+        frame = frame.f_back
+    return False
+
+
+def _on_signal(signum: int, frame: FrameType | None) -> None:
+    """SIGINT raises ``KeyboardInterrupt``, SIGTERM ``Terminated``, except inside an import: commands
+    import torch and the IQA libraries when they need them, and an exception raised in a module's
+    initialisation, where C++ calls Python through pybind11, cannot unwind: the process aborts (status -6,
+    "terminate called after throwing an instance of 'pybind11::error_already_set'"). There the signal is
+    sent again 50 ms later, until it lands outside the import."""
+    if _importing(frame):
+        resend = threading.Timer(0.05, os.kill, (os.getpid(), signum))
+        resend.daemon = True
+        resend.start()
+        return
+    _received.append(signum)
+    if signum == signal.SIGINT:
+        raise KeyboardInterrupt
     raise Terminated()
 
 
@@ -99,11 +120,13 @@ def run(argv: list[str] | None = None) -> int:
     except _exception_types("Exit") as exc:
         rv = exc.exit_code
     except Exception:
-        # SIGTERM raised inside a C callback (h5py's type conversion, say) comes back as that library's
-        # own error; every `with` has unwound all the same, so it is still a clean termination
-        if _terminating:
-            print("myrmb: terminated", file=sys.stderr)
-            return 143
+        # a signal raised inside a C callback (h5py's type conversion or its visit of a group's links)
+        # comes back as that library's own error (a SystemError, say); every `with` has unwound all the
+        # same, so it is still a clean stop
+        if _received:
+            word, status = ("interrupted", 130) if _received[0] == signal.SIGINT else ("terminated", 143)
+            print(f"myrmb: {word}", file=sys.stderr)
+            return status
         raise
     if rv == 130:  # Typer turns KeyboardInterrupt into Exit(130)
         print("myrmb: interrupted", file=sys.stderr)
@@ -117,11 +140,17 @@ def _fail(message: str) -> int:
 
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the ``myrmb`` executable."""
-    previous, previous_hook = signal.signal(signal.SIGTERM, _on_sigterm), sys.unraisablehook
+    previous = {  # a signal the caller ignores (nohup, a background job) stays ignored
+        s: signal.signal(s, _on_signal)
+        for s in (signal.SIGINT, signal.SIGTERM)
+        if signal.getsignal(s) is not signal.SIG_IGN
+    }
+    previous_hook = sys.unraisablehook
     sys.unraisablehook = _resend_swallowed_signals(previous_hook)
     try:
         code = run(argv)
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for s, handler in previous.items():
+            signal.signal(s, handler)
         sys.unraisablehook = previous_hook
     sys.exit(code)
