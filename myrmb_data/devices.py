@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import os
 import re
+import sys
 
 from myrmb_data.errors import MyRMBError
 
@@ -12,15 +13,19 @@ DEVICE_HELP = "auto (cuda when present), cpu, cuda or cuda:N"
 PRECISIONS = ("auto", "fp32", "bf16")
 
 
+# device nodes of a GPU torch.cuda can use: NVIDIA's driver, ROCm's (torch.cuda on AMD), WSL2's
+_GPU_NODES = ("/dev/nvidiactl", "/dev/kfd", "/dev/dxg")
+
+
 def resolve_device(spec: str) -> str:
     """The device string torch takes, or one line saying why ``spec`` cannot be used on this machine."""
+    spec = spec.strip().lower()
+    if spec == "cpu" or (spec == "auto" and "torch" not in sys.modules and not _gpu_nodes()):
+        return "cpu"  # without starting torch (seconds), which a command scoring with OpenCV never needs
     import torch
 
-    spec = spec.strip().lower()
     if spec == "auto":
         return "cuda" if torch.cuda.is_available() else "cpu"
-    if spec == "cpu":
-        return "cpu"
     m = re.fullmatch(r"cuda(?::(\d+))?", spec)
     if m is None:
         raise MyRMBError(f"unknown device {spec!r}; valid: {DEVICE_HELP}")
@@ -30,6 +35,10 @@ def resolve_device(spec: str) -> str:
     if index >= torch.cuda.device_count():
         raise MyRMBError(f"--device {spec}: only {torch.cuda.device_count()} CUDA device(s) here")
     return f"cuda:{index}"
+
+
+def _gpu_nodes() -> bool:
+    return any(os.path.exists(node) for node in _GPU_NODES)
 
 
 def device_name(device: str) -> str:

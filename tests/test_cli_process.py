@@ -1,5 +1,6 @@
 """The installed ``myrmb`` executable, run as a user runs it: exit codes, messages and signals."""
 
+import json
 import os
 import shutil
 import signal
@@ -306,3 +307,25 @@ def test_every_heavy_command_accepts_cpu_and_auto(exe, tmp_path):
         assert "--device" not in lines[0] and "CUDA" not in lines[0], (args, lines[0])
         assert "missing" in lines[0] or "no such" in lines[0] or "x.h5" in lines[0], (args, lines[0])
         assert list(tmp_path.iterdir()) == []
+
+
+_STARTS_TORCH = """
+import sys
+from myrmb_data.cli import run
+code = run(["eval-iqa", "--method", "psnr", "--dataset", sys.argv[1], "--bootstrap", "0", "--json"])
+print(code, "torch" in sys.modules)
+"""
+
+
+def test_a_method_scored_with_opencv_does_not_start_torch(tiny_build):
+    # torch takes seconds to import; PSNR (OpenCV) on the default device `auto` needs none of it unless
+    # the machine has a GPU torch could use
+    from myrmb_data.devices import _gpu_nodes
+
+    res = subprocess.run(
+        [sys.executable, "-c", _STARTS_TORCH, str(tiny_build[0])], capture_output=True, text=True, timeout=120
+    )
+    *result, last = res.stdout.strip().splitlines()
+    assert last == f"0 {_gpu_nodes()}", res.stdout[-500:] + res.stderr[-2000:]
+    devices = [r["device"] for r in json.loads("\n".join(result))]
+    assert len(devices) == 2 and all(d.startswith("cpu (") and d.endswith(" threads)") for d in devices)

@@ -18,14 +18,15 @@ from __future__ import annotations
 import dataclasses
 import json
 import platform
+import sys
 import time
 from collections.abc import Collection
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pandas as pd
-import torch
 
 from myrmb_data import __version__
 from myrmb_data.criteria import FITS, NORMALISATIONS, bootstrap, criteria, normalise
@@ -279,7 +280,10 @@ def _predictions_raw(f, predictions: Path, everything, rows, any_rows: bool):
 def _device_text(opts: MethodOptions) -> str:
     if opts.device != "cpu":
         return opts.device
-    return f"cpu ({platform.processor() or platform.machine()}, {torch.get_num_threads()} threads)"
+    # the threads of the library that scored: torch's where the method loaded it, else OpenCV's
+    torch = sys.modules.get("torch")
+    threads = torch.get_num_threads() if torch is not None else cv2.getNumThreads()
+    return f"cpu ({platform.processor() or platform.machine()}, {threads} threads)"
 
 
 def _scores(dataset, which: tuple, method, predictions, opts, view_pool, stage, any_rows):
@@ -428,9 +432,11 @@ class EvalRequest:
 
 def checkpoints_by_task(paths) -> dict[str, Path]:
     """task -> IQA checkpoint, read from each checkpoint's own config (two of one task are refused)."""
+    out: dict[str, Path] = {}
+    if not paths:
+        return out
     from myrmb_data.iqa.learned import read_iqa_checkpoint
 
-    out: dict[str, Path] = {}
     for p in paths:
         t = read_iqa_checkpoint(p)[0]["config"]["task"]
         if t in out:
