@@ -20,6 +20,17 @@ import torch
 from myrmb_data.fileio import file_sha256
 from myrmb_data.iqa import weights
 
+# Module and session fixtures are made once per xdist worker: the tests that share one of these costly
+# ones run on one worker (``--dist loadgroup``, pyproject's addopts), so that it is made once per run.
+_SHARED_ONCE = ("process_shards", "panel_build", "iqa_ckpts", "high_ckpt", "hf_export", "seven")
+
+
+def pytest_collection_modifyitems(items):
+    for item in items:
+        shared = [name for name in _SHARED_ONCE if name in getattr(item, "fixturenames", ())]
+        if shared:
+            item.add_marker(pytest.mark.xdist_group(shared[0]))
+
 
 @pytest.fixture()
 def run_cli(capsys):
