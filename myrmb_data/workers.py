@@ -8,6 +8,8 @@ import signal
 from collections.abc import Iterator
 from multiprocessing.pool import Pool
 
+from myrmb_data.signals import held
+
 
 def _worker_init() -> None:
     # Ctrl-C reaches the whole process group: the parent handles it and ends the workers, so a worker
@@ -20,7 +22,8 @@ def _worker_init() -> None:
 def worker_pool(processes: int) -> Iterator[Pool]:
     """A ``multiprocessing`` pool that is closed after its work, and terminated (its workers killed and
     reaped) when the parent leaves by any exception: an error, Ctrl-C or SIGTERM (``errors.Terminated``)."""
-    pool = multiprocessing.Pool(processes, initializer=_worker_init)
+    with held():  # a Ctrl-C inside Pool() would leave the workers it had started running
+        pool = multiprocessing.Pool(processes, initializer=_worker_init)
     try:
         yield pool
         pool.close()

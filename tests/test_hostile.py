@@ -596,6 +596,40 @@ def test_a_signal_inside_a_c_callback_is_a_clean_stop(tiny_build, sig, status, w
     assert (res.returncode, res.stderr.strip()) == (status, f"myrmb: {word}"), res.stderr
 
 
+_SIGNAL_WHILE_THE_POOL_IS_MADE = """
+import multiprocessing, os, signal, time
+from multiprocessing.pool import Pool
+from myrmb_data.cli import _on_signal
+from myrmb_data.workers import worker_pool
+signal.signal(signal.SIGINT, _on_signal)
+repopulate = Pool._repopulate_pool
+
+def repopulate_then_a_signal(self):
+    repopulate(self)  # the workers are started; Pool() has not returned yet
+    os.kill(os.getpid(), signal.SIGINT)
+    time.sleep(0.2)
+
+Pool._repopulate_pool = repopulate_then_a_signal
+try:
+    with worker_pool(2) as pool:
+        time.sleep(5)
+    print("not stopped")
+except KeyboardInterrupt:
+    left = multiprocessing.active_children()
+    print(f"stopped, {len(left)} workers left")
+    for child in left:
+        child.kill()
+"""
+
+
+def test_a_signal_while_a_worker_pool_is_made_leaves_no_worker_running():
+    # interrupted inside Pool(), the workers it had started would outlive the command (and hold its pipes)
+    res = subprocess.run(
+        ["python", "-c", _SIGNAL_WHILE_THE_POOL_IS_MADE], capture_output=True, text=True, timeout=60
+    )
+    assert res.stdout.strip() == "stopped, 0 workers left", res.stdout + res.stderr[-2000:]
+
+
 @pytest.mark.slow
 def test_an_output_on_a_read_only_file_system_is_one_line(tiny_build):
     refused(myrmb("export", tiny_build[0], "--format", "iqa-folder", "--out", "/proc/myrmb-export"))

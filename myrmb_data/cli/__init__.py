@@ -21,6 +21,7 @@ import sys
 import threading
 from types import FrameType
 
+from myrmb_data import signals
 from myrmb_data.cli import data, iqa, leaderboard, learning, weights  # noqa: F401  (they register commands)
 from myrmb_data.cli.app import app
 from myrmb_data.errors import MyRMBError, Terminated, user_message
@@ -43,24 +44,17 @@ def _exception_types(name: str) -> tuple[type[BaseException], ...]:
 
 
 _received: list[int] = []  # the signals that raised, for errors a C callback made of them
-
-
-def _importing(frame: FrameType | None) -> bool:
-    """Whether Python is inside an import (``importlib``'s frozen bootstrap is on the stack)."""
-    while frame is not None:
-        if frame.f_code.co_filename.startswith("<frozen importlib"):
-            return True
-        frame = frame.f_back
-    return False
+_COMMAND_PID = os.getpid()  # a forked child inherits the value, not its own pid
 
 
 def _on_signal(signum: int, frame: FrameType | None) -> None:
-    """SIGINT raises ``KeyboardInterrupt``, SIGTERM ``Terminated``, except inside an import: commands
-    import torch and the IQA libraries when they need them, and an exception raised in a module's
-    initialisation, where C++ calls Python through pybind11, cannot unwind: the process aborts (status -6,
-    "terminate called after throwing an instance of 'pybind11::error_already_set'"). There the signal is
-    sent again 50 ms later, until it lands outside the import."""
-    if _importing(frame):
+    """SIGINT raises ``KeyboardInterrupt``, SIGTERM ``Terminated``, except where ``signals.must_wait``:
+    inside an import (commands import torch and the IQA libraries when they need them; raised in a
+    module's initialisation, the exception aborts the process with -6, "terminate called after throwing
+    an instance of 'pybind11::error_already_set'") or while a worker pool is made. There the signal is
+    sent again 50 ms later, until it lands where it may raise. A forked worker, which inherits this
+    handler until its initialiser replaces it, raises at once, as Python's own handler would."""
+    if os.getpid() == _COMMAND_PID and signals.must_wait(frame):
         resend = threading.Timer(0.05, os.kill, (os.getpid(), signum))
         resend.daemon = True
         resend.start()
