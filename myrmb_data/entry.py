@@ -14,26 +14,16 @@ from __future__ import annotations
 import signal
 import sys
 
-_STOPPED = {signal.SIGINT: ("interrupted", 130), signal.SIGTERM: ("terminated", 143)}
+from myrmb_data import signals
 
 
 def main() -> None:
     """Load the command line, then run it (``myrmb_data.cli.main``)."""
     noted: list[int] = []
-    previous = {  # a signal the caller ignores (nohup, a background job) stays ignored
-        s: signal.signal(s, lambda signum, frame: noted.append(signum))
-        for s in _STOPPED
-        if signal.getsignal(s) is not signal.SIG_IGN
-    }
-    try:
+    with signals.handling(lambda signum, frame: noted.append(signum)):
         from myrmb_data.cli import main as run
-    finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)
     if noted:
-        word, status = _STOPPED[noted[0]]
-        print(f"myrmb: {word}", file=sys.stderr)
-        sys.exit(status)
+        sys.exit(signals.stopped(noted[0]))
     try:
         run()
     finally:

@@ -1,4 +1,5 @@
-"""Where a Ctrl-C or SIGTERM may raise in the ``myrmb`` process, and where it must wait.
+"""How the ``myrmb`` process handles a Ctrl-C or SIGTERM: where it may raise, where it must wait, and
+the one line and exit status a stopped command ends with.
 
 The command line's handler (``cli._on_signal``) raises ``KeyboardInterrupt`` or ``errors.Terminated``,
 except where an exception would do harm; there it sends the signal again a moment later. Two places:
@@ -9,10 +10,43 @@ interrupted half-way, its started workers would be left running after the comman
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
+import os
+import signal
+import sys
+import threading
+from collections.abc import Callable, Iterator
 from types import FrameType
 
+# how a command stops on each signal: the word of its one line, and its exit status
+STOPPED = {signal.SIGINT: ("interrupted", 130), signal.SIGTERM: ("terminated", 143)}
+
 _held = 0
+
+
+def stopped(signum: int) -> int:
+    """Print the one line of a command that ``signum`` stopped; return its exit status."""
+    word, status = STOPPED[signum]
+    print(f"myrmb: {word}", file=sys.stderr)
+    return status
+
+
+@contextlib.contextmanager
+def handling(handler: Callable) -> Iterator[None]:
+    """``handler`` for SIGINT and SIGTERM inside the block, the previous handlers after it. A signal the
+    caller ignores (nohup, a background job) stays ignored."""
+    previous = {s: signal.signal(s, handler) for s in STOPPED if signal.getsignal(s) is not signal.SIG_IGN}
+    try:
+        yield
+    finally:
+        for s, old in previous.items():
+            signal.signal(s, old)
+
+
+def send_again(signum: int) -> None:
+    """Send ``signum`` to this process again 50 ms from now, from a timer thread."""
+    timer = threading.Timer(0.05, os.kill, (os.getpid(), signum))
+    timer.daemon = True
+    timer.start()
 
 
 @contextlib.contextmanager

@@ -18,7 +18,6 @@ import importlib
 import os
 import signal
 import sys
-import threading
 from types import FrameType
 
 from myrmb_data import signals
@@ -55,9 +54,7 @@ def _on_signal(signum: int, frame: FrameType | None) -> None:
     sent again 50 ms later, until it lands where it may raise. A forked worker, which inherits this
     handler until its initialiser replaces it, raises at once, as Python's own handler would."""
     if os.getpid() == _COMMAND_PID and signals.must_wait(frame):
-        resend = threading.Timer(0.05, os.kill, (os.getpid(), signum))
-        resend.daemon = True
-        resend.start()
+        signals.send_again(signum)
         return
     _received.append(signum)
     if signum == signal.SIGINT:
@@ -81,9 +78,7 @@ def _resend_swallowed_signals(previous_hook):
     def hook(unraisable) -> None:
         for exc_type, signum in _SIGNAL_OF.items():
             if issubclass(unraisable.exc_type, exc_type):
-                resend = threading.Timer(0.05, os.kill, (os.getpid(), signum))
-                resend.daemon = True
-                resend.start()
+                signals.send_again(signum)
                 return
         previous_hook(unraisable)
 
@@ -98,8 +93,7 @@ def run(argv: list[str] | None = None) -> int:
     except MyRMBError as exc:
         return _fail(user_message(exc))
     except Terminated:
-        print("myrmb: terminated", file=sys.stderr)
-        return 143
+        return signals.stopped(signal.SIGTERM)
     except (KeyboardInterrupt, *_exception_types("Abort")):
         rv = 130
     except _exception_types("ClickException") as exc:
@@ -118,12 +112,10 @@ def run(argv: list[str] | None = None) -> int:
         # comes back as that library's own error (a SystemError, say); every `with` has unwound all the
         # same, so it is still a clean stop
         if _received:
-            word, status = ("interrupted", 130) if _received[0] == signal.SIGINT else ("terminated", 143)
-            print(f"myrmb: {word}", file=sys.stderr)
-            return status
+            return signals.stopped(_received[0])
         raise
     if rv == 130:  # Typer turns KeyboardInterrupt into Exit(130)
-        print("myrmb: interrupted", file=sys.stderr)
+        return signals.stopped(signal.SIGINT)
     return rv if isinstance(rv, int) else 0
 
 
@@ -134,17 +126,11 @@ def _fail(message: str) -> int:
 
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the ``myrmb`` executable."""
-    previous = {  # a signal the caller ignores (nohup, a background job) stays ignored
-        s: signal.signal(s, _on_signal)
-        for s in (signal.SIGINT, signal.SIGTERM)
-        if signal.getsignal(s) is not signal.SIG_IGN
-    }
     previous_hook = sys.unraisablehook
     sys.unraisablehook = _resend_swallowed_signals(previous_hook)
     try:
-        code = run(argv)
+        with signals.handling(_on_signal):
+            code = run(argv)
     finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)
         sys.unraisablehook = previous_hook
     sys.exit(code)
