@@ -23,6 +23,7 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 from myrmb_data.errors import MyRMBError
+from myrmb_data.signals import held
 
 TEMP_SUFFIX = ".partial"  # every temporary file ends so (and .gitignore knows it)
 _DISK_ERRORS = {errno.ENOSPC, errno.EDQUOT, errno.EIO, errno.EFBIG, errno.EROFS}
@@ -127,14 +128,15 @@ def _probe(target: Path, parent: Path) -> None:
     """Create and remove a temporary file in ``parent``, so that a folder no file can be made in (a
     read-only mount, /proc; ``os.access`` says yes to root everywhere) is refused before any work, not
     when the output is published."""
-    try:
-        fd, name = tempfile.mkstemp(
-            prefix=f".{target.name}.{os.getpid()}.probe.", suffix=TEMP_SUFFIX, dir=parent
-        )
-    except OSError as exc:
-        raise MyRMBError(f"{target}: cannot be written in {parent} ({exc.strerror})") from None
-    os.close(fd)
-    os.unlink(name)
+    with held():  # a Ctrl-C between making and removing it would leave the probe behind
+        try:
+            fd, name = tempfile.mkstemp(
+                prefix=f".{target.name}.{os.getpid()}.probe.", suffix=TEMP_SUFFIX, dir=parent
+            )
+        except OSError as exc:
+            raise MyRMBError(f"{target}: cannot be written in {parent} ({exc.strerror})") from None
+        os.close(fd)
+        os.unlink(name)
 
 
 def make_folder(folder: Path) -> Path:

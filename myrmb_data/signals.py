@@ -4,8 +4,9 @@ the one line and exit status a stopped command ends with.
 The command line's handler (``cli._on_signal``) raises ``KeyboardInterrupt`` or ``errors.Terminated``,
 except where an exception would do harm; there it sends the signal again a moment later. Two places:
 inside an import (an exception raised in a module's initialisation, where C++ calls Python through
-pybind11, cannot unwind, and the process aborts), and inside a ``held()`` block (making a worker pool:
-interrupted half-way, its started workers would be left running after the command exits)."""
+pybind11, cannot unwind, and the process aborts), and inside a ``held()`` block (making a worker pool,
+whose started workers would be left running after the command exits; the probe of an output's folder,
+which would be left behind)."""
 
 from __future__ import annotations
 

@@ -630,6 +630,39 @@ def test_a_signal_while_a_worker_pool_is_made_leaves_no_worker_running():
     assert res.stdout.strip() == "stopped, 0 workers left", res.stdout + res.stderr[-2000:]
 
 
+_SIGNAL_WHILE_AN_OUTPUT_IS_PROBED = """
+import os, signal, sys, tempfile, time
+from myrmb_data.cli import _on_signal
+from myrmb_data.fileio import check_writable
+signal.signal(signal.SIGINT, _on_signal)
+mkstemp = tempfile.mkstemp
+
+def mkstemp_then_a_signal(*args, **kwargs):
+    made = mkstemp(*args, **kwargs)  # the probe exists; it is not removed yet
+    os.kill(os.getpid(), signal.SIGINT)
+    time.sleep(0.2)
+    return made
+
+tempfile.mkstemp = mkstemp_then_a_signal
+try:
+    check_writable(os.path.join(sys.argv[1], "out.h5"))
+    time.sleep(5)
+    print("not stopped")
+except KeyboardInterrupt:
+    print("stopped", sorted(os.listdir(sys.argv[1])))
+"""
+
+
+def test_a_signal_while_an_outputs_folder_is_probed_leaves_no_probe(tmp_path):
+    res = subprocess.run(
+        ["python", "-c", _SIGNAL_WHILE_AN_OUTPUT_IS_PROBED, str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert res.stdout.strip() == "stopped []", res.stdout + res.stderr[-2000:]
+
+
 @pytest.mark.slow
 def test_an_output_on_a_read_only_file_system_is_one_line(tiny_build):
     refused(myrmb("export", tiny_build[0], "--format", "iqa-folder", "--out", "/proc/myrmb-export"))
