@@ -20,15 +20,19 @@ _GPU_NODES = ("/dev/nvidiactl", "/dev/kfd", "/dev/dxg")
 def resolve_device(spec: str) -> str:
     """The device string torch takes, or one line saying why ``spec`` cannot be used on this machine."""
     spec = spec.strip().lower()
+    m = re.fullmatch(r"cuda(?::(\d+))?", spec)
+    if spec not in ("cpu", "auto") and m is None:
+        raise MyRMBError(f"unknown device {spec!r}; valid: {DEVICE_HELP}")
+    # without starting torch (seconds) where the machine has no GPU at all: a command scoring with
+    # OpenCV never needs it, and a refusal need not wait for it
     if spec == "cpu" or (spec == "auto" and "torch" not in sys.modules and not _gpu_nodes()):
-        return "cpu"  # without starting torch (seconds), which a command scoring with OpenCV never needs
+        return "cpu"
+    if m is not None and "torch" not in sys.modules and not _gpu_nodes():
+        raise MyRMBError(f"--device {spec}: this machine has no CUDA GPU (no GPU device in /dev)")
     import torch
 
     if spec == "auto":
         return "cuda" if torch.cuda.is_available() else "cpu"
-    m = re.fullmatch(r"cuda(?::(\d+))?", spec)
-    if m is None:
-        raise MyRMBError(f"unknown device {spec!r}; valid: {DEVICE_HELP}")
     if not torch.cuda.is_available():
         raise MyRMBError(f"--device {spec}: this machine has no CUDA GPU (torch {torch.__version__})")
     index = int(m.group(1) or 0)

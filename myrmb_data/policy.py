@@ -107,12 +107,12 @@ def resnet18_gn(width: int = PAPER_WIDTH) -> nn.Module:
     pooled feature has ``8 * width`` channels.
 
     At the paper's width this is torchvision's ``resnet18`` (whose initialisation the published builds'
-    bytes depend on). torchvision builds no other width, so a narrower one is assembled here from its
-    ``BasicBlock`` with the same layout, module names and initialisation; a layer narrower than 32
-    channels gets one group per channel."""
-    import torchvision  # here, not at the top: its import takes seconds that a refused command need not pay
-
+    bytes depend on). torchvision builds no other width, so another is assembled here with the same
+    layout, module names and initialisation (``NarrowResNet18``); a layer narrower than 32 channels gets
+    one group per channel."""
     if width == PAPER_WIDTH:
+        import torchvision  # only here: its import takes seconds (see ``BasicBlock``)
+
         net = torchvision.models.resnet18(weights=None, norm_layer=lambda c: GroupNorm(32, c))
         net.fc = nn.Identity()
         return net
@@ -120,13 +120,35 @@ def resnet18_gn(width: int = PAPER_WIDTH) -> nn.Module:
     return NarrowResNet18(width)
 
 
+class BasicBlock(nn.Module):
+    """torchvision's ``resnet.BasicBlock`` (two 3x3 convolutions and a shortcut; same modules, names and
+    arithmetic, ``tests/test_policy.py`` checks it against torchvision's). Written out so that a
+    judge, which is narrower than the paper's width, needs no torchvision: importing it starts
+    ``torch._dynamo`` and took 2.8 s of every command that trains or loads a judge."""
+
+    def __init__(self, inplanes: int, planes: int, stride: int = 1, downsample=None, norm_layer=None):
+        super().__init__()
+        self.conv1 = nn.Conv2d(inplanes, planes, 3, stride=stride, padding=1, bias=False)
+        self.bn1 = norm_layer(planes)
+        self.relu = nn.ReLU(inplace=True)
+        self.conv2 = nn.Conv2d(planes, planes, 3, padding=1, bias=False)
+        self.bn2 = norm_layer(planes)
+        self.downsample = downsample
+        self.stride = stride
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        identity = x if self.downsample is None else self.downsample(x)
+        out = self.relu(self.bn1(self.conv1(x)))
+        out = self.bn2(self.conv2(out))
+        out += identity
+        return self.relu(out)
+
+
 class NarrowResNet18(nn.Module):
     """torchvision's ResNet-18 layout (stem, four stages of two ``BasicBlock``s, average pooling) with
     stage widths ``width * (1, 2, 4, 8)``; see ``resnet18_gn``."""
 
     def __init__(self, width: int) -> None:
-        from torchvision.models.resnet import BasicBlock, conv1x1
-
         super().__init__()
 
         def norm(c: int) -> GroupNorm:
@@ -141,7 +163,7 @@ class NarrowResNet18(nn.Module):
             stride = 1 if i == 0 else 2
             down = None
             if stride != 1 or inplanes != planes:
-                down = nn.Sequential(conv1x1(inplanes, planes, stride), norm(planes))
+                down = nn.Sequential(nn.Conv2d(inplanes, planes, 1, stride=stride, bias=False), norm(planes))
             blocks = [BasicBlock(inplanes, planes, stride, down, norm_layer=norm)]
             blocks.append(BasicBlock(planes, planes, norm_layer=norm))
             self.add_module(f"layer{i + 1}", nn.Sequential(*blocks))

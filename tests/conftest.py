@@ -5,6 +5,10 @@ import os
 # test_confidence.py and test_learned.py took 201 s oversubscribed and 119 s like this. What defines a
 # dataset runs on its own fixed thread count (judges: JUDGE_THREADS, labels: label_threads).
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+# and threads that sleep when idle: torch's OpenMP threads otherwise spin while waiting for work, taking a
+# core another test process needs (the judges train on 2 threads whatever the suite's count); on 2
+# cores test_panel.py and test_reproducible.py took 131 and 113 s spinning, 90 s passive
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 # first: importing myrmb_data pins the CPU kernels (myrmb_data.kernels) before numpy, cv2 and torch start
 import myrmb_data  # noqa: E402, F401

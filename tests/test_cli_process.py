@@ -329,3 +329,29 @@ def test_a_method_scored_with_opencv_does_not_start_torch(tiny_build):
     assert last == f"0 {_gpu_nodes()}", res.stdout[-500:] + res.stderr[-2000:]
     devices = [r["device"] for r in json.loads("\n".join(result))]
     assert len(devices) == 2 and all(d.startswith("cpu (") and d.endswith(" threads)") for d in devices)
+
+
+_REFUSES_CUDA = """
+import sys
+from myrmb_data.devices import resolve_device
+from myrmb_data.errors import MyRMBError
+for spec in ("cuda", "cuda:1", "tpu"):
+    try:
+        resolve_device(spec)
+    except MyRMBError as exc:
+        print(exc)
+print(resolve_device(" CPU "), "torch" in sys.modules)
+"""
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="checks the refusal on a machine without CUDA")
+def test_a_device_this_machine_lacks_is_refused_without_starting_torch():
+    from myrmb_data.devices import _gpu_nodes
+
+    res = subprocess.run([sys.executable, "-c", _REFUSES_CUDA], capture_output=True, text=True, timeout=120)
+    lines = res.stdout.strip().splitlines()
+    assert len(lines) == 4, res.stdout + res.stderr
+    assert lines[0].startswith("--device cuda: this machine has no CUDA GPU")
+    assert lines[1].startswith("--device cuda:1: this machine has no CUDA GPU")
+    assert lines[2] == "unknown device 'tpu'; valid: auto (cuda when present), cpu, cuda or cuda:N"
+    assert lines[3] == f"cpu {_gpu_nodes()}"  # torch started only where a GPU device node exists

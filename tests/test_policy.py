@@ -168,6 +168,26 @@ def test_a_narrow_resnet_is_torchvisions_resnet18_at_the_papers_width():
     assert torch.equal(fresh.bn1.weight, torch.ones(64)) and torch.equal(fresh.bn1.bias, torch.zeros(64))
 
 
+def test_the_narrow_resnets_blocks_are_torchvisions_to_the_bit(monkeypatch):
+    # policy.BasicBlock is written out (importing torchvision costs seconds); a judge built from it must
+    # be the one torchvision's block builds under the same seed, weight for weight
+    from torchvision.models import resnet
+
+    from myrmb_data import policy
+
+    torch.manual_seed(3)
+    ours = policy.NarrowResNet18(16).eval()
+    monkeypatch.setattr(policy, "BasicBlock", resnet.BasicBlock)
+    torch.manual_seed(3)
+    theirs = policy.NarrowResNet18(16).eval()
+    assert type(theirs.layer2[0]) is resnet.BasicBlock and type(ours.layer2[0]) is not resnet.BasicBlock
+    a, b = ours.state_dict(), theirs.state_dict()
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    x = torch.randn(2, 3, 64, 64)
+    with torch.no_grad():
+        assert torch.equal(ours(x), theirs(x))
+
+
 def test_the_width_sizes_every_view_feature_and_is_kept_by_the_config():
     torch.manual_seed(0)
     cfg = PolicyConfig.for_task("low", width=16)

@@ -136,7 +136,7 @@ def build_dataset_cmd(
         compression=compression,
         label_threads=label_threads,
         trust_pickle=trust_pickle,
-        device=o.device(device),
+        device=device,
         judges=judges,
     )
     where = dict(shard=shard, shards=shards, scheduler=scheduler, shard_dir=shard_dir)
@@ -295,7 +295,7 @@ def judge_agreement(
     policies = o.policies(policy, policy_high, policy_low)
     if not policies:
         raise MyRMBError("give --policy TASK=CHECKPOINT (e.g. from `myrmb train-reference-policy --seed 1`)")
-    kw = dict(references=references, seed=seed, device=o.device(device), out=out, force=force)
+    kw = dict(references=references, seed=seed, device=device, out=out, force=force)
     rep = agreement(file, policies, stage=StageTimer().stage, **kw)
     typer.echo(json.dumps(rep, indent=2) if as_json else "\n".join(format_agreement(rep)))
     if out is not None and not as_json:

@@ -48,7 +48,7 @@ def eval_iqa(
         predictions=predictions,
         task=task,
         split=o.split_or_all(split),
-        opts=MethodOptions(device=o.device(device), weights_dir=weights_dir, net=net),
+        opts=MethodOptions(device=device, weights_dir=weights_dir, net=net),
         checkpoints=tuple(checkpoint or ()),
         include_references=include_references,
         view_pool=view_pool,
@@ -125,7 +125,7 @@ def predict_iqa_cmd(
         split=o.split_or_all(split),
         include_references=include_references,
         weights_dir=weights_dir,
-        device=o.device(device),
+        device=device,
         force=force,
         stage=StageTimer().stage,
     )
@@ -155,7 +155,7 @@ def gradient_maps_cmd(
         level=level,
         split=split,
         weights_dir=weights_dir,
-        device=o.device(device),
+        device=device,
         force=force,
     )
     typer.echo(f"wrote {len(paths)} PNG files to {out} ({paths[-1].name} shows them all)")

@@ -88,11 +88,10 @@ def experiment_decision(
     from myrmb_data.iqa.evaluate import checkpoints_by_task
     from myrmb_data.progress import StageTimer
 
-    dev = o.device(device)
     by_task = checkpoints_by_task(iqa)
     timer = StageTimer()
     with timer.stage("decision experiment", len(runs_plan(list(by_task))) * seeds) as step:
-        kw = dict(preset=preset, seeds=seeds, device=dev, force=force, resume=resume)
+        kw = dict(preset=preset, seeds=seeds, device=device, force=force, resume=resume)
         run_experiment(dataset, by_task, out, log=typer.echo, progress=step, **kw)
     typer.echo((out / "decision_table.md").read_text())
     typer.echo(f"wrote {out}/: decision_table, quality_embedding, quality_groups (.md/.csv/.png), runs.csv")

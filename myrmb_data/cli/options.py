@@ -64,7 +64,9 @@ ForceOpt = typer.Option(False, "--force", help="replace an existing output (kept
 WorkersOpt = typer.Option(None, "--workers", min=1, help="processes (default: up to 2)")
 DatasetOpt = typer.Option(Path("myrmb.h5"), "--dataset", help="a MyRMB dataset file")
 FileArg = typer.Argument(..., help="a MyRMB dataset file")
-DeviceOpt = typer.Option("auto", "--device", help=DEVICE_HELP)
+# resolved while the command line is parsed: a device this machine lacks is refused before a command
+# imports torch (seconds)
+DeviceOpt = typer.Option("auto", "--device", help=DEVICE_HELP, callback=lambda spec: resolve_device(spec))
 JsonOpt = typer.Option(False, "--json", help="print JSON")
 WeightsDirOpt = typer.Option(None, "--weights-dir", help="extra folder to look for weight files in")
 SplitOpt = typer.Option("test", "--split", help="the split to score")
@@ -118,18 +120,13 @@ def split_or_all(split: str) -> str | None:
     return None if split == "all" else split
 
 
-def device(spec: str) -> str:
-    """``--device``, resolved (one line and exit 2 for a device this machine lacks)."""
-    return resolve_device(spec)
-
-
 @contextlib.contextmanager
-def training_run(spec: str) -> Iterator[tuple[str, object, bool]]:
-    """(device, stage timer, is rank 0) of a training command, inside torchrun's process group when
-    launched by it; only rank 0 shows progress."""
+def training_run(device: str) -> Iterator[tuple[str, object, bool]]:
+    """(device, stage timer, is rank 0) of a training command on its resolved ``--device``, inside
+    torchrun's process group when launched by it; only rank 0 shows progress."""
     from myrmb_data.progress import StageTimer
     from myrmb_data.training import is_main, process_group
 
-    with process_group(device(spec)) as dev:
+    with process_group(device) as dev:
         main = is_main()
         yield dev, StageTimer(show=None if main else False), main
