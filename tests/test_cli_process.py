@@ -355,3 +355,26 @@ def test_a_device_this_machine_lacks_is_refused_without_starting_torch():
     assert lines[1].startswith("--device cuda:1: this machine has no CUDA GPU")
     assert lines[2] == "unknown device 'tpu'; valid: auto (cuda when present), cpu, cuda or cuda:N"
     assert lines[3] == f"cpu {_gpu_nodes()}"  # torch started only where a GPU device node exists
+
+
+_REFUSES_MISSING_INPUTS = """
+import sys
+from myrmb_data.cli import run
+for args in (["train-iqa", "--out", "m.pt"], ["judge-agreement", "x.h5", "--policy", "low=p.pt"]):
+    print(run([*args, "--device", "cpu"]), "torch" in sys.modules)
+"""
+
+
+def test_a_missing_input_is_refused_before_torch_starts(tmp_path):
+    res = subprocess.run(
+        [sys.executable, "-c", _REFUSES_MISSING_INPUTS],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+    )
+    assert res.stdout.split() == ["2", "False", "2", "False"], res.stdout + res.stderr
+    assert res.stderr.splitlines() == [
+        "myrmb: error: myrmb.h5: no such file",
+        "myrmb: error: x.h5: no such file",
+    ]

@@ -184,6 +184,10 @@ def test_the_narrow_resnets_blocks_are_torchvisions_to_the_bit(monkeypatch):
     a, b = ours.state_dict(), theirs.state_dict()
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
     x = torch.randn(2, 3, 64, 64)
+    ours(x).square().sum().backward()
+    theirs(x).square().sum().backward()
+    grads = [(p.grad, q.grad) for p, q in zip(ours.parameters(), theirs.parameters(), strict=True)]
+    assert all(torch.equal(g, h) for g, h in grads)  # training takes the same steps too
     with torch.no_grad():
         assert torch.equal(ours(x), theirs(x))
 

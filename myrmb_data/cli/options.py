@@ -19,6 +19,7 @@ import typer
 from myrmb_data.devices import DEVICE_HELP, resolve_device
 from myrmb_data.errors import MyRMBError
 from myrmb_data.exports import FORMATS
+from myrmb_data.fileio import require_file
 from myrmb_data.iqa.registry import METHODS
 from myrmb_data.presets import IQA_PRESETS, PRESETS
 from myrmb_data.store import COMPRESSIONS, SPLITS
@@ -62,10 +63,12 @@ TrustOpt = typer.Option(
 )
 ForceOpt = typer.Option(False, "--force", help="replace an existing output (kept until the new one is whole)")
 WorkersOpt = typer.Option(None, "--workers", min=1, help="processes (default: up to 2)")
-DatasetOpt = typer.Option(Path("myrmb.h5"), "--dataset", help="a MyRMB dataset file")
-FileArg = typer.Argument(..., help="a MyRMB dataset file")
-# resolved while the command line is parsed: a device this machine lacks is refused before a command
-# imports torch (seconds)
+# Inputs and the device are checked while the command line is parsed, so that a missing file or GPU is
+# refused before a command imports torch (seconds); the readers check them again, with the same words.
+DatasetOpt = typer.Option(
+    Path("myrmb.h5"), "--dataset", help="a MyRMB dataset file", callback=lambda p: require_file(p)
+)
+FileArg = typer.Argument(..., help="a MyRMB dataset file", callback=lambda p: require_file(p))
 DeviceOpt = typer.Option("auto", "--device", help=DEVICE_HELP, callback=lambda spec: resolve_device(spec))
 JsonOpt = typer.Option(False, "--json", help="print JSON")
 WeightsDirOpt = typer.Option(None, "--weights-dir", help="extra folder to look for weight files in")
