@@ -9,8 +9,8 @@ channels-last, ``JUDGE_THREADS`` threads, as ``reference_policy`` trains them) t
   forward and backward over the K batches, one optimiser over the stacked parameters (in NCHW:
   ``vmap`` cannot query the channels-last layout).
 It prints the seconds per panel step each way and their ratio. Measured on a 2-core AMD EPYC
-(AVX-512 F and BF16, no AMX; kernels pinned to AVX2), K=3, high level: batched/one-by-one 1.42 at width
-8, 1.09 at 16, 1.32 at 32 (0.86, 2.13 and 4.56 s one by one): batching the panel is slower. The
+(AVX-512 F and BF16, no AMX; kernels pinned to AVX2), K=3, high level: batched/one-by-one 2.12 at width
+8, 1.56 at 16, 1.47 at 32 (0.64, 1.89 and 4.94 s one by one): batching the panel is slower. The
 inputs are random uint8 views of the real size: compute only (rendering the clean samples is apart).
 """
 
@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import copy
 import time
+from unittest import mock
 
 import numpy as np
 import torch
@@ -52,10 +53,22 @@ def one_by_one(models, batches, cfg) -> float:
     return timed(step)
 
 
+def nchw(x: torch.Tensor) -> torch.Tensor:
+    """``policy.images_to_input`` without its channels-last copy."""
+    return (x.permute(0, 3, 1, 2).float() / 255.0 - policy.PIXEL_MEAN) / policy.PIXEL_STD
+
+
 def batched(models, batches, cfg) -> float:
-    # vmap cannot ask a tensor for its channels-last layout: the batched judges compute in NCHW
-    policy.images_to_input = lambda x: (x.permute(0, 3, 1, 2).float() / 255.0 - 0.5) / 0.25
-    policy.GroupNorm.forward = torch.nn.GroupNorm.forward
+    # vmap cannot ask a tensor for its channels-last layout: the batched judges compute in NCHW, and
+    # only while they are timed (the one-by-one peer of the next width trains as the toolkit does)
+    with (
+        mock.patch.object(policy, "images_to_input", nchw),
+        mock.patch.object(policy.GroupNorm, "forward", torch.nn.GroupNorm.forward),
+    ):
+        return _batched(models, batches, cfg)
+
+
+def _batched(models, batches, cfg) -> float:
     params, buffers = stack_module_state(models)
     base = copy.deepcopy(models[0]).to("meta")
     opt = torch.optim.AdamW(list(params.values()), lr=1e-4)
