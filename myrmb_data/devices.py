@@ -23,11 +23,13 @@ def resolve_device(spec: str) -> str:
     m = re.fullmatch(r"cuda(?::(\d+))?", spec)
     if spec not in ("cpu", "auto") and m is None:
         raise MyRMBError(f"unknown device {spec!r}; valid: {DEVICE_HELP}")
+    if spec == "cpu":
+        return "cpu"
     # without starting torch (seconds) where the machine has no GPU at all: a command scoring with
     # OpenCV never needs it, and a refusal need not wait for it
-    if spec == "cpu" or (spec == "auto" and "torch" not in sys.modules and not _gpu_nodes()):
-        return "cpu"
-    if m is not None and "torch" not in sys.modules and not _gpu_nodes():
+    if "torch" not in sys.modules and not _gpu_nodes():
+        if spec == "auto":
+            return "cpu"
         raise MyRMBError(f"--device {spec}: this machine has no CUDA GPU (no GPU device in /dev)")
     import torch
 

@@ -126,7 +126,7 @@ class BasicBlock(nn.Module):
     judge, which is narrower than the paper's width, needs no torchvision: importing it starts
     ``torch._dynamo`` and took 2.8 s of every command that trains or loads a judge."""
 
-    def __init__(self, inplanes: int, planes: int, stride: int = 1, downsample=None, norm_layer=None):
+    def __init__(self, inplanes: int, planes: int, stride: int = 1, downsample=None, *, norm_layer) -> None:
         super().__init__()
         self.conv1 = nn.Conv2d(inplanes, planes, 3, stride=stride, padding=1, bias=False)
         self.bn1 = norm_layer(planes)
@@ -134,7 +134,6 @@ class BasicBlock(nn.Module):
         self.conv2 = nn.Conv2d(planes, planes, 3, padding=1, bias=False)
         self.bn2 = norm_layer(planes)
         self.downsample = downsample
-        self.stride = stride
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         out = self.bn2(self.conv2(self.relu(self.bn1(self.conv1(x)))))

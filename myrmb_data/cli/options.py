@@ -69,7 +69,7 @@ DatasetOpt = typer.Option(
     Path("myrmb.h5"), "--dataset", help="a MyRMB dataset file", callback=lambda p: require_file(p)
 )
 FileArg = typer.Argument(..., help="a MyRMB dataset file", callback=lambda p: require_file(p))
-DeviceOpt = typer.Option("auto", "--device", help=DEVICE_HELP, callback=lambda spec: resolve_device(spec))
+DeviceOpt = typer.Option("auto", "--device", help=DEVICE_HELP, callback=resolve_device)
 JsonOpt = typer.Option(False, "--json", help="print JSON")
 WeightsDirOpt = typer.Option(None, "--weights-dir", help="extra folder to look for weight files in")
 SplitOpt = typer.Option("test", "--split", help="the split to score")
