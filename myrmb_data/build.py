@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import math
 import platform
 import time
 from dataclasses import dataclass, replace
@@ -21,7 +20,7 @@ import torch
 
 from myrmb_data import __version__, kernels
 from myrmb_data import distortions as D
-from myrmb_data.devices import device_name, label_kernels, physical_memory, resolve_precision, torch_threads
+from myrmb_data.devices import device_name, label_kernels, resolve_precision, torch_threads
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import atomic_target, check_writable, make_folder
 from myrmb_data.policy import Policy, decide
@@ -54,7 +53,6 @@ from myrmb_data.store import (
     decision_rows,
     hdf5_versions,
     sample_id,
-    write_references,
 )
 from myrmb_data.tasks import TASKS, task_spec
 from myrmb_data.training import autocast, to_device
@@ -451,37 +449,6 @@ def _label_task(
             rows = label_chunk(task, ids, cfg, source, judges, splits)
             writer.write(task, (a - refs.start) * cfg.per_reference, rows)
             step(len(ids))
-
-
-def write_reference_file(
-    source: ReferenceSource,
-    task: str,
-    count: int,
-    out: Path,
-    *,
-    seed: int = 0,
-    workers: int = 1,
-    force: bool = False,
-    timer: StageTimer | None = None,
-) -> None:
-    """``myrmb references``: ``count`` clean references of ``task`` into an HDF5 references file
-    (rendered in memory, then written: a count whose samples exceed this machine's memory is refused
-    before any work)."""
-    spec = task_spec(task)
-    need = count * sum(np.dtype(f.dtype).itemsize * math.prod(f.shape) for f in spec.all_features)
-    have = physical_memory()
-    if have is not None and need > have:
-        raise MyRMBError(
-            f"--count {count}: {count:,} {task}-level references take {need / 2**30:,.1f} GiB in memory, "
-            f"more than this machine's {have / 2**30:.1f} GiB; ask for fewer"
-        )
-    check_writable(out, force)
-    timer = timer or StageTimer(show=False)
-    with timer.stage(f"render {task}", count) as step:
-        batch = source.references(spec.name, range(count), seed, workers=workers, progress=step)
-    with timer.stage("write"):
-        attrs = {"source": source.describe(), "seed": seed, "count": count}
-        write_references(out, batch, attrs, force=force)
 
 
 def create_dataset(

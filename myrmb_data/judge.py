@@ -27,7 +27,6 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy import stats as sps
 
 from myrmb_data.errors import MyRMBError
 from myrmb_data.heads import Categorical
@@ -43,6 +42,8 @@ def auc(score: np.ndarray, positive: np.ndarray) -> float:
     pos, neg = score[positive], score[~positive]
     if not len(pos) or not len(neg):
         return float("nan")
+    from scipy import stats as sps  # here: importing it takes most of a second `myrmb info` does not need
+
     u = sps.mannwhitneyu(pos, neg, alternative="two-sided").statistic
     return float(u / (len(pos) * len(neg)))
 
@@ -56,6 +57,8 @@ def harmful(rise: np.ndarray, clean: np.ndarray) -> np.ndarray:
 def spearman(a: np.ndarray, b: np.ndarray) -> float:
     if len(a) < 3 or np.ptp(a) == 0 or np.ptp(b) == 0:
         return float("nan")
+    from scipy import stats as sps
+
     return float(sps.spearmanr(a, b).statistic)
 
 

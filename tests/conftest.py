@@ -9,14 +9,20 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 # core another test process needs (the judges train on 2 threads whatever the suite's count); on 2
 # cores test_panel.py and test_reproducible.py took 131 and 113 s spinning, 90 s passive
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+# and the `myrmb` processes the tests start keep the package's compiled bytecode (__pycache__, ignored by
+# git): where the environment says PYTHONDONTWRITEBYTECODE, every one of the suite's ~250 processes
+# would compile the package again, about 0.3 s of CPU each
+os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
 
 # first: importing myrmb_data pins the CPU kernels (myrmb_data.kernels) before numpy, cv2 and torch start
 import myrmb_data  # noqa: E402, F401
 
 # isort: split
 import dataclasses
+import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -71,11 +77,29 @@ def baselines_script():
 
 
 @pytest.fixture(scope="session")
-def policy_cache(tmp_path_factory):
-    """A private reference-policy cache for the whole session."""
-    import os
+def run_dir(tmp_path_factory, worker_id) -> Path:
+    """A folder every xdist worker of this run shares (the parent of their own temporary folders)."""
+    base = tmp_path_factory.getbasetemp()
+    return base if worker_id == "master" else base.parent
 
-    path = tmp_path_factory.mktemp("policy-cache")
+
+def made_once(path: Path, make) -> None:
+    """``make(path)`` by the first worker that asks; the others wait for it and reuse what it made."""
+    from filelock import FileLock
+
+    done = path.with_name(path.name + ".done")
+    with FileLock(path.with_name(path.name + ".lock")):
+        if not done.exists():
+            make(path)
+            done.touch()
+
+
+@pytest.fixture(scope="session")
+def policy_cache(run_dir):
+    """A private reference-policy cache for the whole run, shared by its workers (entries are written
+    atomically, as two users' builds share one cache)."""
+    path = run_dir / "policy-cache"
+    path.mkdir(exist_ok=True)
     old = os.environ.get("MYRMB_CACHE")
     os.environ["MYRMB_CACHE"] = str(path)
     yield path
@@ -86,14 +110,23 @@ def policy_cache(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
-def tiny_build(tmp_path_factory, policy_cache):
-    """One `--preset tiny` dataset (10 + 10 references, 520 rows) that most build tests share."""
+def tiny_build(run_dir, policy_cache):
+    """One `--preset tiny` dataset (10 + 10 references, 520 rows) that most build tests share: made
+    once per run, by the first worker that needs it. Tests copy it before changing it."""
     from myrmb_data.build import BuildConfig, build_dataset
     from myrmb_data.presets import get_preset
 
-    out = tmp_path_factory.mktemp("build") / "tiny.h5"
-    summary = build_dataset(out, BuildConfig("synthetic", get_preset("tiny"), seed=0), log=lambda *_: None)
-    return out, summary
+    out = run_dir / "tiny-build" / "tiny.h5"
+
+    def make(path: Path) -> None:
+        summary = build_dataset(
+            path, BuildConfig("synthetic", get_preset("tiny"), seed=0), log=lambda *_: None
+        )
+        path.with_name("summary.json").write_text(json.dumps(summary))
+
+    out.parent.mkdir(exist_ok=True)
+    made_once(out, make)
+    return out, json.loads(out.with_name("summary.json").read_text())
 
 
 @pytest.fixture(scope="session")

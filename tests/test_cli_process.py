@@ -96,6 +96,10 @@ def test_methods_lists_every_method(exe):
     assert rows["lpips"]["higher_is_better"] is False
     assert rows["clipiqa+"]["kind"] == "nr" and rows["clipiqa+"]["extra"] == "clip"
     assert [w["file"] for w in rows["dists"]["weights"]] == ["vgg16-397923af.pth", "dists_weights.pt"]
+    from myrmb_data.iqa.external import WEIGHT_FREE  # pyiqa's metrics that load no weight file are ready
+
+    ready = {n for n, m in rows.items() if m["ready"] and n.startswith("pyiqa:")}
+    assert ready == {f"pyiqa:{n}" for n in WEIGHT_FREE}
 
 
 def test_card_keeps_a_given_card_in_step(exe, tmp_path):
@@ -329,6 +333,29 @@ def test_a_method_scored_with_opencv_does_not_start_torch(tiny_build):
     assert last == f"0 {_gpu_nodes()}", res.stdout[-500:] + res.stderr[-2000:]
     devices = [r["device"] for r in json.loads("\n".join(result))]
     assert len(devices) == 2 and all(d.startswith("cpu (") and d.endswith(" threads)") for d in devices)
+
+
+_LIGHT_COMMANDS = """
+import sys
+from myrmb_data.cli import run
+codes = [run(["references", "--task", "low", "--count", "3", "--out", sys.argv[2]])]
+codes.append(run(["info", sys.argv[1]]))
+print(*codes, "torch" in sys.modules, "scipy.stats" in sys.modules)
+"""
+
+
+def test_references_and_info_start_neither_torch_nor_scipy_stats(tiny_build, tmp_path):
+    # torch takes seconds to import and scipy.stats most of one: writing references needs no policy,
+    # and `info` only counts
+    out = tmp_path / "refs.h5"
+    res = subprocess.run(
+        [sys.executable, "-c", _LIGHT_COMMANDS, str(tiny_build[0]), str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert res.stdout.strip().splitlines()[-1] == "0 0 False False", res.stdout[-500:] + res.stderr[-2000:]
+    assert out.is_file()
 
 
 _REFUSES_CUDA = """

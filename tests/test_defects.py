@@ -100,12 +100,7 @@ def test_methods_tell_which_pyiqa_metrics_need_weights_and_name_the_missing_file
     lines = ok(myrmb("methods")).splitlines()
     line = {ln.split()[0]: ln for ln in lines}
     assert "no weights needed" in line["pyiqa:gmsd"] and "no weights needed" in line["pyiqa:ms_ssim"]
-    assert "needs weights that pyiqa downloads" in line["pyiqa:lpips"]
-    rows = json.loads(ok(myrmb("methods", "--json")))
-    ready = {r["name"] for r in rows if r["ready"] and r["name"].startswith("pyiqa:")}
-    from myrmb_data.iqa.external import WEIGHT_FREE
-
-    assert ready == {f"pyiqa:{n}" for n in WEIGHT_FREE}
+    assert "needs weights that pyiqa downloads" in line["pyiqa:lpips"]  # `--json`: test_cli_process
     env = {"TORCH_HOME": str(tmp_path / "torch")}
     res = myrmb("eval-iqa", "--method", "pyiqa:lpips", "--dataset", tiny_build[0], env=env)
     hub = tmp_path / "torch" / "hub" / "checkpoints"

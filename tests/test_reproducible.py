@@ -2,6 +2,7 @@
 ``myrmb compare`` to check one build against another."""
 
 import json
+import os
 
 import h5py
 import numpy as np
@@ -46,17 +47,18 @@ def test_the_file_records_the_kernels_that_computed_it(tiny_build):
 
 
 @pytest.mark.slow
-def test_a_judge_trains_to_the_same_bytes_whatever_threads_the_machine_offers(tmp_path):
-    # a machine's core count sets torch's default threads, and oneDNN's gradient sums follow it
-    shas = set()
-    for threads in ("1", "3"):
-        out = tmp_path / f"judge{threads}.pt"
-        env = {"OMP_NUM_THREADS": threads, "MYRMB_CACHE": str(tmp_path / "cache")}
-        ok(myrmb("train-reference-policy", "--task", "low", "--preset", "tiny", "--out", out, env=env))
-        payload = torch.load(out, weights_only=True)
-        assert json.loads(payload["info_json"])["trained_on"]["threads"] == 2
-        shas.add(file_sha256(out))
-    assert len(shas) == 1
+def test_a_judge_trains_to_the_same_bytes_whatever_threads_the_machine_offers(tiny_build, tmp_path):
+    # a machine's core count sets torch's default threads, and oneDNN's gradient sums follow it: the
+    # tiny build's low-level judge was trained where the suite's OpenMP threads were offered (conftest),
+    # this one where two more are
+    out = tmp_path / "judge.pt"
+    more = str(int(os.environ["OMP_NUM_THREADS"]) + 2)
+    env = {"OMP_NUM_THREADS": more, "MYRMB_CACHE": str(tmp_path / "cache")}
+    ok(myrmb("train-reference-policy", "--task", "low", "--preset", "tiny", "--out", out, env=env))
+    payload = torch.load(out, weights_only=True)
+    assert json.loads(payload["info_json"])["trained_on"]["threads"] == 2
+    with h5py.File(tiny_build[0]) as f:
+        assert file_sha256(out) == json.loads(f.attrs["policies"])["low"]["sha256"]
 
 
 @pytest.mark.slow

@@ -552,12 +552,13 @@ def test_a_damaged_chunk_read_by_a_dataloader_worker_is_still_one_line(tiny_buil
 
 
 @pytest.mark.slow
-def test_bit_flips_never_crash_validate_and_data_flips_are_caught(tiny_build, tmp_path):
+def test_bit_flips_never_crash_validate_and_data_flips_are_caught(process_shards, tmp_path):
     import json
     import sys
 
+    # a shard of the tiny build (a third of its rows, its own digest): 250 validations of a smaller file
     path = tmp_path / "flip.h5"
-    shutil.copyfile(tiny_build[0], path)
+    shutil.copyfile(process_shards[0], path)
     res = subprocess.run(
         [sys.executable, __file__, str(path), "0"], capture_output=True, text=True, timeout=900
     )

@@ -25,8 +25,8 @@ def references(
     workers: int = o.WorkersOpt,
 ) -> None:
     """Write COUNT clean reference samples of TASK to an HDF5 file."""
-    from myrmb_data.build import write_reference_file
     from myrmb_data.progress import StageTimer
+    from myrmb_data.references import write_reference_file
     from myrmb_data.sources import get_source
 
     timer = StageTimer()
