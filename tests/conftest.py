@@ -32,7 +32,7 @@ from myrmb_data.iqa import weights
 
 # Module and session fixtures are made once per xdist worker: the tests that share one of these costly
 # ones run on one worker (``--dist loadgroup``, pyproject's addopts), so that it is made once per run.
-_SHARED_ONCE = ("process_shards", "panel_build", "iqa_ckpts", "high_ckpt", "hf_export", "seven")
+_SHARED_ONCE = ("process_shards", "panel_build", "high_ckpt", "hf_export", "seven")
 
 
 def pytest_collection_modifyitems(items):
@@ -127,6 +127,25 @@ def tiny_build(run_dir, policy_cache):
     out.parent.mkdir(exist_ok=True)
     made_once(out, make)
     return out, json.loads(out.with_name("summary.json").read_text())
+
+
+@pytest.fixture(scope="session")
+def iqa_ckpts(run_dir, tiny_build) -> dict[str, Path]:
+    """The tiny build's learned IQA model per task (``myrmb train-iqa --preset tiny``), made once per run."""
+    from myrmb_data.iqa.learned import IQAConfig
+    from myrmb_data.iqa.train import train_iqa
+    from myrmb_data.presets import get_iqa_preset
+
+    folder = run_dir / "iqa-ckpts"
+    folder.mkdir(exist_ok=True)
+    out = {task: folder / f"{task}.pt" for task in ("high", "low")}
+
+    def make(_) -> None:
+        for task, path in out.items():
+            train_iqa(tiny_build[0], IQAConfig(task), get_iqa_preset("tiny", task), path, seed=0)
+
+    made_once(folder / "trained", make)
+    return out
 
 
 @pytest.fixture(scope="session")

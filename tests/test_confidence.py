@@ -22,9 +22,7 @@ from myrmb_data.confidence import (
 from myrmb_data.dataset import MyRMBDataset
 from myrmb_data.errors import MyRMBError
 from myrmb_data.experiment import quality_groups, run_experiment
-from myrmb_data.iqa.learned import IQAConfig
-from myrmb_data.iqa.train import train_iqa
-from myrmb_data.presets import get_decision_preset, get_iqa_preset
+from myrmb_data.presets import get_decision_preset
 from myrmb_data.store import dataset_digest
 from myrmb_data.versions import library_versions
 
@@ -76,16 +74,6 @@ def test_quality_groups_are_five_equal_groups_bad_to_excellent():
     g = quality_groups(q)
     assert sorted(np.bincount(g)) == [20, 21, 21, 21, 20] or set(np.bincount(g)) <= {20, 21}
     assert q[g == 0].max() <= q[g == 1].min() and q[g == 3].max() <= q[g == 4].min()
-
-
-@pytest.fixture(scope="module")
-def iqa_ckpts(tiny_build, tmp_path_factory):
-    d = tmp_path_factory.mktemp("iqa-dec")
-    out = {}
-    for t in ("high", "low"):
-        out[t] = d / f"{t}.pt"
-        train_iqa(tiny_build[0], IQAConfig(t), get_iqa_preset("tiny", t), out[t], seed=0)
-    return out
 
 
 @pytest.mark.slow

@@ -19,14 +19,8 @@ from myrmb_data.store import DatasetFile
 
 
 @pytest.mark.slow
-def test_the_decision_experiment_with_one_seed_writes_its_tables(tiny_build, tmp_path):
-    from myrmb_data.iqa.learned import IQAConfig
-    from myrmb_data.iqa.train import train_iqa
-    from myrmb_data.presets import get_iqa_preset
-
-    path = tiny_build[0]
-    ckpt = tmp_path / "low.pt"
-    train_iqa(path, IQAConfig("low"), get_iqa_preset("tiny", "low"), ckpt, seed=0)
+def test_the_decision_experiment_with_one_seed_writes_its_tables(tiny_build, iqa_ckpts, tmp_path):
+    path, ckpt = tiny_build[0], iqa_ckpts["low"]
     out = tmp_path / "exp"
     args = ["experiment", "decision", "--dataset", path, "--iqa", ckpt, "--preset", "tiny", "--seeds", "1"]
     ok(myrmb(*args, "--out", out))

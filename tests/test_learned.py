@@ -223,7 +223,7 @@ def test_clipiqa_plus_fine_tunes_only_its_prompts(weight_home, tiny_build, tmp_p
     ctx0 = 0.02 * torch.randn(2, CLIPIQA_N_CTX, 512)
     weight_home("clipiqa_plus_prompts", ctx0)
     out = tmp_path / "clip.pt"
-    tr = IQATraining(1, 8, 1e-2, 0, 16, 8)
+    tr = IQATraining(1, 8, 1e-2, 0, 8, 4)  # one step on 8 samples (RN50 takes 0.25 s a view on a CPU thread)
     info = train_iqa(tiny_build[0], IQAConfig("low", model="clipiqa+"), tr, out)
     state = torch.load(out, weights_only=True)["state_dict"]
     assert list(state) == ["ctx"] and not torch.equal(state["ctx"], ctx0)  # only the prompts are stored
