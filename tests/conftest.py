@@ -30,8 +30,9 @@ import torch
 from myrmb_data.fileio import file_sha256
 from myrmb_data.iqa import weights
 
-# Module and session fixtures are made once per xdist worker: the tests that share one of these costly
-# ones run on one worker (``--dist loadgroup``, pyproject's addopts), so that it is made once per run.
+# Module and session fixtures are made once per xdist worker, unless made with ``made_once`` (below): the
+# tests that share one of these costly ones run on one worker (``--dist loadgroup``, pyproject's
+# addopts), so that it is made once per run.
 _SHARED_ONCE = ("process_shards", "panel_build", "high_ckpt", "hf_export", "seven")
 
 
@@ -83,14 +84,15 @@ def run_dir(tmp_path_factory, worker_id) -> Path:
     return base if worker_id == "master" else base.parent
 
 
-def made_once(path: Path, make) -> None:
-    """``make(path)`` by the first worker that asks; the others wait for it and reuse what it made."""
+def made_once(name: Path, make) -> None:
+    """``make()`` by the first worker that asks for ``name``; the others wait for it and reuse what it
+    made."""
     from filelock import FileLock
 
-    done = path.with_name(path.name + ".done")
-    with FileLock(path.with_name(path.name + ".lock")):
+    done = name.with_name(name.name + ".done")
+    with FileLock(name.with_name(name.name + ".lock")):
         if not done.exists():
-            make(path)
+            make()
             done.touch()
 
 
@@ -118,15 +120,29 @@ def tiny_build(run_dir, policy_cache):
 
     out = run_dir / "tiny-build" / "tiny.h5"
 
-    def make(path: Path) -> None:
+    def make() -> None:
         summary = build_dataset(
-            path, BuildConfig("synthetic", get_preset("tiny"), seed=0), log=lambda *_: None
+            out, BuildConfig("synthetic", get_preset("tiny"), seed=0), log=lambda *_: None
         )
-        path.with_name("summary.json").write_text(json.dumps(summary))
+        out.with_name("summary.json").write_text(json.dumps(summary))
 
     out.parent.mkdir(exist_ok=True)
     made_once(out, make)
     return out, json.loads(out.with_name("summary.json").read_text())
+
+
+@pytest.fixture(scope="session")
+def tiny_judges(tiny_build, policy_cache) -> dict[str, Path]:
+    """The cached checkpoint of each judge that labelled the tiny build (the cache also holds the
+    judges that other tests' seeds and sources trained)."""
+    from myrmb_data.store import DatasetFile
+
+    with DatasetFile(tiny_build[0]) as f:
+        used = {task: p["sha256"] for task, p in f.attrs["policies"].items()}
+    return {
+        task: next(p for p in policy_cache.glob(f"policies/{task}-*.pt") if file_sha256(p) == sha)
+        for task, sha in used.items()
+    }
 
 
 @pytest.fixture(scope="session")
@@ -140,7 +156,7 @@ def iqa_ckpts(run_dir, tiny_build) -> dict[str, Path]:
     folder.mkdir(exist_ok=True)
     out = {task: folder / f"{task}.pt" for task in ("high", "low")}
 
-    def make(_) -> None:
+    def make() -> None:
         for task, path in out.items():
             train_iqa(tiny_build[0], IQAConfig(task), get_iqa_preset("tiny", task), path, seed=0)
 

@@ -12,7 +12,6 @@ from myrmb_data import build as B
 from myrmb_data.build import BuildConfig, assign_splits, build_dataset, run_policy
 from myrmb_data.dataset import MyRMBDataset
 from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import file_sha256
 from myrmb_data.presets import get_preset
 from myrmb_data.reference_policy import load_checkpoint
 from myrmb_data.store import SCHEMA_VERSION, content_digest, decode, fields, validate
@@ -234,17 +233,9 @@ def test_bad_build_arguments(tmp_path, run_cli, monkeypatch):
 
 
 @pytest.mark.slow
-def test_given_checkpoints_are_used_and_wrong_ones_refused(tiny_build, tmp_path, run_cli):
-    from myrmb_data.reference_policy import cache_dir
-
+def test_given_checkpoints_are_used_and_wrong_ones_refused(tiny_build, tiny_judges, tmp_path, run_cli):
     path, summary = tiny_build
-    with h5py.File(path) as f:
-        used = json.loads(f.attrs["policies"])
-    # the session cache also holds the policies other tests' sources trained: take the build's own
-    high, low = (
-        next(p for p in cache_dir().glob(f"{t}-*.pt") if file_sha256(p) == used[t]["sha256"])
-        for t in ("high", "low")
-    )
+    high, low = tiny_judges["high"], tiny_judges["low"]
     out = tmp_path / "given.h5"
     code, _, err = run_cli(
         "build-dataset",

@@ -21,7 +21,6 @@ import pandas as pd
 import pytest
 from installed import MYRMB, myrmb, ok, refused
 
-from myrmb_data.fileio import file_sha256
 from myrmb_data.iqa.evaluate import per_sample_scores
 from myrmb_data.store import attrs_digest, content_digest
 
@@ -365,20 +364,11 @@ def psnr_high(tiny_build, tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def seven(tiny_build, tmp_path_factory, policy_cache):
+def seven(tiny_judges, tmp_path_factory):
     """A second tiny build (seed 7): another build, with other labels for the same sample ids. It is
     labelled by the first build's judges, given from the cache, so that none is trained for it."""
-    with h5py.File(tiny_build[0]) as f:
-        used = {task: p["sha256"] for task, p in json.loads(f.attrs["policies"]).items()}
-    judges = [
-        f"{task}={path}"
-        for task, sha in used.items()
-        for path in policy_cache.glob(f"policies/{task}-*.pt")
-        if file_sha256(path) == sha
-    ]
-    assert len(judges) == len(used), judges
     out = tmp_path_factory.mktemp("seven") / "seven.h5"
-    given = [arg for judge in judges for arg in ("--policy", judge)]
+    given = [arg for task, path in tiny_judges.items() for arg in ("--policy", f"{task}={path}")]
     ok(myrmb("build-dataset", "--preset", "tiny", "--seed", "7", *given, "--out", out))
     return out
 

@@ -276,13 +276,12 @@ def test_a_build_killed_anywhere_reruns_to_the_same_digest(tiny_build, policy_ca
 
 
 @pytest.mark.slow
-def test_a_damaged_cached_policy_is_trained_again(tiny_build, policy_cache, tmp_path, run_cli, monkeypatch):
+def test_a_damaged_cached_policy_is_trained_again(
+    tiny_build, tiny_judges, policy_cache, tmp_path, run_cli, monkeypatch
+):
     cache = tmp_path / "cache"
     shutil.copytree(policy_cache, cache)
-    with h5py.File(tiny_build[0]) as f:
-        used = json.loads(f.attrs["policies"])["low"]["sha256"]
-    # the quicker of the two to train again; the session cache also holds other tests' sources' policies
-    low = next(p for p in (cache / "policies").glob("low-*.pt") if file_sha256(p) == used)
+    low = cache / tiny_judges["low"].relative_to(policy_cache)  # the quicker of the two to train again
     whole = low.read_bytes()
     low.write_bytes(whole[: len(whole) // 3])  # a cache entry cut short (a full disk, a bad copy)
     monkeypatch.setenv("MYRMB_CACHE", str(cache))
@@ -366,7 +365,6 @@ def test_arbitrary_payloads_in_valid_records(tmp_path_factory, payload):
 
 
 def test_hand_edited_attributes_are_caught(tiny_build, tmp_path, run_cli):
-    import h5py
 
     path, _ = tiny_build
     cases = {
@@ -395,7 +393,6 @@ def test_hand_edited_attributes_are_caught(tiny_build, tmp_path, run_cli):
 def _fuzz(path: str, seed: int) -> dict:
     """Seeded single-bit flips over a dataset file, each validated and flipped back; run in a child
     process so that a crash of the HDF5 library would fail the test instead of killing the suite."""
-    import h5py
 
     from myrmb_data.store import iter_datasets
 
@@ -478,7 +475,6 @@ BROKEN = {
 
 @pytest.mark.parametrize("broken", BROKEN)
 def test_every_reader_refuses_a_broken_file_in_one_line(tiny_build, tmp_path, run_cli, broken):
-    import h5py
 
     edit, reason = BROKEN[broken]
     path = tmp_path / "broken.h5"
@@ -502,7 +498,6 @@ def test_every_reader_refuses_a_broken_file_in_one_line(tiny_build, tmp_path, ru
 def _damaged_copy(src: Path, path: Path) -> None:
     """``src`` with its low-level wrist45 view stored gzip-compressed (as `--compression gzip` stores
     it) and row 30's deflate stream garbled, as a bad disk block would leave it."""
-    import h5py
 
     shutil.copyfile(src, path)
     with h5py.File(path, "a") as f:

@@ -129,7 +129,7 @@ def content_digest(f: h5py.File, block_rows: int = 2048, progress=None) -> str:
         h.update(f"{name}|{ds.dtype.str}|{ds.shape}\n".encode())
         for a in range(0, ds.shape[0] if ds.shape else 1, block_rows):
             block = np.ascontiguousarray(ds[a : a + block_rows] if ds.shape else ds[()])
-            h.update(block.reshape(-1).view(np.uint8))  # the bytes tobytes() gives, without copying them
+            h.update(block)  # its bytes, as tobytes() gives them, without a copy
             if progress:
                 progress(block.nbytes / MIB)
     return h.hexdigest()
