@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
-# Sets up everything on a fresh machine: the package with its test tools, and (where the machine has
+# Sets up everything on a fresh machine: the package with its test tools, the shipped judges, and (where the machine has
 # Debian's apt and we may use it) Chromium + ChromeDriver for the leaderboard page's browser test.
 set -euo pipefail
 cd "$(dirname "$0")"
 pip install -c constraints.txt -e '.[dev]'
+# the shipped judges (myrmb_data.frozen), which label the default build: a data package of their own
+pip install --no-deps ./judges
 # pyiqa for the tests of `--method pyiqa:NAME`, without its own requirements: they would put
 # opencv-python's cv2 over opencv-python-headless's (the content digest depends on OpenCV's arithmetic)
 # and pull transformers, bitsandbytes and tensorboard, none of which its weight-free metrics import.

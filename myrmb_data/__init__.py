@@ -22,7 +22,7 @@ import importlib
 
 from myrmb_data import kernels as _kernels
 
-__version__ = "0.2.0"
+__version__ = "0.3.0"
 
 _kernels.pin()  # before torch starts: the same kernels, and so the same dataset, on every x86-64 CPU
 

@@ -18,21 +18,24 @@ import cv2
 import numpy as np
 import torch
 
-from myrmb_data import __version__, kernels
+from myrmb_data import __version__, frozen, kernels
 from myrmb_data import distortions as D
 from myrmb_data.devices import device_name, label_kernels, resolve_precision, torch_threads
 from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import atomic_target, check_writable, make_folder
+from myrmb_data.fileio import atomic_target, check_writable, make_folder, require_file
 from myrmb_data.policy import Policy, decide
 from myrmb_data.presets import LABEL_PRECISION, PolicyTraining, Preset
 from myrmb_data.progress import StageTimer
 from myrmb_data.reference_policy import (
     cache_dir,
     cache_key,
+    description_key,
+    description_of,
     load_checkpoint,
     save_checkpoint,
     to_torch,
     train_reference_policy,
+    training_description,
     training_on,
 )
 from myrmb_data.seeding import rng as make_rng
@@ -71,9 +74,14 @@ class BuildConfig:
     label_threads: int = 2  # torch threads of the label embeddings (their last bits depend on it)
     trust_pickle: bool = False  # allow sources whose files are pickles (luo-raw)
     device: str = "cpu"  # policy training and label embeddings (recorded as ``label_device``)
-    judges: int = 1  # per task: judges trained from seeds seed .. seed + judges - 1; >1 labels by the panel
+    # per task: judges of seeds seed .. seed + judges - 1 (None: the preset's); >1 labels by the panel
+    judges: int | None = None
+    # train every judge (or take it from the cache) even where a shipped judge was trained for it
+    train_judges: bool = False
 
     def __post_init__(self) -> None:
+        if self.judges is None:
+            object.__setattr__(self, "judges", self.preset.judges)
         # resolved once, here, so that every shard and the file record the precision actually used
         object.__setattr__(self, "precision", resolve_precision(self.precision, self.device))
         if self.compression not in COMPRESSIONS:
@@ -118,19 +126,26 @@ def resolve_policy(
     log=print,
     judge: int = 0,
 ) -> LoadedPolicy:
-    """Load ``given``, or the cached policy of this configuration, or train (and cache) one; ``judge``
-    j of a panel is trained from seed ``cfg.seed + j``."""
+    """Load ``given``, or the shipped judge trained for this configuration (``frozen``), or the cached
+    policy of this configuration, or train (and cache) one; ``judge`` j of a panel is trained from seed
+    ``cfg.seed + j``."""
     if given is not None:
         policy, info, sha = load_checkpoint(given, task)
         return LoadedPolicy(policy, info, sha, str(given))
     train = judge_training(cfg, task)
     seed = cfg.seed + judge
+    shipped = None if cfg.train_judges else frozen.shipped_for(task, source, seed, train, device=cfg.device)
+    if shipped is not None:
+        path = frozen.locate(shipped)
+        policy, info, sha = load_checkpoint(path, task)
+        frozen.check(path, shipped, sha)  # the bytes loaded, not only those hashed before
+        return LoadedPolicy(policy, info, sha, str(path))
     path = cache_dir() / f"{task}-{cache_key(task, source, seed, train, device=cfg.device)}.pt"
     if path.exists():
+        want = description_key(training_description(task, source, seed, train, device=cfg.device))
         try:
-            policy, info, sha = load_checkpoint(path, task)
-            return LoadedPolicy(policy, info, sha, str(path))
-        except MyRMBError as exc:  # the cache is the toolkit's own: a damaged entry is a miss
+            return _cached(path, task, want)
+        except MyRMBError as exc:  # the cache is the toolkit's own: a damaged or foreign entry is a miss
             log(f"the cached policy cannot be used ({exc}); training it again")
     try:
         make_folder(path.parent)
@@ -146,8 +161,34 @@ def resolve_policy(
         policy, info = train_reference_policy(
             task, source, seed, train, workers=workers, device=cfg.device, progress=step
         )
-    save_checkpoint(path, policy, info)
+    sha = save_checkpoint(path, policy, info)
+    with atomic_target(_sha_file(path), force=True) as tmp:
+        tmp.write_text(sha + "\n")
     policy, info, sha = load_checkpoint(path, task)
+    return LoadedPolicy(policy, info, sha, str(path))
+
+
+def _sha_file(path: Path) -> Path:
+    """Where the cache records the SHA-256 of the judge it stored under ``path``."""
+    return path.with_name(path.name + ".sha256")
+
+
+def _cached(path: Path, task: str, want: str) -> LoadedPolicy:
+    """The cached judge at ``path``, believed only where its bytes are those the cache stored and its own
+    record is of the configuration its name was made from (``want``: a ``description_key``)."""
+    policy, info, sha = load_checkpoint(path, task)
+    record = _sha_file(path)
+    stored = record.read_text().strip() if record.is_file() else None
+    if stored != sha:
+        why = "no SHA-256 recorded for it" if stored is None else "its SHA-256 is not the one stored"
+        raise MyRMBError(f"{path.name}: {why}")
+    try:
+        got = description_key(description_of(info))
+    except (KeyError, TypeError):
+        got = None
+    if got != want:
+        seed = info.get("data", {}).get("seed") if isinstance(info.get("data"), dict) else None
+        raise MyRMBError(f"{path.name}: it records another configuration than its name's (seed {seed})")
     return LoadedPolicy(policy, info, sha, str(path))
 
 
@@ -169,7 +210,7 @@ def resolve_panel(
 ) -> list[LoadedPolicy]:
     """The build's ``cfg.judges`` judges of ``task``: the checkpoints ``given`` (one per judge), or
     each judge's cached or newly trained policy (``resolve_policy``)."""
-    paths = checkpoint_list(given)
+    paths = [require_file(p, "checkpoint") for p in checkpoint_list(given)]
     if paths and len(paths) != cfg.judges:
         raise MyRMBError(
             f"{task}-level judges: {len(paths)} checkpoint(s) given for a panel of {cfg.judges}; "
@@ -459,15 +500,17 @@ def create_dataset(
     *,
     force: bool = False,
     workers: int = 1,
-    judges: int = 1,
+    judges: int | None = None,
     log=print,
 ) -> dict:
     """Build a MyRMB dataset file, as ``myrmb build-dataset`` does; returns the build summary.
 
     ``preset`` is ``"paper"`` (56,992 samples) or ``"tiny"`` (520, about a minute on a laptop);
     ``source`` is ``"synthetic"`` (the embedded world), ``"luo-raw:PATH"`` or ``"rlds:PATH"``. The same
-    seed gives the same bytes. The frozen reference policies are trained (or taken from the cache);
-    ``judges`` > 1 labels with a panel of that many per task.
+    seed gives the same bytes. The paper preset's default build (synthetic, seed 0) is labelled by the
+    shipped panel (``frozen``) without training; every other configuration trains its judges (or takes
+    them from the cache). ``judges`` (default: the preset's, 3 for ``paper``, 1 for ``tiny``) > 1
+    labels with a panel of that many per task.
     """
     from myrmb_data.presets import get_preset
 

@@ -1,7 +1,8 @@
 """``myrmb compare A.h5 B.h5``: how far two builds are from each other, field by field (like ``h5diff``,
 but knowing what a MyRMB file means).
 
-For each task: whether the two files hold the same samples (ids, in order), which fields are byte-identical,
+For each task: whether the two files hold the same samples (ids, in order), which fields are byte-identical
+(read and compared, never taken from the digests the files record),
 and for the labels the largest absolute and relative difference of ED and q over the distorted rows and
 their per-sample Spearman correlation. This is how a rebuild is checked against the published build, and
 how two machines' builds are compared.
@@ -50,7 +51,6 @@ def compare(a: Path, b: Path, stage=None) -> dict:
     stage = stage or no_stage
     with DatasetFile(a, complete=True) as fa, DatasetFile(b, complete=True) as fb:
         out: dict = {"a": str(a), "b": str(b), "digests": [fa.digest, fb.digest], "tasks": {}}
-        out["identical"] = fa.digest == fb.digest
         for task in dict.fromkeys([*fa.tasks, *fb.tasks]):
             if task not in fa.tasks or task not in fb.tasks:
                 out["tasks"][task] = {"only_in": str(a if task in fa.tasks else b)}
@@ -75,6 +75,11 @@ def compare(a: Path, b: Path, stage=None) -> dict:
                 k: label_agreement(fa.column(task, k, distorted), fb.column(task, k, distorted))
                 for k in LABELS
             }
+    # from the bytes compared, never from the digests the files record (whoever edits one can keep them)
+    out["identical"] = all(
+        t.get("same_samples") and not t["fields_only_in_one"] and not t["different_fields"]
+        for t in out["tasks"].values()
+    )
     return out
 
 
@@ -84,8 +89,15 @@ def format_compare(rep: dict) -> list[str]:
     lines = [
         f"{rep['a']}: digest {da[:16]}",
         f"{rep['b']}: digest {db[:16]}",
-        "identical content" if rep["identical"] else "the contents differ",
+        "identical content (every field compared byte for byte)"
+        if rep["identical"]
+        else "the contents differ",
     ]
+    if not rep["identical"] and da == db:
+        lines.append(
+            "  though both record the same digest: a file was changed after it was written "
+            "(myrmb validate FILE says which)"
+        )
     for task, t in rep["tasks"].items():
         if "only_in" in t:
             lines.append(f"{task}: only in {t['only_in']}")

@@ -14,6 +14,15 @@ class MyRMBError(Exception):
     """
 
 
+class MyRMBValueError(MyRMBError, ValueError):
+    """A bad value handed to the Python API (an empty image, a level out of range): a ``ValueError`` to
+    Python callers, one line to the CLI."""
+
+
+class MyRMBTypeError(MyRMBError, TypeError):
+    """An argument of the wrong type handed to the Python API (a float level, an int64 image)."""
+
+
 def user_message(exc: MyRMBError) -> str:
     """The one line the user reads. A MyRMBError raised in a DataLoader worker comes back re-raised
     with the worker's traceback in its text ("Caught MyRMBError in DataLoader worker process 0 ...");

@@ -80,6 +80,30 @@ def read_json(path: Path, what: str = "JSON file", max_bytes: int = MAX_JSON_BYT
         raise MyRMBError(f"{path}: not a valid {what} (not JSON: {exc})") from None
 
 
+MAX_CSV_BYTES = 64 << 20
+MAX_CSV_LINE = 64 << 10  # bytes: a row of sample_id,score (or any table a user hands in) is far shorter
+MAX_CSV_COLUMNS = 64
+
+
+def check_csv(path: Path, what: str, max_bytes: int = MAX_CSV_BYTES) -> Path:
+    """Refuse, before any parser builds it in memory, a user's CSV that is larger than ``max_bytes``, has
+    a line longer than ``MAX_CSV_LINE`` bytes or a header of more than ``MAX_CSV_COLUMNS`` columns (a
+    10 MB line of commas grew pandas past 14 GB)."""
+    path = require_file(path, what)
+    if path.stat().st_size > max_bytes:
+        raise MyRMBError(f"{path}: larger than {max_bytes >> 20} MiB, the bound of a {what}")
+    with open(path, "rb") as fh:
+        for number, row in enumerate(iter(lambda: fh.readline(MAX_CSV_LINE + 1), b""), 1):
+            if len(row) > MAX_CSV_LINE:
+                raise MyRMBError(f"{path}: line {number} is longer than {MAX_CSV_LINE >> 10} KiB (a {what})")
+            if number == 1 and row.count(b",") + 1 > MAX_CSV_COLUMNS:
+                raise MyRMBError(
+                    f"{path}: its header has {row.count(b',') + 1} columns, more than a {what}'s "
+                    f"{MAX_CSV_COLUMNS}"
+                )
+    return path
+
+
 def require_folder(path: Path, what: str = "folder") -> Path:
     """``path`` as a Path, refused in one line unless it names a folder (``what`` says whose)."""
     path = Path(path)

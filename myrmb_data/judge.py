@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from myrmb_data import kernels
 from myrmb_data.errors import MyRMBError
 from myrmb_data.heads import Categorical
 from myrmb_data.seeding import shuffled
@@ -177,7 +178,15 @@ def reliability(f: DatasetFile, task: str) -> dict | None:
         "spearman_brown_per_sample": spearman_brown(per_sample),
         "spearman_brown_per_cell": spearman_brown(per_cell),
         "mean_pairwise_spearman": float(np.mean(pairs)),
+        "noise_ceiling": noise_ceiling(spearman_brown(per_sample)),
     }
+
+
+def noise_ceiling(reliability: float) -> float:
+    """The SRCC an ideal predictor (one that knows the noise-free quality) could reach against labels of
+    this reliability: the labels correlate with the noise-free quality at its square root (classical
+    test theory's attenuation, as the noise ceilings of neural and rater data are computed)."""
+    return float(np.sqrt(reliability)) if np.isfinite(reliability) and reliability >= 0 else float("nan")
 
 
 def judge_report(path: Path, psnr: dict[str, np.ndarray] | None = None) -> dict:
@@ -261,6 +270,11 @@ def format_judge(report: dict) -> list[str]:
                 f"({num(p['spearman_brown_per_cell'])}); "
                 f"two judges agree at {num(p['mean_pairwise_spearman'])}"
             )
+            if "noise_ceiling" in p:
+                lines.append(
+                    f"  noise ceiling: an ideal predictor reaches SRCC {num(p['noise_ceiling'])} against "
+                    "these labels (the square root of the whole panel's reliability)"
+                )
     return lines
 
 
@@ -295,6 +309,7 @@ def agreement(
     from myrmb_data.progress import no_stage
     from myrmb_data.reference_policy import load_checkpoint
 
+    kernels.require_pinned()  # labels as the build's judges did
     inputs = [path, *(p for v in policies.values() for p in checkpoint_list(v))]
     if out is not None:
         check_writable(out, force, inputs)

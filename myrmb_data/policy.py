@@ -53,6 +53,13 @@ class PolicyConfig:
 
     def __post_init__(self) -> None:
         check_width(self.width)
+        task_spec(self.task)  # a known task
+        if self.fusion not in FUSIONS:
+            raise ValueError(f"fusion must be one of {', '.join(FUSIONS)}, got {self.fusion!r}")
+        if not isinstance(self.history, bool):
+            raise ValueError(f"history must be true or false, got {self.history!r}")
+        if not self.views or not all(isinstance(v, str) for v in self.views):
+            raise ValueError(f"views must be camera names, got {self.views!r}")
 
     @classmethod
     def for_task(cls, task: str, width: int = PAPER_WIDTH) -> PolicyConfig:
@@ -96,10 +103,19 @@ class GroupNorm(nn.GroupNorm):
         return super().forward(x)
 
 
+# The widest ResNet-18 built from a recorded config: 4x the paper's, 16x its weights (about 180 M per view),
+# so that an edited checkpoint cannot ask for more memory than a machine has.
+MAX_WIDTH = 256
+
+
 def check_width(width: object) -> None:
-    """A ResNet-18 base width is a whole number of channels, at least 1."""
-    if isinstance(width, bool) or not isinstance(width, int) or width < 1:
-        raise ValueError(f"width must be a whole number >= 1, got {width!r}")
+    """A ResNet-18 base width is a whole number of channels from 1 to ``MAX_WIDTH`` whose every layer
+    (``width`` x 1, 2, 4, 8 channels) GroupNorm can split: below 32 channels, or a multiple of 32."""
+    if isinstance(width, bool) or not isinstance(width, int) or not 1 <= width <= MAX_WIDTH:
+        raise ValueError(f"width must be a whole number from 1 to {MAX_WIDTH}, got {width!r}")
+    bad = [c for c in (width, 2 * width, 4 * width, 8 * width) if c >= 32 and c % 32]
+    if bad:
+        raise ValueError(f"width {width}: a {bad[0]}-channel layer is neither below 32 nor a multiple of 32")
 
 
 def resnet18_gn(width: int = PAPER_WIDTH) -> nn.Module:

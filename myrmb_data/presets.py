@@ -34,6 +34,7 @@ class Preset:
     levels: tuple[int, ...] = tuple(range(1, MAX_LEVEL + 1))
     split: tuple[float, float, float] = (0.6, 0.2, 0.2)  # train / val / test, by reference
     chunk: int = 16  # references processed together (memory is bounded by this, not by the dataset size)
+    judges: int = 1  # judges per task of a build by default (the paper preset: the shipped panel's 3)
 
     def count(self, task: str) -> int:
         """Reference samples of ``task`` in a build of this preset."""
@@ -51,7 +52,7 @@ class Preset:
         }
 
 
-PRESETS: dict[str, Preset] = {"paper": Preset("paper"), "tiny": Preset("tiny", chunk=4)}
+PRESETS: dict[str, Preset] = {"paper": Preset("paper", judges=3), "tiny": Preset("tiny", chunk=4)}
 
 
 def get_preset(name: str) -> Preset:

@@ -79,7 +79,9 @@ def train_reference_policy(
     """Train a policy of ``task`` on ``train.n_train`` clean samples of the source's policy stream:
     ``train.steps`` AdamW steps of ``train.batch`` rows drawn with replacement (one "epoch" of the
     training loop), deeply supervised through ``ViewReadouts``, then its held-out metric on
-    ``train.n_val`` samples. On a CPU it trains on ``JUDGE_THREADS`` threads."""
+    ``train.n_val`` samples. On a CPU it trains on ``JUDGE_THREADS`` threads, with the pinned kernels
+    (``kernels.require_pinned``), as a build's judges are."""
+    kernels.require_pinned()
     threads = devices.torch_threads(JUDGE_THREADS) if torch.device(device).type == "cpu" else nullcontext()
     with threads:
         return _train(task, source, seed, train, workers=workers, device=device, progress=progress, log=log)
@@ -177,14 +179,12 @@ def cache_dir() -> Path:
     return Path(root) / "policies"
 
 
-def cache_key(
+def training_description(
     task: str, source: ReferenceSource, seed: int, train: PolicyTraining, *, device: str = "cpu"
-) -> str:
-    """The cache name of the judge this configuration trains. It leaves out the CPU thread count,
-    though that changes the trained weights (``Trainer.runs_on``), so that ``--shard`` builds run on
-    other thread counts label with the one judge their shared cache holds; the checkpoint's
-    ``trained_on`` (copied into the file's ``policies``) says which thread count trained it."""
-    desc = {
+) -> dict:
+    """What defines the judge a configuration trains: its task, data, seed, training and network. A
+    shipped judge (``frozen``) serves every build whose description is the one it was trained from."""
+    return {
         "task": task,
         "source": source.describe(),
         "seed": seed,
@@ -192,7 +192,34 @@ def cache_key(
         "config": PolicyConfig.for_task(task, train.width).to_dict(),
         "format": CHECKPOINT_FORMAT,
         "training_revision": TRAINING_REVISION,
-        "toolkit": __version__,
-        "kernels": kernels.tag(),  # a judge trained on other kernels is another judge
     }
+
+
+def description_of(info: dict) -> dict:
+    """The ``training_description`` a checkpoint's own record says it was trained from."""
+    return {
+        "task": info["config"]["task"],
+        "source": info["data"]["source"],
+        "seed": info["data"]["seed"],
+        "training": info["training"],
+        "config": info["config"],
+        "format": info["format"],
+        "training_revision": info.get("training_revision"),
+    }
+
+
+def description_key(desc: dict) -> str:
     return hashlib.sha256(json.dumps(desc, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def cache_key(
+    task: str, source: ReferenceSource, seed: int, train: PolicyTraining, *, device: str = "cpu"
+) -> str:
+    """The cache name of the judge this configuration trains: its ``training_description`` with the
+    toolkit version and the kernels (a judge trained on other kernels is another judge). It leaves out
+    the CPU thread count, though that changes the trained weights (``Trainer.runs_on``), so that
+    ``--shard`` builds run on other thread counts label with the one judge their shared cache holds;
+    the checkpoint's ``trained_on`` (copied into the file's ``policies``) says which thread count
+    trained it."""
+    desc = training_description(task, source, seed, train, device=device)
+    return description_key({**desc, "toolkit": __version__, "kernels": kernels.tag()})

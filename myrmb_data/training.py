@@ -28,7 +28,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from myrmb_data import checkpoints, devices
+from myrmb_data import checkpoints, devices, kernels
 from myrmb_data.errors import MyRMBError
 
 Batch = dict[str, torch.Tensor]
@@ -148,6 +148,7 @@ class Trainer:
         params: list[nn.Parameter] | None = None,
         loader_workers: int | None = None,
     ) -> None:
+        kernels.mode()  # an unknown $MYRMB_KERNELS is refused by every training, not obeyed
         self.device = torch.device(device)
         cuda = self.device.type == "cuda"
         # on a GPU: bf16 autocast and channels-last always (tensor cores), and batches collated by

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from myrmb_data import distortions as D
-from myrmb_data.errors import MyRMBError
+from myrmb_data.errors import MyRMBError, MyRMBTypeError, MyRMBValueError
 from myrmb_data.seeding import rng as make_rng
 
 
@@ -42,7 +42,9 @@ def _as_rgb_uint8(image: np.ndarray, what: str) -> tuple[np.ndarray, tuple]:
     and what ``_restore`` needs to give the result the input's layout and dtype back."""
     if not isinstance(image, np.ndarray) or image.ndim not in (2, 3, 4):
         shape = getattr(image, "shape", None)
-        raise MyRMBError(f"{what}: expected an image array (H, W[, C]) or (N, H, W, C), got shape {shape}")
+        raise MyRMBTypeError(
+            f"{what}: expected an image array (H, W[, C]) or (N, H, W, C), got shape {shape}"
+        )
     layout = "hw" if image.ndim == 2 else "nhwc" if image.ndim == 4 else "hwc"
     if layout == "hwc" and image.shape[-1] not in (1, 3) and image.shape[0] in (1, 3):
         layout = "chw"  # numpy images are HWC; CHW only where the last axis cannot be channels
@@ -53,16 +55,33 @@ def _as_rgb_uint8(image: np.ndarray, what: str) -> tuple[np.ndarray, tuple]:
     else:
         arr = image[None] if layout == "hwc" else image
     if arr.shape[-1] not in (1, 3):
-        raise MyRMBError(f"{what}: expected 1 or 3 channels, got shape {image.shape}")
+        raise MyRMBValueError(f"{what}: expected 1 or 3 channels, got shape {image.shape}")
+    if 0 in arr.shape:
+        raise MyRMBValueError(f"{what}: the image is empty (shape {image.shape})")
     if arr.dtype == np.uint8:
         u8 = arr
     elif np.issubdtype(arr.dtype, np.floating):
-        u8 = (np.clip(arr, 0, 1) * 255).round().astype(np.uint8)
+        if not np.isfinite(arr).all():
+            raise MyRMBValueError(f"{what}: the float image has NaN or infinite values")
+        lo, hi = float(arr.min()), float(arr.max())
+        if lo < 0 or hi > 1:
+            raise MyRMBValueError(
+                f"{what}: a float image must lie in [0, 1], found {lo:g}..{hi:g} (for 0..255 values, "
+                "pass uint8 or divide by 255)"
+            )
+        u8 = (arr * 255).round().astype(np.uint8)
     else:
-        raise MyRMBError(f"{what}: expected uint8 or float images, got {arr.dtype}")
+        raise MyRMBTypeError(f"{what}: expected uint8 or float images, got {arr.dtype}")
     channels = arr.shape[-1]
     rgb = np.repeat(u8, 3, axis=-1) if channels == 1 else u8
     return np.ascontiguousarray(rgb), (layout, channels, image.dtype)
+
+
+def _level(value: object, what: str) -> int:
+    """A distortion level as an int; a float, a string or a bool is a ``TypeError`` naming ``what``."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise MyRMBTypeError(f"{what} must be an int (1..5), or a pair (lo, hi) of ints, got {value!r}")
+    return int(value)
 
 
 def _restore(rgb: np.ndarray, how: tuple) -> np.ndarray:
@@ -113,7 +132,7 @@ def corrupt(
             raise MyRMBError(f"corrupt: give corruption_name, or corruption_number in 0..{len(names) - 1}")
         corruption_name = names[corruption_number]
     spec = D.get_distortion(corruption_name)
-    params = spec.params(severity)
+    params = spec.params(_level(severity, "corrupt: severity"))
     rgb, how = _as_rgb_uint8(image, "corrupt: image")
     if rgb.shape[0] != 1:
         raise MyRMBError(f"corrupt: one image at a time, got shape {image.shape}")
@@ -146,12 +165,21 @@ class MyRMBDistortion(torch.nn.Module):
     ) -> None:
         super().__init__()
         spec = D.get_distortion(type)
-        lo, hi = (level, level) if isinstance(level, (int, np.integer)) else tuple(level)
-        spec.params(lo), spec.params(hi)  # an unknown type or level is refused here
+        if isinstance(level, (tuple, list)) and len(level) == 2:
+            lo, hi = (_level(v, "MyRMBDistortion: level") for v in level)
+        else:
+            lo = hi = _level(level, "MyRMBDistortion: level")
+        for v in (lo, hi):
+            if not 1 <= v <= len(spec.levels):
+                raise MyRMBValueError(
+                    f"MyRMBDistortion: level {v} of {type!r} is outside 1..{len(spec.levels)}"
+                )
         if lo > hi:
-            raise MyRMBError(f"MyRMBDistortion: level range ({lo}, {hi}) is empty")
+            raise MyRMBValueError(f"MyRMBDistortion: level range ({lo}, {hi}) is empty")
+        if isinstance(p, bool) or not isinstance(p, (int, float, np.floating, np.integer)):
+            raise MyRMBTypeError(f"MyRMBDistortion: p must be a number in [0, 1], got {p!r}")
         if not 0.0 <= p <= 1.0:
-            raise MyRMBError(f"MyRMBDistortion: p must be in [0, 1], got {p}")
+            raise MyRMBValueError(f"MyRMBDistortion: p must be in [0, 1], got {p}")
         if key is not None and (seed is None or lo != hi or p != 1.0):
             raise MyRMBError(
                 "MyRMBDistortion: a key names a build's draw: it needs the build's seed, one level and p=1"

@@ -671,3 +671,138 @@ def test_an_output_on_a_read_only_file_system_is_one_line(tiny_build):
     refused(
         myrmb("eval-iqa", "--method", "psnr", "--dataset", tiny_build[0], "--out", "/proc/r.json"), "/proc"
     )
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "error", "needle"),
+    [
+        ({"level": 2.5}, TypeError, "level must be an int (1..5), or a pair (lo, hi) of ints, got 2.5"),
+        ({"level": "3"}, TypeError, "got '3'"),
+        ({"level": True}, TypeError, "got True"),
+        ({"level": (1, 9)}, ValueError, "level 9 of 'gb' is outside 1..5"),
+        ({"level": (4, 2)}, ValueError, "level range (4, 2) is empty"),
+        ({"p": "half"}, TypeError, "p must be a number in [0, 1]"),
+    ],
+)
+def test_a_transform_refuses_a_level_it_cannot_apply(kwargs, error, needle):
+    """Issue 51: a level or p that is not one names the argument, as a ValueError or TypeError."""
+    from myrmb_data.transforms import MyRMBDistortion
+
+    with pytest.raises(error) as exc:
+        MyRMBDistortion("gb", **kwargs)
+    assert needle in str(exc.value)
+
+
+@pytest.mark.parametrize(
+    ("image", "error", "needle"),
+    [
+        (np.zeros((0, 0, 3), np.uint8), ValueError, "the image is empty (shape (0, 0, 3))"),
+        (np.full((8, 8, 3), np.nan), ValueError, "the float image has NaN or infinite values"),
+        (np.full((8, 8, 3), 200.0), ValueError, "a float image must lie in [0, 1], found 200..200"),
+        (np.zeros((8, 8, 3), np.int64), TypeError, "expected uint8 or float images, got int64"),
+    ],
+)
+def test_a_transform_refuses_an_image_it_cannot_distort(image, error, needle):
+    """Issue 51: an empty, non-finite or out-of-range image is refused before OpenCV sees it (it was a
+    cv2.error, or an all-white image returned silently)."""
+    from myrmb_data.transforms import MyRMBDistortion, corrupt
+
+    for call in (MyRMBDistortion("gb", 2, seed=0), lambda im: corrupt(im, severity=2, corruption_name="gb")):
+        with pytest.raises(error) as exc:
+            call(image)
+        assert needle in str(exc.value)
+    with pytest.raises(TypeError, match="severity must be an int"):
+        corrupt(np.zeros((8, 8, 3), np.uint8), severity=2.5, corruption_name="gb")
+
+
+def test_an_export_replaces_only_an_earlier_export(tiny_build, tmp_path):
+    """Issue 51: --force replaces a folder an export wrote (its record lists what it wrote), never one
+    holding the user's files; they stay as they were."""
+    thesis = tmp_path / "thesis"
+    (thesis / "chapters").mkdir(parents=True)
+    (thesis / "thesis.tex").write_text("\\documentclass{book}")
+    res = myrmb("export", tiny_build[0], "--format", "iqa-folder", "--out", thesis, "--force")
+    refused(res, "not an export of this toolkit", "never a folder of other files")
+    assert (thesis / "thesis.tex").read_text() == "\\documentclass{book}" and (thesis / "chapters").is_dir()
+    out = tmp_path / "iqa"
+    ok(myrmb("export", tiny_build[0], "--format", "iqa-folder", "--out", out))
+    ok(myrmb("export", tiny_build[0], "--format", "iqa-folder", "--out", out, "--force"))  # its own: replaced
+    (out / "notes.txt").write_text("mine")
+    res = myrmb("export", tiny_build[0], "--format", "iqa-folder", "--out", out, "--force")
+    refused(res, "holds 'notes.txt', which its export did not write")
+    assert (out / "notes.txt").read_text() == "mine"
+
+
+def test_a_sample_id_that_is_not_its_rows_is_refused_before_it_names_a_file(tiny_build, tmp_path):
+    """Issue 51: an id of ../../../ESCAPED (digests recomputed) wrote files outside --out."""
+    from myrmb_data.errors import MyRMBError
+    from myrmb_data.exports import file_name
+
+    bad = tmp_path / "bad.h5"
+    shutil.copy(tiny_build[0], bad)
+    with h5py.File(bad, "r+") as f:
+        ids = f["high/sample_id"][()]
+        ids[0] = b"../../../ESCAPED"
+        f["high/sample_id"][()] = ids
+        f.attrs["content_digest"] = content_digest(f)
+        f.attrs["attrs_digest"] = attrs_digest(f)
+    res = myrmb("export", bad, "--format", "iqa-folder", "--out", tmp_path / "out")
+    refused(res, "high/sample_id of row 0 is '../../../ESCAPED', not the id its row makes")
+    assert sorted(p.name for p in tmp_path.rglob("*ESCAPED*")) == []
+    for name in ("../x", "a/b", "..", "", ".hidden"):
+        with pytest.raises(MyRMBError, match="cannot name a file"):
+            file_name(name, "sample id")
+    assert file_name("high-00003-gb-2", "sample id") == "high-00003-gb-2"
+
+
+def _small_disk(tmp_path):
+    """A 1 MB tmpfs (as root), else None: smaller than every export of the tiny build."""
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    if os.geteuid() != 0:
+        return None
+    res = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(disk)], capture_output=True)
+    return disk if res.returncode == 0 else None
+
+
+@pytest.mark.parametrize("fmt", ["iqa-folder", "hf", "lerobot"])
+def test_an_export_onto_a_full_disk_is_one_line_and_leaves_nothing(tiny_build, tmp_path, fmt):
+    """Issue 51: ENOSPC (a 1 MB tmpfs where the machine lets root mount one) or EFBIG (a file-size
+    limit) during an export is one line, exit 2, and nothing of the export is left."""
+    import resource
+
+    disk = _small_disk(tmp_path)
+    try:
+        if disk is not None:
+            res = myrmb("export", tiny_build[0], "--format", fmt, "--out", disk / "out")
+            refused(res, "cannot write the export (No space left on device)")
+            assert os.listdir(disk) == []
+
+        def limit():
+            signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+            resource.setrlimit(resource.RLIMIT_FSIZE, (64 << 10, 64 << 10))  # below the CSVs' size
+
+        cmd = [MYRMB, "export", str(tiny_build[0]), "--format", fmt, "--out", str(tmp_path / "out")]
+        res = subprocess.run(cmd, capture_output=True, text=True, preexec_fn=limit, timeout=300)
+        refused(res, "cannot write the export (File too large)")
+        assert sorted(os.listdir(tmp_path)) == ["disk"]
+    finally:
+        if disk is not None:
+            subprocess.run(["umount", str(disk)], capture_output=True)
+
+
+def test_a_csv_past_its_bounds_is_refused_before_it_is_parsed(tiny_build, tmp_path):
+    """Issue 51: a 10 MB line of ten million columns grew eval-iqa past 14 GB; every user CSV (predictions,
+    labels) is measured first: a line too long, too many columns, too large a file, each said."""
+    wide = tmp_path / "wide.csv"
+    wide.write_bytes(b"sample_id," + b"x," * 5_000_000 + b"score\n")
+    refused(
+        myrmb("eval-iqa", "--predictions", wide, "--dataset", tiny_build[0]), "line 1 is longer than 64 KiB"
+    )
+    many = tmp_path / "many.csv"
+    many.write_text(",".join(["sample_id", "score", *(f"c{i}" for i in range(100))]) + "\n")
+    refused(myrmb("eval-iqa", "--predictions", many, "--dataset", tiny_build[0]), "header has 102 columns")
+    labels = tmp_path / "labels.csv"
+    labels.write_bytes(b"task,sample_id,q\n" + b"high," + b"9" * 70_000 + b",0.5\n")
+    res = myrmb("eval-iqa", "--method", "psnr", "--labels", labels, "--dataset", tiny_build[0])
+    refused(res, "line 2 is longer than 64 KiB (a labels CSV)")

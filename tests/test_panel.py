@@ -79,6 +79,48 @@ def test_stats_report_the_panels_split_half_reliability(panel_build, tiny_build,
     assert "panel of 2 judges: split-half Spearman per sample" in out
     saved = json.loads((tmp_path / "stats" / "judge.json").read_text())
     assert saved["low"]["reliability"]["judges"] == 2
+    # the ceiling: an ideal predictor correlates with the labels at the root of their reliability
+    assert rel["noise_ceiling"] == pytest.approx(np.sqrt(rel["spearman_brown_per_sample"]))
+    assert f"noise ceiling: an ideal predictor reaches SRCC {rel['noise_ceiling']:.3f}" in out
+
+
+def _edited(src, dst, change):
+    """A copy of ``src`` with ``change(f)`` made and its digests recomputed."""
+    from myrmb_data.store import attrs_digest, content_digest
+
+    dst.write_bytes(src.read_bytes())
+    with h5py.File(dst, "r+") as f:
+        change(f)
+        f.attrs["content_digest"] = content_digest(f)
+        f.attrs["attrs_digest"] = attrs_digest(f)
+    return dst
+
+
+def test_a_panels_label_is_checked_against_its_judges(panel_build, tmp_path):
+    """Issue 51: a judge's ED permuted over the distorted rows, or NaN in it, digests recomputed, is
+    refused by validate and by every reader (the export's variance over the judges)."""
+    from installed import myrmb, refused
+
+    def permute(f):
+        ed = f["high/judge_ed/1"][()]
+        rows = np.flatnonzero(f["high/level"][()] > 0)
+        ed[rows] = ed[np.random.default_rng(0).permutation(rows)]
+        f["high/judge_ed/1"][()] = ed
+
+    def nan(f):
+        ed = f["low/judge_ed/1"][()]
+        ed[[3, 5, 7, 9]] = np.nan
+        f["low/judge_ed/1"][()] = ed
+
+    permuted = _edited(panel_build[0], tmp_path / "permuted.h5", permute)
+    with pytest.raises(MyRMBError, match="high/ed is not the panel's label from its judges' ED"):
+        validate(permuted)
+    broken = _edited(panel_build[0], tmp_path / "nan.h5", nan)
+    with pytest.raises(MyRMBError, match="low/judge_ed/1 has 4 NaN or infinite values"):
+        validate(broken)
+    res = myrmb("export", broken, "--format", "iqa-folder", "--out", tmp_path / "out")
+    refused(res, "low/judge_ed/1 has NaN or infinite values")
+    assert not (tmp_path / "out").exists()
 
 
 @pytest.mark.slow

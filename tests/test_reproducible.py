@@ -3,6 +3,7 @@
 
 import json
 import os
+import shutil
 
 import h5py
 import numpy as np
@@ -71,6 +72,17 @@ def test_a_build_on_other_kernels_is_refused_unless_asked_for(tmp_path):
     assert not (tmp_path / "t.h5").exists() and not (tmp_path / "cache").exists()
 
 
+def test_an_unknown_kernel_mode_is_refused_by_every_command_that_trains_or_labels(tiny_build, tmp_path):
+    """Issue 51: ``$MYRMB_KERNELS`` is checked once, where every training and labelling passes."""
+    env = {"MYRMB_KERNELS": "avx9000", "MYRMB_CACHE": str(tmp_path / "cache")}
+    out = tmp_path / "j.pt"
+    train = ("train-reference-policy", "--preset", "tiny", "--task", "low", "--out", out)
+    iqa = ("train-iqa", "--task", "low", "--dataset", tiny_build[0], "--preset", "tiny", "--out", out)
+    for args in (train, iqa, ("build-dataset", "--preset", "tiny", "--out", tmp_path / "t.h5")):
+        refused(myrmb(*args, env=env), "$MYRMB_KERNELS='avx9000'; valid: pinned, native")
+    assert not out.exists() and not (tmp_path / "t.h5").exists()
+
+
 @pytest.mark.slow
 def test_native_kernels_are_recorded_and_their_judges_cached_apart(tiny_build, tmp_path, policy_cache):
     # this process pinned its own kernels, and a child inherits the variables: a user's shell has none
@@ -110,6 +122,26 @@ def test_compare_reports_identical_fields_and_label_closeness(tiny_build, tmp_pa
     m = rep["tasks"]["low"]["labels"]["ed"]
     assert m["max_rel_diff"] == pytest.approx(1e-3, rel=1e-3) and m["spearman"] == pytest.approx(1.0)
     assert rep["tasks"]["high"]["different_fields"] == []
+
+
+def test_compare_believes_no_recorded_digest(tiny_build, tmp_path):
+    """Issue 51: q reversed in place with the digests left as they were, or a task group deleted, is not
+    'identical content'."""
+    path = tiny_build[0]
+    edited = tmp_path / "edited.h5"
+    shutil.copy(path, edited)
+    with h5py.File(edited, "r+") as f:
+        f["high/q"][()] = f["high/q"][()][::-1]
+    res = myrmb("compare", path, edited)
+    assert res.returncode == 1 and "the contents differ" in res.stdout, res.stdout
+    assert "though both record the same digest: a file was changed after it was written" in res.stdout
+    assert "(q)" in res.stdout
+    shutil.copy(path, edited)
+    with h5py.File(edited, "r+") as f:
+        del f["low"]
+    res = myrmb("compare", path, edited)
+    assert "identical content" not in res.stdout + res.stderr
+    assert res.returncode in (1, 2), (res.returncode, res.stdout, res.stderr)
 
 
 def test_label_agreement_against_scipy():

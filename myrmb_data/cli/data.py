@@ -105,6 +105,7 @@ def build_dataset_cmd(
     policy_high: list[Path] = o.PolicyHighOpt,
     policy_low: list[Path] = o.PolicyLowOpt,
     judges: int = o.JudgesOpt,
+    train_judges: bool = o.TrainJudgesOpt,
     precision: o.Precision = typer.Option(
         LABEL_PRECISION,
         "--precision",
@@ -128,6 +129,9 @@ def build_dataset_cmd(
     from myrmb_data.presets import get_preset
     from myrmb_data.progress import StageTimer
 
+    policies = o.policies(policy, policy_high, policy_low)
+    if judges is None and policies:  # checkpoints given: a panel of as many as given per task
+        judges = max(map(len, policies.values()))
     cfg = BuildConfig(
         source,
         get_preset(preset),
@@ -138,11 +142,11 @@ def build_dataset_cmd(
         trust_pickle=trust_pickle,
         device=device,
         judges=judges,
+        train_judges=train_judges,
     )
     where = dict(shard=shard, shards=shards, scheduler=scheduler, shard_dir=shard_dir)
     run = Execution(executor=executor, workers=o.workers(workers), **where)
     timer = StageTimer()
-    policies = o.policies(policy, policy_high, policy_low)
     summary = run_build(out, cfg, run, policies=policies, force=force, timer=timer, log=typer.echo)
     what = f"shard {shard} " if shard else ""
     n = sum(summary["counts"].values())
@@ -176,6 +180,21 @@ def info(file: Path = o.FileArg, as_json: bool = o.JsonOpt) -> None:
 
     rep = dataset_info(file)
     typer.echo(json.dumps(rep, indent=2) if as_json else "\n".join(format_info(file, rep)))
+
+
+@app.command("publish-labels")
+def publish_labels(
+    file: Path = o.FileArg,
+    out: Path = typer.Option(..., "--out", help="folder of published builds to write the record into"),
+    description: str = typer.Option(..., "--description", help="what the build is, for validate's line"),
+    force: bool = o.ForceOpt,
+) -> None:
+    """Publish a build's labels: its digests and every label per sample (a few MB), which `validate
+    --expect DIGEST` checks a rebuild against without the build itself."""
+    from myrmb_data.store.published import publish
+
+    rec = publish(file, out, description, force=force)
+    typer.echo(f"wrote the published record of {rec['content_digest'][:16]} to {out}")
 
 
 @app.command()

@@ -40,6 +40,20 @@ def train_reference_policy_cmd(
             typer.echo(timer.summary())
 
 
+@app.command("freeze-judge")
+def freeze_judge_cmd(
+    checkpoint: Path = typer.Argument(..., help="a checkpoint of myrmb train-reference-policy"),
+    out: Path = typer.Option(..., "--out", help="the shippable judge to write"),
+    force: bool = o.ForceOpt,
+) -> None:
+    """Store a trained reference policy as a shippable judge: its large weight tensors in fp16 (the
+    stored weights are then the judge; labels are still computed in fp32)."""
+    from myrmb_data.frozen import freeze
+
+    sha, _ = freeze(checkpoint, out, force=force)
+    typer.echo(f"wrote {out} (sha256 {sha})")
+
+
 @app.command("train-policy")
 def train_policy_cmd(
     task: o.Task = o.TaskOpt,

@@ -40,10 +40,18 @@ Variant = Literal["baseline", "quality", "confidence"]  # confidence.VARIANTS
 
 TaskOpt = typer.Option("high", "--task", help="high (skill selection) or low (routing)")
 JudgesOpt = typer.Option(
-    1,
+    None,
     "--judges",
-    help="judges per task, trained from seeds SEED..SEED+K-1; with K > 1 the label is the panel's "
-    "(each judge's ED over its spread, averaged) and every judge's ED is stored",
+    min=1,
+    help="judges per task, of seeds SEED..SEED+K-1 (default: the preset's, paper 3, tiny 1); with K > 1 "
+    "the label is the panel's (each judge's ED over its spread, averaged) and every judge's ED is stored",
+    show_default=False,
+)
+TrainJudgesOpt = typer.Option(
+    False,
+    "--train-judges",
+    help="train the judges (or take them from the cache) even where the shipped judges were trained for "
+    "this build (myrmb weights status lists them)",
 )
 PolicyOpt = typer.Option(
     None,

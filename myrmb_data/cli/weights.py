@@ -12,7 +12,9 @@ from myrmb_data.cli.app import weights_app
 
 @weights_app.command("status")
 def weights_status(weights_dir: Path = o.WeightsDirOpt) -> None:
-    """Per method: the files it needs, their canonical names and checksums, and where they are looked for."""
+    """Per method: the files it needs, their canonical names and checksums, and where they are looked for;
+    then the shipped judges that label the default build."""
+    from myrmb_data import frozen
     from myrmb_data.iqa.registry import describe_methods, method_line
 
     for m in describe_methods(weights_dir):
@@ -22,6 +24,14 @@ def weights_status(weights_dir: Path = o.WeightsDirOpt) -> None:
                 f"    {w['file']}  sha256 {w['sha256'] or '(none published)'}  {w['state']}  {w['path']}\n"
                 f"      from {w['url']}"
             )
+    judges = frozen.status()
+    ok = sum(j["state"] == "ok" for j in judges)
+    typer.echo(f"shipped judges (panel {frozen.PANEL_VERSION}, {frozen.PACKAGE}): {ok} of {len(judges)} ok")
+    for j in judges:
+        typer.echo(
+            f"    {j['file']}  {j['task']}-level, seed {j['seed']}  sha256 {j['sha256']}  {j['state']}  "
+            f"{j['path']}"
+        )
 
 
 @weights_app.command("import")

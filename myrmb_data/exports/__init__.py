@@ -17,8 +17,12 @@ file's paths with dots (``images/side`` -> ``images.side``), as ``MyRMBDataset``
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import json
+import os
+import re
+from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
@@ -26,7 +30,7 @@ import numpy as np
 
 from myrmb_data import __version__
 from myrmb_data.errors import MyRMBError, require_extra
-from myrmb_data.fileio import atomic_folder
+from myrmb_data.fileio import atomic_folder, read_json
 from myrmb_data.progress import no_stage
 from myrmb_data.store import DatasetFile
 
@@ -47,6 +51,18 @@ def png_bytes(rgb: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
+RECORD = "export.json"
+_SAFE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]{0,127}")
+
+
+def file_name(name: str, what: str) -> str:
+    """``name`` (made from a file's data: a sample id, a view) as one path component, refused unless it
+    is plain (letters, digits, ``._+-``, no separator, not ``..``), so no export writes outside its folder."""
+    if not _SAFE_NAME.fullmatch(name) or name in (".", ".."):
+        raise MyRMBError(f"{what} {name!r} cannot name a file (letters, digits and ._+- only)")
+    return name
+
+
 def _record(out: Path, fmt: str, source: Path, f: DatasetFile, counts: dict) -> None:
     info = {
         "format": fmt,
@@ -54,8 +70,45 @@ def _record(out: Path, fmt: str, source: Path, f: DatasetFile, counts: dict) -> 
         "source_content_digest": f.digest,
         "toolkit_version": __version__,
         "rows": counts,
+        "entries": sorted([*os.listdir(out), RECORD]),  # what --force may replace, and nothing else
     }
-    (out / "export.json").write_text(json.dumps(info, indent=1, sort_keys=True) + "\n")
+    (out / RECORD).write_text(json.dumps(info, indent=1, sort_keys=True) + "\n")
+
+
+def _check_replaceable(out: Path) -> None:
+    """``--force`` replaces an earlier export of this toolkit, recognised by its record, holding only
+    what that export wrote; any other folder is the user's and is refused."""
+    record = out / RECORD
+    info = read_json(record, "export record") if record.is_file() else None
+    entries = info.get("entries") if isinstance(info, dict) else None
+    if not isinstance(entries, list):
+        raise MyRMBError(
+            f"{out}: not an export of this toolkit (no {RECORD} listing its files); --force replaces only "
+            "an earlier export, never a folder of other files"
+        )
+    others = sorted(set(os.listdir(out)) - set(map(str, entries)))
+    if others:
+        raise MyRMBError(
+            f"{out}: holds {others[0]!r}{f' and {len(others) - 1} more' if len(others) > 1 else ''}, which "
+            "its export did not write; --force would delete it (move it, or export elsewhere)"
+        )
+
+
+@contextlib.contextmanager
+def _quiet(extra: tuple[str, str] | None) -> Iterator[None]:
+    """No progress bars of the ``datasets`` library while an export uses it (the export shows its own)."""
+    if extra is None or extra[0] != "datasets":
+        yield
+        return
+    import datasets
+
+    was = datasets.is_progress_bar_enabled() if hasattr(datasets, "is_progress_bar_enabled") else True
+    datasets.disable_progress_bars()
+    try:
+        yield
+    finally:
+        if was:
+            datasets.enable_progress_bars()
 
 
 def export(path: Path, fmt: str, out: Path, *, force: bool = False, progress=None, stage=None) -> dict:
@@ -68,12 +121,18 @@ def export(path: Path, fmt: str, out: Path, *, force: bool = False, progress=Non
         require_extra(*extra, f"export --format {fmt}")
     writer = importlib.import_module(module).write
     path, out = Path(path), Path(out)
+    if force and out.is_dir() and not out.is_symlink():  # a link is refused as every output's is
+        _check_replaceable(out)
     with DatasetFile(path, complete=True) as f:
         total = sum(f.count(t) for t in f.tasks)
         with (
             (stage or no_stage)(f"export {fmt}", total) as step,
             atomic_folder(out, force, [path]) as tmp,
         ):
-            counts = writer(f, tmp, progress or step)
-            _record(tmp, fmt, path, f, counts)
+            try:
+                with _quiet(extra):
+                    counts = writer(f, tmp, progress or step)
+                _record(tmp, fmt, path, f, counts)
+            except OSError as exc:  # a full disk, a quota, permissions: nothing of the export is kept
+                raise MyRMBError(f"{out}: cannot write the export ({exc.strerror or exc})") from None
     return counts

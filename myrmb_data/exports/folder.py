@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from myrmb_data.exports import BLOCK, png_bytes
+from myrmb_data.exports import BLOCK, file_name, png_bytes
 from myrmb_data.store import INDEX_COLUMNS, JUDGE_PREFIX, SPLITS, DatasetFile, q_from_ed
 from myrmb_data.tasks import TASKS, task_spec
 
@@ -62,7 +62,10 @@ def write(f: DatasetFile, out: Path, progress=None) -> dict:
             for a, block in zip(range(0, len(idx), BLOCK), f.blocks(task, keys, np.arange(len(idx)), BLOCK)):
                 block["row"] = np.arange(a, a + len(block["level"]))
                 for i in range(len(block["level"])):
-                    sid, lv = str(block["sample_id"][i]), int(block["level"][i])
+                    sid, lv = (
+                        file_name(str(block["sample_id"][i]), f"{f.path}: sample id"),
+                        int(block["level"][i]),
+                    )
                     ref_sid = ref_ids[int(block["ref_id"][i])]
                     q = f"{float(block['q'][i]):.8g}"
                     for v in views:
@@ -80,7 +83,7 @@ def write(f: DatasetFile, out: Path, progress=None) -> dict:
                         w_nr.writerow((f"images/{name}", q, *detail))
                         if lv == 0:
                             continue
-                        ref_name = f"{task}/{ref_sid}_{v}.png"
+                        ref_name = f"{task}/{file_name(ref_sid, f'{f.path}: sample id')}_{v}.png"
                         w_fr.writerow((f"images/{ref_name}", f"images/{name}", q, *detail))
                         w_kadid.writerow((name, ref_name, q, f"{spread[int(block['row'][i])]:.8g}"))
                 if progress:

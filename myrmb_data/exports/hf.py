@@ -117,7 +117,8 @@ def write(f: DatasetFile, out: Path, progress=None) -> dict:
                     keep_in_memory=False,
                 )
             except ds.exceptions.DatasetGenerationError as exc:
-                if isinstance(exc.__cause__, MyRMBError):  # our reader's one line (a damaged chunk)
+                # our reader's one line (a damaged chunk), or the disk's (full, read-only)
+                if isinstance(exc.__cause__, (MyRMBError, OSError)):
                     raise exc.__cause__ from None
                 raise
             (out / task).mkdir(exist_ok=True)

@@ -31,7 +31,7 @@ import pandas as pd
 from myrmb_data import __version__
 from myrmb_data.criteria import FITS, NORMALISATIONS, bootstrap, criteria, normalise
 from myrmb_data.errors import MyRMBError, require_extra
-from myrmb_data.fileio import atomic_target, check_writable, require_file
+from myrmb_data.fileio import atomic_target, check_csv, check_writable, require_file
 from myrmb_data.iqa.registry import MethodOptions, get_method
 from myrmb_data.iqa.weights import locate
 from myrmb_data.progress import no_stage
@@ -69,7 +69,7 @@ def select_rows(f: DatasetFile, task: str, split: str | None, include_references
 
 def relabel(rows: Rows, path: Path, task: str) -> Rows:
     """``rows`` restricted to the samples of ``task`` that the labels CSV ``path`` holds, with its q."""
-    path = require_file(path)
+    path = check_csv(path, "labels CSV")
     try:
         df = pd.read_csv(path, dtype={"task": str, "sample_id": str}, keep_default_na=False)
         mine = df.loc[df["task"] == task]
@@ -150,8 +150,7 @@ def read_predictions(path: Path, rows: Rows, others: Collection[str] = ()) -> np
     The file holds exactly the ids of ``rows``, or also some of ``others`` (the dataset's other ids, which
     are ignored: one file of every sample scores each task and split)."""
     path = require_file(path)
-    if path.stat().st_size > MAX_PREDICTIONS_BYTES:
-        raise MyRMBError(f"{path}: larger than {MAX_PREDICTIONS_BYTES >> 20} MiB")
+    check_csv(path, "predictions CSV", MAX_PREDICTIONS_BYTES)
     try:
         df = pd.read_csv(path, dtype={"sample_id": str, "score": str}, keep_default_na=False)
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, ValueError) as exc:
@@ -369,7 +368,7 @@ def evaluate(
 def predicted_tasks(dataset: Path, predictions: Path) -> list[str]:
     """The tasks of the dataset that a predictions file scores any sample of (``predict-iqa`` writes one
     task's), so that ``--task both`` scores just those; every task where the file names none."""
-    path = require_file(predictions)
+    path = check_csv(predictions, "predictions CSV", MAX_PREDICTIONS_BYTES)
     try:
         ids = set(pd.read_csv(path, usecols=["sample_id"], dtype=str, keep_default_na=False)["sample_id"])
     except (ValueError, pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError):

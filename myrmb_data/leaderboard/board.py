@@ -18,8 +18,9 @@ from pydantic import ValidationError
 
 from myrmb_data import __version__
 from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import atomic_target, file_sha256, make_folder, read_json, require_file
+from myrmb_data.fileio import atomic_target, check_csv, file_sha256, make_folder, read_json, require_file
 from myrmb_data.iqa.evaluate import MAX_PREDICTIONS_BYTES, evaluate
+from myrmb_data.judge import reliability
 from myrmb_data.leaderboard.pages import board_json, read_board_json, render_html, render_markdown
 from myrmb_data.leaderboard.records import (
     BOARD_SPLIT,
@@ -43,6 +44,7 @@ def _few(items) -> str:
 
 def check_ids_belong(preds: Path, dataset: Path, task: str) -> None:
     """Name the wrong task or split when a predictions file's ids come from another one."""
+    check_csv(preds, "predictions CSV", MAX_PREDICTIONS_BYTES)
     try:
         ids = pd.read_csv(preds, usecols=["sample_id"], dtype=str, keep_default_na=False)["sample_id"]
     except (ValueError, pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError):
@@ -75,8 +77,9 @@ def check_ids_belong(preds: Path, dataset: Path, task: str) -> None:
 
 
 def score(preds: Path, meta: SubmissionMeta, dataset: Path) -> dict:
-    """The eval-iqa result of a predictions file (criteria, bootstrap intervals, per type)."""
-    return evaluate(
+    """The eval-iqa result of a predictions file (criteria, bootstrap intervals, per type), with the
+    labels' noise ceiling where a panel labelled the build (``judge.reliability``)."""
+    result = evaluate(
         dataset,
         meta.task,
         predictions=preds,
@@ -84,6 +87,11 @@ def score(preds: Path, meta: SubmissionMeta, dataset: Path) -> dict:
         n_boot=N_BOOT,
         higher_is_better=meta.higher_is_better,
     )
+    with DatasetFile(dataset, complete=True) as f:
+        panel = reliability(f, meta.task)
+    if panel is not None:
+        result["noise_ceiling"] = panel["noise_ceiling"]
+    return result
 
 
 def _stable(result: dict) -> dict:
@@ -98,6 +106,7 @@ def _stable(result: dict) -> dict:
         "fit",
         "higher_is_better",
         "dataset_digest",
+        "noise_ceiling",
     )
     return json.loads(json.dumps({k: result[k] for k in keep if k in result}))
 

@@ -51,6 +51,17 @@ def _flags(rec: dict) -> str:
     return f" ({'; '.join(marks)})" if marks else ""
 
 
+def _ceiling(rows: list[dict]) -> float | None:
+    """The task's noise ceiling where every entry was scored with one (a panel build's board)."""
+    values = {r["result"].get("noise_ceiling") for r in rows}
+    return values.pop() if len(values) == 1 and None not in values else None
+
+
+def _share(rec: dict) -> float:
+    """An entry's SRCC as a share of its labels' noise ceiling."""
+    return rec["result"]["criteria"][RANKED_BY] / rec["result"]["noise_ceiling"]
+
+
 def _md_escape(s: str) -> str:
     return html.escape(s).replace("|", "\\|").replace("[", "\\[").replace("]", "\\]")
 
@@ -77,7 +88,16 @@ def render_markdown(recs: list[dict]) -> str:
         if not rows:
             lines.append("No submissions yet.")
             continue
-        head = [*LEFT_COLUMNS, *map(str.upper, COLUMNS), *RIGHT_COLUMNS, "links"]
+        ceiling = _ceiling(rows)
+        if ceiling is not None:
+            lines += [
+                f"Noise ceiling: SRCC {ceiling:.3f}, what an ideal predictor reaches against these labels "
+                "(the square root of the judge panel's split-half reliability); `of ceiling` is each "
+                "entry's SRCC as a share of it.",
+                "",
+            ]
+        extra = ["of ceiling"] if ceiling is not None else []
+        head = [*LEFT_COLUMNS, *map(str.upper, COLUMNS), *extra, *RIGHT_COLUMNS, "links"]
         lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         for i, r in enumerate(rows, 1):
             m = r["meta"]
@@ -87,6 +107,7 @@ def render_markdown(recs: list[dict]) -> str:
                 f"{'FR' if m['reference'] == 'full' else 'NR'} | "
                 f"{TRAINING_LABEL[m['training_data']]} | {_md_escape(m['architecture'])} | "
                 + " | ".join(_cell(r, k) for k in COLUMNS)
+                + (f" | {_share(r):.1%}" if ceiling is not None else "")
                 + f" | {r['result']['n']} | {r.get('submitted') or '-'}"
                 + f" | {_md_escape(', '.join(m['authors']))}"
                 + f" | {links} |"
@@ -142,11 +163,18 @@ def render_html(recs: list[dict]) -> str:
         if not rows:
             parts.append("<p>No submissions yet.</p>")
             continue
+        ceiling = _ceiling(rows)
+        extra = ("of ceiling",) if ceiling is not None else ()
+        if ceiling is not None:
+            parts.append(
+                f"<p>Noise ceiling: SRCC {ceiling:.3f}, what an ideal predictor reaches against these labels "
+                "(the square root of the judge panel's split-half reliability).</p>"
+            )
         head = "".join(
             f"<th{' aria-sort=descending' if h == RANKED_BY else ''}"
             f"{' data-better=low' if h in LOWER_IS_BETTER or h == '#' else ''}>"
             f"{h.upper() if h in CRITERIA else h}</th>"
-            for h in (*LEFT_COLUMNS, *COLUMNS, *RIGHT_COLUMNS)
+            for h in (*LEFT_COLUMNS, *COLUMNS, *extra, *RIGHT_COLUMNS)
         )
         body = []
         for rank, r in enumerate(rows, 1):
@@ -163,6 +191,8 @@ def render_html(recs: list[dict]) -> str:
                 + "</td>"
                 for k in COLUMNS
             )
+            if ceiling is not None:
+                nums += f'<td class="num" data-v="{_share(r)!r}">{_share(r):.1%}</td>'
             body.append(
                 f'<tr><td class="num" data-v="{rank}">{rank}</td><td>{name}</td>'
                 f"<td>{'FR' if m['reference'] == 'full' else 'NR'}</td>"

@@ -35,9 +35,9 @@ from myrmb_data.store.integrity import (  # noqa: F401
     open_file,
     read_attrs,
     trusted_digest,
-    validate,
     verify_content,
 )
+from myrmb_data.store.published import validate  # noqa: F401  (integrity's, and published builds')
 from myrmb_data.store.reader import (  # noqa: F401
     DatasetFile,
     dataset_digest,

@@ -21,6 +21,7 @@ from myrmb_data.fileio import require_file
 from myrmb_data.store.schema import (
     DEFAULT_PARAMS,
     DISTORTION_NONE,
+    JUDGE_PREFIX,
     KIND_DATASET,
     KIND_SHARD,
     MAX_JUDGES,
@@ -29,9 +30,12 @@ from myrmb_data.store.schema import (
     SCHEMA_VERSION,
     SPLITS,
     fields,
+    panel_ed,
     params_of,
+    q_from_ed,
+    sample_id,
 )
-from myrmb_data.tasks import TASKS
+from myrmb_data.tasks import TASKS, task_spec
 
 if TYPE_CHECKING:
     pass
@@ -254,13 +258,22 @@ def _toolkit(attrs: dict) -> tuple[int, ...]:
         return (0,)
 
 
-# Builds this project publishes, by content digest: a digest stored in a file vouches only that the file
+# Builds this project published, by content digest: a digest stored in a file vouches only that the file
 # is whole (whoever edits it can recompute it); one of these, a build manifest or ``--expect`` vouches
-# that it is the build the user means.
+# that it is the build the user means. The builds published with their labels (``store.published``,
+# today's default among them) vouch for themselves there.
 PUBLISHED_DIGESTS = {
-    "f89ba0f266513716d70708f85eaafc1d456418ad64bda43af1f1ecbd41d2038f": "the published default build "
-    "(myrmb build-dataset, seed 0)",
+    "f89ba0f266513716d70708f85eaafc1d456418ad64bda43af1f1ecbd41d2038f": "the default build of toolkit 0.2 "
+    "(seed 0, one judge per task: judge 0 of today's shipped panel)",
 }
+
+
+def expected_digest(expect: str) -> str:
+    """``--expect`` as a digest prefix: lower-case hex, at least 16 digits."""
+    want = expect.strip().lower()
+    if len(want) < 16 or any(c not in "0123456789abcdef" for c in want):
+        raise MyRMBError(f"--expect {expect!r}: give the content digest, at least its first 16 hex digits")
+    return want
 
 
 def trusted_digest(path: Path, digest: str, expect: str | None = None) -> str | None:
@@ -268,11 +281,7 @@ def trusted_digest(path: Path, digest: str, expect: str | None = None) -> str | 
     trusts, whole or its first 16+ hex digits), else the build manifest beside it (``<file>.build.json``),
     else the published builds. Returns what vouched, None where nothing does; a mismatch is refused."""
     if expect is not None:
-        want = expect.strip().lower()
-        if len(want) < 16 or any(c not in "0123456789abcdef" for c in want):
-            raise MyRMBError(
-                f"--expect {expect!r}: give the content digest, at least its first 16 hex digits"
-            )
+        want = expected_digest(expect)
         if not digest.startswith(want):
             raise MyRMBError(f"{path}: content digest {digest[:16]}..., not the expected {want[:16]}...")
         return f"the expected digest {want[:16]}..."
@@ -343,6 +352,8 @@ def _validate(path: Path, stage) -> dict:
             summary["tasks"][task] = len(g["level"])
         summary["kind"] = "shard" if shard else "dataset"
         summary["content_digest"] = verify_content(path, f, stage)
+        for task in TASKS:  # after the digest: an edit that did not recompute it is named as one
+            check_derived(path, f[task], task, judges, normalised=not shard)
     return summary
 
 
@@ -396,6 +407,41 @@ def distortion_names(f: h5py.File) -> set[str]:
     return {DISTORTION_NONE, *map(str, types)}
 
 
+# How far a derived float field may be from its recomputation, as a share of its largest value: the
+# recomputation runs numpy's float64 sums, whose SIMD order may differ between CPUs in the last bits.
+DERIVED_TOLERANCE = 1e-6
+
+
+def check_derived(path: Path, g: h5py.Group, task: str, judges: int, normalised: bool) -> None:
+    """Every derived field of a task against what it is derived from: a panel's ``ed`` from its judges'
+    (``panel_ed``; judge 0's in a shard, which keeps raw ED), ``q`` from ``ed`` (``q_from_ed``), and the
+    stored decision fields from the decision (``Head.decision_rows``)."""
+    level = g["level"][()]
+    ed = g["ed"][()]
+    if judges > 1:
+        eds = np.stack([g[f"{JUDGE_PREFIX}{j}"][()] for j in range(judges)], axis=1)
+        if not np.isfinite(eds).all():
+            raise MyRMBError(f"{path}: {task}/{JUDGE_PREFIX}* has NaN or infinite values")
+        want = panel_ed(eds, level > 0) if normalised else eds[:, 0]
+        _close(path, f"{task}/ed", ed, want, "the panel's label from its judges' ED")
+    if normalised:
+        _close(path, f"{task}/q", g["q"][()], q_from_ed(ed)[0], "(max - ed) / (max - min) of its ed")
+    head = task_spec(task).head
+    choice, score = (d.name for d in head.decision_fields)
+    want = head.decision_rows(g[choice][()], g[task_spec(task).label][()])
+    if want[score].dtype.kind == "f":
+        _close(path, f"{task}/{score}", g[score][()], want[score], "the decision's score against the label")
+    elif not np.array_equal(g[score][()], want[score]):
+        raise MyRMBError(f"{path}: {task}/{score} does not follow from {task}/{choice} and the label")
+
+
+def _close(path: Path, name: str, got: np.ndarray, want: np.ndarray, what: str) -> None:
+    scale = float(np.max(np.abs(want), initial=0.0)) or 1.0
+    dev = float(np.max(np.abs(got.astype(np.float64) - want), initial=0.0)) / scale
+    if not dev <= DERIVED_TOLERANCE:
+        raise MyRMBError(f"{path}: {name} is not {what} (off by {dev:.3g} of its largest value)")
+
+
 def check_rows(path: Path, task: str, cols: dict[str, np.ndarray], names: set[str], normalised: bool) -> None:
     """The facts about a task's rows that selection by split and reference relies on: unique ids,
     known distortions and levels, one reference row per ``ref_id`` and one split per reference, finite
@@ -430,3 +476,7 @@ def check_rows(path: Path, task: str, cols: dict[str, np.ndarray], names: set[st
         raise MyRMBError(f"{path}: {task}/ed must be finite, >= 0 and 0 for references")
     if normalised and (np.any(~np.isfinite(q)) or np.any((q < 0) | (q > 1))):
         raise MyRMBError(f"{path}: {task}/q outside [0, 1] or not finite")
+    ids = decode(cols["sample_id"])
+    for i, (sid, r, d, lv) in enumerate(zip(ids, ref, dist, level)):
+        if sid != sample_id(task, int(r), str(d), int(lv)):  # derived: every reader may rely on its form
+            raise MyRMBError(f"{path}: {task}/sample_id of row {i} is {str(sid)!r}, not the id its row makes")

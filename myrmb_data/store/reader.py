@@ -70,6 +70,7 @@ class DatasetFile:
         self._f: h5py.File | None = None
         self._index: dict[str, pd.DataFrame] = {}
         self._images: dict[tuple[str, str], tuple[h5py.Dataset, str | None]] = {}
+        self._finite_keys: dict[str, set[str]] = {}
         if not lazy:
             self._open()
 
@@ -213,7 +214,24 @@ class DatasetFile:
         ds = self._group(task)[key]
         with self._reading(task, key):
             data = ds[()] if rows is None else self._take(ds, np.asarray(rows, np.int64))
-        return decode(data)
+        return self._finite(task, key, decode(data))
+
+    def _finite(self, task: str, key: str, data: np.ndarray) -> np.ndarray:
+        """``data`` of ``key``, refused where a float field the schema keeps finite holds NaN or inf (a
+        derived label no reader should pass on)."""
+        if data.dtype.kind == "f" and key in self._finite_fields(task) and not np.isfinite(data).all():
+            raise MyRMBError(f"{self.path}: {task}/{key} has NaN or infinite values")
+        return data
+
+    def _finite_fields(self, task: str) -> set[str]:
+        if self.kind == KIND_REFERENCES:
+            return set()
+        if task not in self._finite_keys:
+            params, judges = self.params, self.judges
+            self._finite_keys[task] = {
+                p for p, fd in fields(task, params, judges) if fd.dtype.kind == "f" and not fd.nullable
+            }
+        return self._finite_keys[task]
 
     def decision_score(self, task: str) -> np.ndarray:
         """The frozen policy's per-sample decision score in the task's metric (1/0 correct, or MAE)."""
@@ -224,7 +242,8 @@ class DatasetFile:
         self._check(task, keys)
         g = self._group(task)
         with self._reading(task, f"rows {lo}-{hi - 1}"):
-            return {k: g[k][lo:hi] if raw else decode(g[k][lo:hi]) for k in keys}
+            out = {k: g[k][lo:hi] if raw else decode(g[k][lo:hi]) for k in keys}
+        return out if raw else {k: self._finite(task, k, v) for k, v in out.items()}
 
     def blocks(self, task: str, keys, rows: np.ndarray, size: int = 256):
         """Blocks of ``keys`` at the sorted ``rows``, each read as one contiguous slice."""
@@ -234,7 +253,7 @@ class DatasetFile:
             sel = np.asarray(rows[a : a + size], np.int64)
             with self._reading(task, f"rows {sel.min()}-{sel.max()}" if len(sel) else "rows"):
                 block = {k: decode(self._take(g[k], sel)) for k in keys}
-            yield block
+            yield {k: self._finite(task, k, v) for k, v in block.items()}
 
     @staticmethod
     def _take(ds: h5py.Dataset, sel: np.ndarray) -> np.ndarray:

@@ -44,11 +44,14 @@ class Field:
     description: str
     tasks: tuple[str, ...] = ()  # the tasks that have it (``_f``: every registered task)
     nullable: bool = False  # NaN allowed (parameters a distortion did not use; q in an un-merged shard)
+    # computed by the judges (the labels and the judge's decisions): the part of a build whose last bits
+    # may differ between CPU kinds; everything else is the build's *data*, identical on every machine
+    judged: bool = False
 
 
-def _f(path, dtype, shape, description, tasks=None, nullable=False) -> Field:
+def _f(path, dtype, shape, description, tasks=None, nullable=False, judged=False) -> Field:
     return Field(
-        path, np.dtype(dtype), shape, description, tuple(TASKS) if tasks is None else tasks, nullable
+        path, np.dtype(dtype), shape, description, tuple(TASKS) if tasks is None else tasks, nullable, judged
     )
 
 
@@ -76,14 +79,22 @@ def _build_fields() -> tuple[Field, ...]:
             (),
             "Euclidean distance between the frozen policy's embeddings of the "
             "reference and this sample; 0 for references",
+            judged=True,
         ),
-        _f("q", np.float32, (), "normalised quality (max - ed) / (max - min) over the task", nullable=True),
+        _f(
+            "q",
+            np.float32,
+            (),
+            "normalised quality (max - ed) / (max - min) over the task",
+            nullable=True,
+            judged=True,
+        ),
         _f("split", f"S{STRING['split']}", (), "train, val or test, by reference"),
         _f("episode", np.int32, (), "source episode the reference came from"),
         _f("step", np.int32, (), "step within that episode"),
     ]
     decisions = [  # flat in the table as <task>_policy_...; stored as <task>/policy_...
-        _f(f"{task}_{d.name}", d.dtype, d.shape, d.description, (task,))
+        _f(f"{task}_{d.name}", d.dtype, d.shape, d.description, (task,), judged=True)
         for task, spec in TASKS.items()
         for d in spec.head.decision_fields
     ]
@@ -100,7 +111,13 @@ def judge_fields(judges: int) -> tuple[Field, ...]:
     if judges <= 1:
         return ()
     return tuple(
-        _f(f"{JUDGE_PREFIX}{j}", np.float32, (), f"ED of panel judge {j} (trained from seed + {j})")
+        _f(
+            f"{JUDGE_PREFIX}{j}",
+            np.float32,
+            (),
+            f"ED of panel judge {j} (trained from seed + {j})",
+            judged=True,
+        )
         for j in range(judges)
     )
 
