@@ -8,7 +8,7 @@ import pytest
 import torch
 from installed import myrmb, ok, refused
 
-from myrmb_data import checkpoints, frozen
+from myrmb_data import checkpoints, devices, frozen
 from myrmb_data.build import BuildConfig, build_dataset, resolve_policy
 from myrmb_data.errors import MyRMBError
 from myrmb_data.presets import get_preset
@@ -126,8 +126,10 @@ def test_the_default_build_is_labelled_by_the_shipped_panel():
             judge = frozen.shipped_for(task, source, seed, preset.policy(task))
             assert judge is not None and (judge.task, judge.seed) == (task, seed)
         assert frozen.shipped_for(task, source, 3, preset.policy(task)) is None
-        bf16 = replace(preset.policy(task), bf16=True)
-        assert frozen.shipped_for(task, source, 0, bf16) is None
+        other = replace(preset.policy(task), steps=499)  # another training is another judge
+        assert frozen.shipped_for(task, source, 0, other) is None
+        if devices.bf16_native("cpu"):  # where bf16 is trained in bf16 (elsewhere it trains in fp32)
+            assert frozen.shipped_for(task, source, 0, replace(preset.policy(task), bf16=True)) is None
 
 
 def test_the_installed_shipped_judges_are_whole_and_listed():

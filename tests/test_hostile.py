@@ -113,6 +113,12 @@ def test_an_edit_that_recomputes_the_digests_is_caught_by_a_trusted_digest(copy,
         q = f["high/q"][()]
         f["high/q"][: len(q)] = q[::-1]  # every value plausible, the labels scrambled
     redigest(copy)
+    refused(myrmb("validate", copy), "high/q is not (max - ed) / (max - min) of its ed")  # derived: caught
+    with h5py.File(copy, "r+") as f:
+        f["high/q"][: len(q)] = q
+        z = f["high/z"][()]
+        f["high/z"][: len(z)] = z[::-1]  # an input scrambled: plausible, and derived from nothing
+    redigest(copy)
     refused(myrmb("validate", copy), "its build manifest t.h5.build.json records", good[:16])
     Path(f"{copy}.build.json").unlink()
     refused(myrmb("validate", copy, "--expect", good[:16]), f"not the expected {good[:16]}")
@@ -806,3 +812,25 @@ def test_a_csv_past_its_bounds_is_refused_before_it_is_parsed(tiny_build, tmp_pa
     labels.write_bytes(b"task,sample_id,q\n" + b"high," + b"9" * 70_000 + b",0.5\n")
     res = myrmb("eval-iqa", "--method", "psnr", "--labels", labels, "--dataset", tiny_build[0])
     refused(res, "line 2 is longer than 64 KiB (a labels CSV)")
+
+
+def test_every_writer_refuses_a_read_only_place_in_one_line(tiny_build, tmp_path):
+    """Issue 51's sweep: a read-only mount (as root, where permission bits do not stop a write) is one
+    line for each kind of writer, before any work, and nothing is written there."""
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    if os.geteuid() != 0 or subprocess.run(["mount", "-t", "tmpfs", "-o", "ro", "tmpfs", str(ro)]).returncode:
+        pytest.skip("needs root to mount a read-only tmpfs (the full-disk test covers the write errors)")
+    try:
+        for args in (
+            ("export", tiny_build[0], "--format", "iqa-folder", "--out", ro / "out"),
+            ("stats", tiny_build[0], "--out", ro / "stats"),
+            ("publish-labels", tiny_build[0], "--out", ro / "pub", "--description", "x"),
+            ("build-dataset", "--preset", "tiny", "--out", ro / "t.h5"),
+            ("eval-iqa", "--method", "psnr", "--dataset", tiny_build[0], "--out", ro / "r.json"),
+        ):
+            line = refused(myrmb(*args))
+            assert "writable" in line or "Read-only" in line or "cannot be created" in line, (args, line)
+        assert os.listdir(ro) == []
+    finally:
+        subprocess.run(["umount", str(ro)], capture_output=True)

@@ -144,6 +144,8 @@ class StoredResult(BaseModel):
     fit: str
     higher_is_better: bool
     dataset_digest: str = Field(pattern=r"^[0-9a-f]{64}$")
+    # the SRCC an ideal predictor reaches against a panel build's labels (``judge.noise_ceiling``)
+    noise_ceiling: float | None = Field(default=None, gt=0, le=1)
 
 
 class StoredSubmission(BaseModel):
