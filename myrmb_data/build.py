@@ -142,7 +142,7 @@ def resolve_policy(
         return LoadedPolicy(policy, info, sha, str(path))
     path = cache_dir() / f"{task}-{cache_key(task, source, seed, train, device=cfg.device)}.pt"
     if path.exists():
-        want = description_key(training_description(task, source, seed, train, device=cfg.device))
+        want = training_description(task, source, seed, train, device=cfg.device)
         try:
             return _cached(path, task, want)
         except MyRMBError as exc:  # the cache is the toolkit's own: a damaged or foreign entry is a miss
@@ -173,9 +173,9 @@ def _sha_file(path: Path) -> Path:
     return path.with_name(path.name + ".sha256")
 
 
-def _cached(path: Path, task: str, want: str) -> LoadedPolicy:
+def _cached(path: Path, task: str, want: dict) -> LoadedPolicy:
     """The cached judge at ``path``, believed only where its bytes are those the cache stored and its own
-    record is of the configuration its name was made from (``want``: a ``description_key``)."""
+    record is of the configuration its name was made from (``want``, a ``training_description``)."""
     policy, info, sha = load_checkpoint(path, task)
     record = _sha_file(path)
     stored = record.read_text().strip() if record.is_file() else None
@@ -183,12 +183,17 @@ def _cached(path: Path, task: str, want: str) -> LoadedPolicy:
         why = "no SHA-256 recorded for it" if stored is None else "its SHA-256 is not the one stored"
         raise MyRMBError(f"{path.name}: {why}")
     try:
-        got = description_key(description_of(info))
+        got = description_of(info)
     except (KeyError, TypeError):
-        got = None
-    if got != want:
-        seed = info.get("data", {}).get("seed") if isinstance(info.get("data"), dict) else None
-        raise MyRMBError(f"{path.name}: it records another configuration than its name's (seed {seed})")
+        got = {}
+    if description_key(got) != description_key(want):
+        field = next(
+            (k for k in want if description_key({k: want[k]}) != description_key({k: got.get(k)})), "?"
+        )
+        raise MyRMBError(
+            f"{path.name}: it records another configuration than its name's ({field} {got.get(field)!r}, "
+            f"not {want.get(field)!r})"
+        )
     return LoadedPolicy(policy, info, sha, str(path))
 
 

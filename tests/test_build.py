@@ -279,7 +279,7 @@ def test_given_checkpoints_are_used_and_wrong_ones_refused(tiny_build, tiny_judg
     # a record of a model this toolkit cannot build: one line, before any work
     for change, why in (
         ({"width": 0}, "width must be a whole number from 1 to 256, got 0"),
-        ({"width": "16"}, "width must be a whole number >= 1, got '16'"),
+        ({"width": "16"}, "width must be a whole number from 1 to 256, got '16'"),
         ({"colour": 1}, "unexpected keyword argument 'colour'"),
     ):
         payload = torch.load(low, weights_only=True)

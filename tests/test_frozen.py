@@ -77,7 +77,12 @@ def test_a_build_labels_with_the_shipped_judges_it_was_trained_for_without_train
         assert a.digest == b.digest  # labelled by exactly the shipped files
 
 
-def test_train_judges_takes_the_trained_judge_not_the_shipped_one(tiny_judges, tmp_path, monkeypatch):
+def test_train_judges_takes_the_trained_judge_not_the_shipped_one(
+    tiny_judges, policy_cache, tmp_path, monkeypatch
+):
+    cache = tmp_path / "cache"  # a copy: the seed-1 judge trained here stays out of the run's cache
+    shutil.copytree(policy_cache, cache)
+    monkeypatch.setenv("MYRMB_CACHE", str(cache))
     (tmp_path / "judges").mkdir()
     _ship(tiny_judges, tmp_path / "judges", monkeypatch)
     source, timer = get_source("synthetic"), StageTimer()
@@ -87,9 +92,11 @@ def test_train_judges_takes_the_trained_judge_not_the_shipped_one(tiny_judges, t
         "low", replace(cfg, train_judges=True), source, None, timer, 1, log=lambda *_: None
     )
     assert shipped.path == str(tmp_path / "judges" / "low-0.pt")
-    assert trained.path == str(tiny_judges["low"])  # from the run's cache, as a build without shipped judges
+    # from the cache, as a build without shipped judges
+    assert trained.path == str(cache / tiny_judges["low"].relative_to(policy_cache))
     seed_one = resolve_policy("low", replace(cfg, seed=1), source, None, timer, 1, log=lambda *_: None)
-    assert "judges" not in seed_one.path  # another seed is another configuration: not the shipped judge
+    # another seed is another configuration: not the shipped judge
+    assert seed_one.path.startswith(str(cache)) and not seed_one.path.startswith(str(tmp_path / "judges"))
 
 
 def test_a_missing_or_altered_shipped_judge_is_refused_in_one_line(tiny_judges, tmp_path, monkeypatch):
@@ -182,7 +189,7 @@ def test_a_cached_judge_is_believed_only_as_what_its_name_says(
     shutil.copy(other.path + ".sha256", str(low) + ".sha256")
     said.clear()
     judge = resolve_policy("low", cfg, source, None, StageTimer(), 1, log=said.append)
-    assert any("records another configuration than its name's (seed 1)" in s for s in said), said
+    assert any("records another configuration than its name's (seed 1, not 0)" in s for s in said), said
     assert judge.sha256 == checkpoints.file_sha256(tiny_judges["low"])
 
 

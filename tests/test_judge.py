@@ -95,7 +95,9 @@ def _run(*args, cwd):
 
 
 @pytest.mark.slow
-def test_judge_agreement_relabels_and_eval_iqa_scores_against_it(tiny_build, tmp_path, train_tiny_judge):
+def test_judge_agreement_relabels_and_eval_iqa_scores_against_it(
+    tiny_build, tiny_judges, tmp_path, train_tiny_judge
+):
     path, _ = tiny_build
     second = tmp_path / "judge2.pt"  # `myrmb train-reference-policy --task low --preset tiny --seed 1`
     train_tiny_judge("low", second, seed=1)
@@ -144,9 +146,7 @@ def test_judge_agreement_relabels_and_eval_iqa_scores_against_it(tiny_build, tmp
     result = json.loads(res.stdout)
     assert result["n"] == 4 * 25 and result["labels"] == str(out)
     # the build's own judge is refused; so is a run without a judge, and a malformed labels file
-    from myrmb_data.reference_policy import cache_dir
-
-    own = next(cache_dir().glob("low-*.pt"))
+    own = tiny_judges["low"]
     for args in (("judge-agreement", path, "--policy-low", own), ("judge-agreement", path)):
         res = _run(*args, cwd=tmp_path)
         assert res.returncode == 2 and res.stderr.count("\n") == 1 and "error" in res.stderr, res.stderr
@@ -158,19 +158,19 @@ def test_judge_agreement_relabels_and_eval_iqa_scores_against_it(tiny_build, tmp
     assert res.returncode == 2 and "within [0, 1]" in res.stderr
 
 
-def test_a_second_judge_labels_as_the_build_did(tiny_build, tmp_path):
+def test_a_second_judge_labels_as_the_build_did(tiny_build, tiny_judges, tmp_path):
     """The build's own weights, saved as another checkpoint, re-label its rows to its own ED: the second
     judge runs at the build's precision (fp32 by default) and thread count, so agreement measures the
     judges, not the arithmetic."""
     from myrmb_data.judge import agreement
-    from myrmb_data.reference_policy import cache_dir, load_checkpoint, save_checkpoint
+    from myrmb_data.reference_policy import load_checkpoint, save_checkpoint
 
     path, _ = tiny_build
     with h5py.File(path, "r") as f:
         assert f.attrs["precision"] == "fp32"
         ids = f["low/sample_id"][()].astype(str)
         ed = dict(zip(ids, f["low/ed"][()].astype(np.float64)))
-    policy, info, _ = load_checkpoint(next(cache_dir().glob("low-*.pt")), "low")
+    policy, info, _ = load_checkpoint(tiny_judges["low"], "low")
     twin = tmp_path / "twin.pt"
     save_checkpoint(twin, policy, {**info, "note": "same weights, another file"})
     out = tmp_path / "twin.csv"
