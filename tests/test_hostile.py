@@ -19,10 +19,10 @@ import h5py
 import numpy as np
 import pandas as pd
 import pytest
+from edits import redigest
 from installed import MYRMB, myrmb, ok, refused
 
 from myrmb_data.iqa.evaluate import per_sample_scores
-from myrmb_data.store import attrs_digest, content_digest
 
 
 @pytest.fixture()
@@ -31,13 +31,6 @@ def copy(tiny_build, tmp_path):
     out = tmp_path / "t.h5"
     shutil.copyfile(tiny_build[0], out)
     return out
-
-
-def redigest(path: Path) -> None:
-    """Recompute both digests, as an editor who knows the format would."""
-    with h5py.File(path, "r+") as f:
-        f.attrs["content_digest"] = content_digest(f)
-        f.attrs["attrs_digest"] = attrs_digest(f)
 
 
 # --- data from outside the file ----------------------------------------------------------------------
@@ -750,8 +743,7 @@ def test_a_sample_id_that_is_not_its_rows_is_refused_before_it_names_a_file(tiny
         ids = f["high/sample_id"][()]
         ids[0] = b"../../../ESCAPED"
         f["high/sample_id"][()] = ids
-        f.attrs["content_digest"] = content_digest(f)
-        f.attrs["attrs_digest"] = attrs_digest(f)
+    redigest(bad)
     res = myrmb("export", bad, "--format", "iqa-folder", "--out", tmp_path / "out")
     refused(res, "high/sample_id of row 0 is '../../../ESCAPED', not the id its row makes")
     assert sorted(p.name for p in tmp_path.rglob("*ESCAPED*")) == []

@@ -1,10 +1,12 @@
 """A judge panel: K judges per task label a build together, as raters make a MOS; its reliability."""
 
 import json
+import shutil
 
 import h5py
 import numpy as np
 import pytest
+from edits import edited
 
 from myrmb_data.build import BuildConfig, build_dataset
 from myrmb_data.errors import MyRMBError
@@ -84,18 +86,6 @@ def test_stats_report_the_panels_split_half_reliability(panel_build, tiny_build,
     assert f"noise ceiling: an ideal predictor reaches SRCC {rel['noise_ceiling']:.3f}" in out
 
 
-def _edited(src, dst, change):
-    """A copy of ``src`` with ``change(f)`` made and its digests recomputed."""
-    from myrmb_data.store import attrs_digest, content_digest
-
-    dst.write_bytes(src.read_bytes())
-    with h5py.File(dst, "r+") as f:
-        change(f)
-        f.attrs["content_digest"] = content_digest(f)
-        f.attrs["attrs_digest"] = attrs_digest(f)
-    return dst
-
-
 def test_a_panels_label_is_checked_against_its_judges(panel_build, tmp_path):
     """Issue 51: a judge's ED permuted over the distorted rows, or NaN in it, digests recomputed, is
     refused by validate and by every reader (the export's variance over the judges)."""
@@ -112,10 +102,10 @@ def test_a_panels_label_is_checked_against_its_judges(panel_build, tmp_path):
         ed[[3, 5, 7, 9]] = np.nan
         f["low/judge_ed/1"][()] = ed
 
-    permuted = _edited(panel_build[0], tmp_path / "permuted.h5", permute)
+    permuted = edited(shutil.copy(panel_build[0], tmp_path / "permuted.h5"), permute)
     with pytest.raises(MyRMBError, match="high/ed is not the panel's label from its judges' ED"):
         validate(permuted)
-    broken = _edited(panel_build[0], tmp_path / "nan.h5", nan)
+    broken = edited(shutil.copy(panel_build[0], tmp_path / "nan.h5"), nan)
     with pytest.raises(MyRMBError, match="low/judge_ed/1 has 4 NaN or infinite values"):
         validate(broken)
     res = myrmb("export", broken, "--format", "iqa-folder", "--out", tmp_path / "out")

@@ -4,10 +4,10 @@ the build itself; the shipped judges label a few references as the published lab
 import gzip
 import shutil
 
-import h5py
 import numpy as np
 import pandas as pd
 import pytest
+from edits import edited
 from installed import myrmb, ok, refused
 
 from myrmb_data.build import BuildConfig, assign_splits, label_chunk, resolve_panel
@@ -15,15 +15,7 @@ from myrmb_data.errors import MyRMBError
 from myrmb_data.presets import get_preset
 from myrmb_data.progress import StageTimer
 from myrmb_data.sources import get_source
-from myrmb_data.store import JUDGE_PREFIX, attrs_digest, content_digest, published
-
-
-def _edit(path, change) -> None:
-    """``change(f)`` on a copy, its digests recomputed (as whoever edits a file can)."""
-    with h5py.File(path, "r+") as f:
-        change(f)
-        f.attrs["content_digest"] = content_digest(f)
-        f.attrs["attrs_digest"] = attrs_digest(f)
+from myrmb_data.store import JUDGE_PREFIX, published
 
 
 def _scale_ed(factor):
@@ -61,10 +53,10 @@ def test_validate_expect_checks_a_rebuild_against_the_published_labels(tiny_buil
     env = {published.FOLDER_VARIABLE: str(folder)}
     copy = tmp_path / "rebuild.h5"
     shutil.copy(tiny_build[0], copy)
-    _edit(copy, _scale_ed(1 + 3e-7))  # what another summation order does to the last bits
+    edited(copy, _scale_ed(1 + 3e-7))  # what another summation order does to the last bits
     out = ok(myrmb("validate", copy, "--expect", digest[:16], env=env))
     assert f"matches the published build {digest[:16]}...: data identical, labels within 1e-05" in out
-    _edit(copy, _scale_ed(1 + 3e-4))  # another judge's labels
+    edited(copy, _scale_ed(1 + 3e-4))  # another judge's labels
     refused(
         myrmb("validate", copy, "--expect", digest[:16], env=env),
         "high/ed deviates",
@@ -77,7 +69,7 @@ def test_validate_expect_checks_a_rebuild_against_the_published_labels(tiny_buil
         f["low/images/wrist45"][3] = img
 
     shutil.copy(tiny_build[0], copy)
-    _edit(copy, flip)
+    edited(copy, flip)
     refused(myrmb("validate", copy, "--expect", digest[:16], env=env), "data differ, low/images/wrist45")
     # without --expect a file is only checked against itself
     ok(myrmb("validate", copy, env=env))
@@ -90,7 +82,7 @@ def test_altered_published_labels_are_refused(tiny_build, record, tmp_path, monk
     csv.write_bytes(gzip.compress(text.encode()))
     copy = tmp_path / "rebuild.h5"
     shutil.copy(tiny_build[0], copy)
-    _edit(copy, _scale_ed(1 + 1e-7))
+    edited(copy, _scale_ed(1 + 1e-7))
     res = myrmb("validate", copy, "--expect", digest, env={published.FOLDER_VARIABLE: str(folder)})
     refused(res, csv.name, "published labels were altered")
     (folder / "junk.json").write_text('{"format": "other"}')
@@ -127,3 +119,15 @@ def test_the_shipped_judges_label_the_first_references_as_published(tmp_path, mo
             else:
                 assert np.array_equal(values, want.astype(values.dtype)), key
     assert not list((tmp_path / "empty-cache").glob("**/*.pt"))
+
+
+def test_publish_refuses_before_it_writes_anything(tiny_build, tmp_path):
+    """One existing output (without --force) refuses the record before any of its files is written."""
+    digest = tiny_build[1]["content_digest"][:16]
+    folder = tmp_path / "pub"
+    folder.mkdir()
+    (folder / f"{digest}-low.csv.gz").write_bytes(b"mine")
+    res = myrmb("publish-labels", tiny_build[0], "--out", folder, "--description", "x")
+    refused(res, f"{digest}-low.csv.gz: already exists")
+    assert sorted(p.name for p in folder.iterdir()) == [f"{digest}-low.csv.gz"]
+    assert (folder / f"{digest}-low.csv.gz").read_bytes() == b"mine"

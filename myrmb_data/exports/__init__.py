@@ -57,8 +57,9 @@ _SAFE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]{0,127}")
 
 def file_name(name: str, what: str) -> str:
     """``name`` (made from a file's data: a sample id, a view) as one path component, refused unless it
-    is plain (letters, digits, ``._+-``, no separator, not ``..``), so no export writes outside its folder."""
-    if not _SAFE_NAME.fullmatch(name) or name in (".", ".."):
+    is plain (a letter or digit, then letters, digits and ``._+-``: no separator, no ``.`` or ``..``), so
+    no export writes outside its folder."""
+    if not _SAFE_NAME.fullmatch(name):
         raise MyRMBError(f"{what} {name!r} cannot name a file (letters, digits and ._+- only)")
     return name
 

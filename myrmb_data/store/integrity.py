@@ -122,20 +122,27 @@ def iter_datasets(f: h5py.File) -> Iterator[tuple[str, h5py.Dataset]]:
     return iter(sorted(found))
 
 
-def content_digest(f: h5py.File, block_rows: int = 2048, progress=None) -> str:
+def content_digest(f: h5py.File, block_rows: int = 2048, progress=None, per_field: dict | None = None) -> str:
     """SHA-256 over every dataset's path, dtype, shape and values, in path order.
 
     It ignores attributes, chunking and compression, so two files with the same content agree whatever
-    wrote them (one machine, or merged shards). ``progress`` is told the MiB hashed.
+    wrote them (one machine, or merged shards). ``progress`` is told the MiB hashed; ``per_field``, where
+    given, receives each dataset's own SHA-256 over the same bytes (``published.field_digests``).
     """
     h = hashlib.sha256()
     for name, ds in iter_datasets(f):
-        h.update(f"{name}|{ds.dtype.str}|{ds.shape}\n".encode())
+        head = f"{name}|{ds.dtype.str}|{ds.shape}\n".encode()
+        h.update(head)
+        one = hashlib.sha256(head) if per_field is not None else None
         for a in range(0, ds.shape[0] if ds.shape else 1, block_rows):
             block = np.ascontiguousarray(ds[a : a + block_rows] if ds.shape else ds[()])
             h.update(block)  # its bytes, as tobytes() gives them, without a copy
+            if one is not None:
+                one.update(block)
             if progress:
                 progress(block.nbytes / MIB)
+        if one is not None:
+            per_field[name] = one.hexdigest()
     return h.hexdigest()
 
 
@@ -419,9 +426,7 @@ def check_derived(path: Path, g: h5py.Group, task: str, judges: int, normalised:
     level = g["level"][()]
     ed = g["ed"][()]
     if judges > 1:
-        eds = np.stack([g[f"{JUDGE_PREFIX}{j}"][()] for j in range(judges)], axis=1)
-        if not np.isfinite(eds).all():
-            raise MyRMBError(f"{path}: {task}/{JUDGE_PREFIX}* has NaN or infinite values")
+        eds = np.stack([g[f"{JUDGE_PREFIX}{j}"][()] for j in range(judges)], axis=1)  # finite: checked
         want = panel_ed(eds, level > 0) if normalised else eds[:, 0]
         _close(path, f"{task}/ed", ed, want, "the panel's label from its judges' ED")
     if normalised:

@@ -20,10 +20,10 @@ import h5py
 import numpy as np
 
 from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import atomic_target, check_writable, file_sha256, make_folder, read_json
+from myrmb_data.fileio import atomic_target, check_folder, file_sha256, read_json
 from myrmb_data.store import integrity
-from myrmb_data.store.integrity import file_judges, file_params, iter_datasets
-from myrmb_data.store.schema import KIND_DATASET, MIB, fields
+from myrmb_data.store.integrity import file_judges, file_params
+from myrmb_data.store.schema import KIND_DATASET, fields
 from myrmb_data.tasks import TASKS
 
 PUBLISHED_DIR = Path(__file__).resolve().parent.parent / "published"
@@ -41,17 +41,10 @@ def judged_paths(f: h5py.File) -> set[str]:
     return {f"{t}/{p}" for t in TASKS if t in f for p, field in fields(t, params, judges) if field.judged}
 
 
-def field_digests(f: h5py.File, block_rows: int = 2048, progress=None) -> dict[str, str]:
+def field_digests(f: h5py.File, progress=None) -> dict[str, str]:
     """SHA-256 of each dataset of ``f`` (path, dtype, shape and values, as ``content_digest`` hashes it)."""
-    out = {}
-    for name, ds in iter_datasets(f):
-        h = hashlib.sha256(f"{name}|{ds.dtype.str}|{ds.shape}\n".encode())
-        for a in range(0, ds.shape[0] if ds.shape else 1, block_rows):
-            block = np.ascontiguousarray(ds[a : a + block_rows] if ds.shape else ds[()])
-            h.update(block)
-            if progress:
-                progress(block.nbytes / MIB)
-        out[name] = h.hexdigest()
+    out: dict[str, str] = {}
+    integrity.content_digest(f, progress=progress, per_field=out)
     return out
 
 
@@ -105,8 +98,9 @@ def publish(path: Path, out_dir: Path, description: str, force: bool = False) ->
 
     summary = integrity.validate(path)
     digest = summary["content_digest"]
-    make_folder(out_dir)
     name = digest[:16]
+    # every output refused before any is written, so a refusal leaves no half-published record
+    check_folder(out_dir, [f"{name}.json", *(f"{name}-{task}.csv.gz" for task in TASKS)], force, [path])
     with integrity.open_file(path, KIND_DATASET) as f:
         judged = judged_paths(f)
         digests = field_digests(f)
@@ -116,7 +110,6 @@ def publish(path: Path, out_dir: Path, description: str, force: bool = False) ->
             paths = sorted(p.split("/", 1)[1] for p in judged if p.startswith(f"{task}/"))
             cols = {"sample_id": g["sample_id"][()].astype(str), **_label_columns(g, paths)}
             target = out_dir / f"{name}-{task}.csv.gz"
-            check_writable(target, force, [path])
             with atomic_target(target, force) as tmp:
                 pd.DataFrame(cols).to_csv(tmp, index=False, compression={"method": "gzip", "mtime": 0})
             files[task] = {"file": target.name, "sha256": file_sha256(target), "rows": len(g["level"])}
@@ -130,7 +123,6 @@ def publish(path: Path, out_dir: Path, description: str, force: bool = False) ->
         "label_tolerance": LABEL_TOLERANCE,
     }
     target = out_dir / f"{name}.json"
-    check_writable(target, force)
     with atomic_target(target, force) as tmp:
         tmp.write_text(json.dumps(record, indent=1) + "\n")
     return record
@@ -204,14 +196,14 @@ def validate(path: Path, stage=None, expect: str | None = None) -> dict:
     digest differs passes where its data are that build's and its labels within tolerance
     (``summary["published"]`` has the deviations). A published digest vouches for its exact bytes."""
     path = Path(path)
-    record = find(integrity.expected_digest(expect)) if expect is not None else None
+    want = integrity.expected_digest(expect) if expect is not None else None
+    record = find(want) if want is not None else None
     if record is None:
         summary = integrity.validate(path, stage, expect)
         if summary["trusted"] is None and summary["content_digest"] in records():
             summary["trusted"] = records()[summary["content_digest"]]["description"]
         return summary
     summary = integrity.validate(path, stage)
-    want = integrity.expected_digest(expect)
     if summary["content_digest"].startswith(want):
         summary["trusted"] = f"the expected digest {want[:16]}..."
         return summary
