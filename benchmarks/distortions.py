@@ -88,7 +88,7 @@ def _full_chunk(args):
     while done < count:
         m = min(256, count - done)
         idx = (np.arange(i, i + m)) % n
-        name = D.BUILTIN_TYPES[(i // 256) % 5]
+        name = D.PAPER_TYPES[(i // 256) % 5]
         level = 1 + (i // 1280) % 5
         D.distort(imgs[idx], name, level, 0, [("full", int(j), "v") for j in range(i, i + m)])
         done += m
@@ -107,7 +107,7 @@ def main() -> None:
     imgs = np.concatenate([batch.arrays[f"images/{v}"] for v in batch.spec.views])[: args.images]
     n = len(imgs)
     print(f"{n} images of 128x128, level {LEVEL}, best of {args.repeats}, one process")
-    for name in D.BUILTIN_TYPES:
+    for name in D.PAPER_TYPES:
         ours = n / _best(_ours(name, imgs), args.repeats)
         line = f"distort {name:<5} ours {ours:8.0f} img/s"
         for peer, make in (("albumentations", _albumentations), ("imagecorruptions", _imagecorruptions)):

@@ -40,7 +40,7 @@ def main() -> None:
     refs = get_source("synthetic").references("high", range(args.samples // 6 + 1), 0, workers=2)
     base = refs.arrays["images/side"]
     parts = [base] + [
-        D.distort(base, n, 3, 0, [("b", i, "side") for i in range(len(base))]).images for n in D.BUILTIN_TYPES
+        D.distort(base, n, 3, 0, [("b", i, "side") for i in range(len(base))]).images for n in D.PAPER_TYPES
     ]
     imgs = np.concatenate(parts)[: args.samples]
     order = np.random.default_rng(0).permutation(len(imgs))

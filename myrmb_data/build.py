@@ -507,6 +507,7 @@ def create_dataset(
     workers: int = 1,
     judges: int | None = None,
     log=print,
+    progress: bool = True,
 ) -> dict:
     """Build a MyRMB dataset file, as ``myrmb build-dataset`` does; returns the build summary.
 
@@ -515,9 +516,11 @@ def create_dataset(
     seed gives the same bytes. The paper preset's default build (synthetic, seed 0) is labelled by the
     shipped panel (``frozen``) without training; every other configuration trains its judges (or takes
     them from the cache). ``judges`` (default: the preset's, 3 for ``paper``, 1 for ``tiny``) > 1
-    labels with a panel of that many per task.
+    labels with a panel of that many per task. ``log`` takes the messages (``print`` by default);
+    ``progress=False`` silences the progress bars and lines too.
     """
     from myrmb_data.presets import get_preset
 
     cfg = BuildConfig(source, get_preset(preset), seed, judges=judges)
-    return build_dataset(Path(out), cfg, force=force, workers=workers, log=log)
+    timer = StageTimer(quiet=not progress)
+    return build_dataset(Path(out), cfg, force=force, workers=workers, timer=timer, log=log)

@@ -63,7 +63,7 @@ def render(text: str) -> str:
             rf"(<!-- BEGIN {re.escape(name)} -->\n).*?(<!-- END {re.escape(name)} -->)", re.S
         )
         if not pattern.search(text):
-            raise MyRMBError(f"card: no block {name!r} (add <!-- BEGIN {name} --> ... <!-- END {name} -->)")
+            raise MyRMBError(f"no block {name!r} (add <!-- BEGIN {name} --> ... <!-- END {name} -->)")
         text = pattern.sub(lambda m, body=body: m.group(1) + body + "\n" + m.group(2), text)
     return text
 
@@ -80,9 +80,14 @@ def checkout_card() -> Path:
 
 def update(path: Path = CARD, check: bool = False) -> bool:
     """Rewrite the generated blocks; with ``check``, only report whether they are current."""
-    path = require_file(path)
-    old = path.read_text()
-    new = render(old)
+    path = require_file(path, "card")
+    try:
+        old = path.read_text(encoding="utf-8")
+        new = render(old)
+    except UnicodeDecodeError:
+        raise MyRMBError(f"{path}: not a text file (UTF-8), not a card") from None
+    except MyRMBError as exc:
+        raise MyRMBError(f"{path}: {exc}") from None
     if not check and new != old:
         with atomic_target(path, force=True) as tmp:
             tmp.write_text(new)

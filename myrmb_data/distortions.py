@@ -301,7 +301,8 @@ register_distortion(
     batch_fn=_md_batch,
     sampled=("motion_angle",),
 )
-BUILTIN_TYPES = ("agn", "gb", "mb", "jpeg", "md")
+# the paper's five types, in its order: the paper preset's (a new built-in joins no published build)
+PAPER_TYPES = ("agn", "gb", "mb", "jpeg", "md")
 
 
 # --- the batched API -----------------------------------------------------------------------------------

@@ -17,12 +17,13 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 import shutil
 from pathlib import Path
 
 from myrmb_data.build import BuildConfig, build_attrs, build_dataset, resolve_panel
 from myrmb_data.errors import MyRMBError, require_extra
-from myrmb_data.fileio import atomic_target, check_writable, make_folder
+from myrmb_data.fileio import TEMP_SUFFIX, atomic_target, check_writable, make_folder
 from myrmb_data.progress import StageTimer
 from myrmb_data.shards import config_of, merge, shard_matches
 from myrmb_data.sources import get_source
@@ -43,7 +44,7 @@ def build_shard(out: str, cfg: BuildConfig, policies: dict[str, list[str]], inde
         cfg,
         {t: [Path(p) for p in paths] for t, paths in policies.items()},
         force=True,
-        timer=StageTimer(show=False),
+        timer=StageTimer(quiet=True),
         log=lambda *_: None,
         shard=(index, count),
     )
@@ -94,6 +95,7 @@ def build_with_dask(
         raise MyRMBError(f"--shards must be >= 1, got {shards}")
     folder = Path(shard_dir) if shard_dir else out.with_name(out.name + ".shards")
     make_folder(folder)
+    _check_shard_folder(folder)
     source = get_source(cfg.source, cfg.trust_pickle)
     policies = policies or {}
     panel = {
@@ -123,6 +125,21 @@ def build_with_dask(
         "them; delete the folder once you no longer need that"
     )
     return {**summary, "shard_dir": str(folder)}
+
+
+_SHARD_FILES = re.compile(r"shard-\d+-of-\d+\.h5|policy-.+-[0-9a-f]{16}\.pt|\..+" + re.escape(TEMP_SUFFIX))
+
+
+def _check_shard_folder(folder: Path) -> None:
+    """A shard folder holds only what builds write there (shards, judges, a dead writer's temporaries):
+    a folder of other files is refused, never written into."""
+    foreign = sorted(p.name for p in folder.iterdir() if not _SHARD_FILES.fullmatch(p.name))
+    if foreign:
+        shown = ", ".join(foreign[:3]) + (f" and {len(foreign) - 3} more" if len(foreign) > 3 else "")
+        raise MyRMBError(
+            f"{folder}: holds files no build wrote ({shown}); give a new folder, or an earlier build's "
+            "shard folder, as the shard folder"
+        )
 
 
 def _ship_policies(panel: dict, folder: Path) -> dict[str, list[str]]:

@@ -226,9 +226,11 @@ def check_folder(
         raise MyRMBError(f"{folder}: exists and is not a folder")
     if not folder.exists() and not create:
         base = next(p for p in folder.absolute().parents if p.exists())
-        if not base.is_dir() or not os.access(base, os.W_OK):
-            raise MyRMBError(f"{folder}: cannot be created ({base} is not a writable folder)")
-        return
+        if base.is_dir() and os.access(base, os.W_OK):
+            with contextlib.suppress(MyRMBError):  # root passes os.access everywhere: make a file there
+                _probe(folder, base)
+                return
+        raise MyRMBError(f"{folder}: cannot be created ({base} is not a writable folder)")
     make_folder(folder)
     for name in names:
         check_writable(folder / name, force, inputs)

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
-from myrmb_data.distortions import BUILTIN_TYPES, MAX_LEVEL
+from myrmb_data.distortions import MAX_LEVEL, PAPER_TYPES
 from myrmb_data.errors import MyRMBError
 from myrmb_data.recipes import (  # noqa: F401  (re-exported: the names callers know presets by)
     DECISION_CPU_WIDTH,
@@ -30,7 +30,7 @@ LABEL_PRECISION = "fp32"
 @dataclass(frozen=True)
 class Preset:
     name: str
-    types: tuple[str, ...] = BUILTIN_TYPES
+    types: tuple[str, ...] = PAPER_TYPES
     levels: tuple[int, ...] = tuple(range(1, MAX_LEVEL + 1))
     split: tuple[float, float, float] = (0.6, 0.2, 0.2)  # train / val / test, by reference
     chunk: int = 16  # references processed together (memory is bounded by this, not by the dataset size)

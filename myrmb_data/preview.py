@@ -13,13 +13,39 @@ from myrmb_data.heads import Categorical
 from myrmb_data.sources.base import ReferenceBatch
 from myrmb_data.tasks import SKILLS, task_spec
 
-LABEL_H = 14
+LABEL_H = 20  # a caption line, in pixels
+FONT_SCALE = 0.45  # OpenCV's Hershey simplex at this size: about 13 px capitals, readable at 100%
+
+
+def _wrap(text: str, width: int) -> list[str]:
+    """``text`` in lines that fit ``width`` pixels, broken at spaces."""
+    lines: list[str] = []
+    for word in text.split(" "):
+        trial = f"{lines[-1]} {word}" if lines else word
+        fits = cv2.getTextSize(trial, cv2.FONT_HERSHEY_SIMPLEX, FONT_SCALE, 1)[0][0] <= width - 6
+        if lines and fits:
+            lines[-1] = trial
+        else:
+            lines.append(word)
+    return lines
 
 
 def _caption(tile: np.ndarray, text: str) -> np.ndarray:
-    strip = np.full((LABEL_H, tile.shape[1], 3), 255, np.uint8)
-    cv2.putText(strip, text, (3, LABEL_H - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.33, (0, 0, 0), 1, cv2.LINE_AA)
+    """``tile`` with ``text`` under it, wrapped to the tile's width."""
+    lines = _wrap(text, tile.shape[1])
+    strip = np.full((LABEL_H * len(lines), tile.shape[1], 3), 255, np.uint8)
+    for i, line in enumerate(lines):
+        y = LABEL_H * (i + 1) - 6
+        cv2.putText(strip, line, (3, y), cv2.FONT_HERSHEY_SIMPLEX, FONT_SCALE, (0, 0, 0), 1, cv2.LINE_AA)
     return np.vstack([tile, strip])
+
+
+def _row(tiles: list[np.ndarray]) -> np.ndarray:
+    """Tiles side by side, the shorter ones padded white below (their captions may wrap differently)."""
+    height = max(t.shape[0] for t in tiles)
+    return np.hstack(
+        [np.pad(t, ((0, height - t.shape[0]), (0, 0), (0, 0)), constant_values=255) for t in tiles]
+    )
 
 
 def sample_label(batch: ReferenceBatch, i: int) -> str:
@@ -76,17 +102,16 @@ def distortion_sheet(image: np.ndarray, seed: int, key: tuple, scale: int = 2) -
     from myrmb_data.distortions import DISTORTIONS, distort
 
     clean = cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
-    clean = _caption(_caption(clean, "clean reference"), "level 0")
     rows = []
     for name, spec in DISTORTIONS.items():
-        tiles = [clean]  # the same clean tile opens every row, to compare each level against
+        # the clean tile opens every row, to compare each level against, captioned with the row's type
+        tiles = [_caption(clean, f"level 0 (clean); row: {name} = {spec.description}")]
         for level in range(1, len(spec.levels) + 1):
             res = distort(image[None], name, level, seed=seed, keys=[key])
             params = {k: float(v[0]) for k, v in res.params.items()}
             tile = cv2.resize(res.images[0], None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
-            tile = _caption(tile, f"{name} L{level}")
-            tiles.append(_caption(tile, _param_text(params)))
-        rows.append(np.hstack(tiles))
+            tiles.append(_caption(tile, f"{name} level {level}: {_param_text(params)}"))
+        rows.append(_row(tiles))
     width = max(r.shape[1] for r in rows)
     return np.vstack(
         [np.pad(r, ((0, 0), (0, width - r.shape[1]), (0, 0)), constant_values=255) for r in rows]

@@ -30,14 +30,19 @@ def no_stage(name: str, total: float | None = None) -> Iterator[Callable[[float]
 class StageTimer:
     """Collects (stage, seconds) pairs; ``stage()`` shows a progress bar for one stage."""
 
-    def __init__(self, show: bool | None = None) -> None:
+    def __init__(self, show: bool | None = None, quiet: bool = False) -> None:
+        """``show``: a bar (default: where stderr is a terminal; else a line every tenth of a long
+        stage); ``quiet``: neither, only the timings (a library caller who asked for silence)."""
         self.times: list[tuple[str, float]] = []
         self.show = sys.stderr.isatty() if show is None else show
+        self.quiet = quiet
 
     @contextlib.contextmanager
     def stage(self, name: str, total: int | None = None) -> Iterator[Callable[[float], None]]:
         start = time.perf_counter()
-        if self.show and total:
+        if self.quiet:
+            yield lambda n=1: None
+        elif self.show and total:
             with Progress(
                 TextColumn("{task.description:<24}"),
                 BarColumn(),

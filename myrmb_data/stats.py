@@ -53,12 +53,18 @@ def dataset_info(path: Path) -> dict:
 def cell_table(path: Path, task: str) -> pd.DataFrame:
     """One row per (type, level) and for the references: mean ED, and the frozen policy's decision
     metric (``TaskSpec.metric``: accuracy or MAE)."""
+    from scipy import stats as scipy_stats  # not at import: `myrmb info` imports this module, and only counts
+
     metric = task_spec(task).metric
     with DatasetFile(path) as f:
         df = f.index(task)[["distortion", "level"]].assign(ed=f.column(task, "ed"))
         df[metric] = f.decision_score(task)
-    table = df.groupby(["distortion", "level"], sort=False).mean().reset_index()
-    table.insert(2, "n", df.groupby(["distortion", "level"], sort=False).size().values)
+    groups = df.groupby(["distortion", "level"], sort=False)
+    table = groups.mean().reset_index()
+    table.insert(2, "n", groups.size().values)
+    for col in ("ed", metric):  # the half-width of the mean's 95% t-interval over the cell's samples
+        sem = groups[col].sem().to_numpy()
+        table[f"{col}_ci95"] = sem * scipy_stats.t.ppf(0.975, np.maximum(table["n"].to_numpy() - 1, 1))
     return table
 
 
@@ -89,27 +95,48 @@ def plot_cells(
     import matplotlib
 
     matplotlib.use("Agg")
+    matplotlib.rcParams["svg.hashsalt"] = "myrmb"  # the SVG's element ids: the same on every run
     import matplotlib.pyplot as plt
 
-    ref = table[table.level == 0][column].iloc[0]
-    fig, ax = plt.subplots(figsize=(5, 3.4), dpi=120)
+    from myrmb_data.distortions import DISTORTIONS
+
+    ref = table[table.level == 0].iloc[0]
+    fig, ax = plt.subplots(figsize=(6, 3.8), dpi=120)
     for name, grp in table[table.level > 0].groupby("distortion", sort=False):
         grp = grp.sort_values("level")
-        ax.plot([0, *grp.level], [ref, *grp[column]], marker="o", label=name)
+        label = f"{name}: {DISTORTIONS[name].description}" if name in DISTORTIONS else name
+        ax.errorbar(
+            [0, *grp.level],
+            [ref[column], *grp[column]],
+            yerr=[ref[f"{column}_ci95"], *grp[f"{column}_ci95"]],
+            marker="o",
+            capsize=3,
+            label=label,
+        )
     ax.set_xlabel("distortion level (0 = reference)")
     ax.set_ylabel(ylabel)
-    ax.set_title(f"{TASKS[task].description}")
+    ax.set_title(f"{TASKS[task].description}: means with 95% intervals", fontsize=10)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7)
     fig.tight_layout()
-    with atomic_target(path, force) as tmp:
-        fig.savefig(tmp, format="png")
+    for fmt in FIGURE_FORMATS:
+        with atomic_target(path.with_suffix(f".{fmt}"), force) as tmp:
+            fig.savefig(tmp, format=fmt, metadata=_FIXED_METADATA[fmt])
     plt.close(fig)
 
 
+FIGURE_FORMATS = ("png", "svg", "pdf")  # a raster for viewing, vectors for papers
+# no creation date or version in the files, so that the same build gives the same figures
+_FIXED_METADATA = {
+    "png": {"Software": None},
+    "svg": {"Date": None, "Creator": None},
+    "pdf": {"CreationDate": None},
+}
+
+
 def stats_files() -> list[str]:
-    names = [f"{t}_{n}" for t, s in TASKS.items() for n in ("cells.csv", f"{s.metric}.png", "ed.png")]
-    return names + ["stats.json", "judge.json"]
+    plots = [f"{t}_{n}.{fmt}" for t, s in TASKS.items() for n in (s.metric, "ed") for fmt in FIGURE_FORMATS]
+    return [f"{t}_cells.csv" for t in TASKS] + plots + ["stats.json", "judge.json"]
 
 
 def _nulls(obj):
@@ -168,8 +195,13 @@ def format_info(path: Path, rep: dict) -> list[str]:
         lines.append(
             "  levels: " + ", ".join(f"{k} {v}" for k, v in t["levels"].items()) + " (0: references)"
         )
-        lines.append(f"  policy sha256 {t['policy_sha256']}, held-out {t['policy_metrics']}")
+        held = ", ".join(f"{k.replace('_', ' ')} {_short(v)}" for k, v in (t["policy_metrics"] or {}).items())
+        lines.append(f"  judge sha256 {t['policy_sha256']}; held out: {held or 'not recorded'}")
     return lines
+
+
+def _short(value: object) -> str:
+    return f"{value:.4g}" if isinstance(value, float) else str(value)
 
 
 def format_checks(report: dict) -> list[str]:

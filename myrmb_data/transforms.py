@@ -2,9 +2,9 @@
 
 Both run the build's own arithmetic (``distortions``): ``MyRMBDistortion(type, level, seed, key)`` with the
 build's seed and key (``(task, ref_id, view)``) gives the stored distorted image byte for byte; without a
-seed it draws fresh randomness on every call, as an augmentation does (a LeRobot ``image_transforms``
-entry, a ``torchvision.transforms.v2.Compose`` step, an albumentations pipeline through
-``myrmb_data.albu.AlbuDistortion``).
+seed it draws fresh randomness from torch's generator on every call, as an augmentation does (a LeRobot
+``image_transforms`` entry, a ``torchvision.transforms.v2.Compose`` step, an albumentations pipeline
+through ``myrmb_data.albu.AlbuDistortion``).
 
 Images may be torch tensors ((C, H, W) or (N, C, H, W), ``tv_tensors.Image`` kept), PIL images (RGB or L)
 or numpy arrays ((H, W), (H, W, C), (C, H, W) or (N, H, W, C)), with 1 or 3 channels, uint8 or float in
@@ -26,15 +26,69 @@ from myrmb_data import distortions as D
 from myrmb_data.errors import MyRMBError, MyRMBTypeError, MyRMBValueError
 from myrmb_data.seeding import rng as make_rng
 
+# imagecorruptions' names (Hendrycks and Dietterich, ICLR 2019) of the build's types: the same kind of
+# distortion, at the paper's five levels (not Hendrycks' severities); the rest have no counterpart here
+IMAGECORRUPTIONS_NAMES = {
+    "gaussian_noise": "agn",
+    "gaussian_blur": "gb",
+    "motion_blur": "mb",
+    "jpeg_compression": "jpeg",
+}
+# imagecorruptions' subsets (its ``get_corruption_names``), of which only the names above run here
+IMAGECORRUPTIONS_SUBSETS = {
+    "noise": ("gaussian_noise", "shot_noise", "impulse_noise"),
+    "blur": ("defocus_blur", "glass_blur", "motion_blur", "zoom_blur"),
+    "weather": ("snow", "frost", "fog", "brightness"),
+    "digital": ("contrast", "elastic_transform", "pixelate", "jpeg_compression"),
+    "validation": ("speckle_noise", "gaussian_blur", "spatter", "saturate"),
+}
+IMAGECORRUPTIONS_ALL = tuple(n for names in IMAGECORRUPTIONS_SUBSETS.values() for n in names)
+
 
 def get_corruption_names(subset: str = "common") -> list[str]:
     """The distortion names ``corrupt`` takes, as imagecorruptions' ``get_corruption_names``:
-    ``"common"`` the build's five, ``"all"`` every registered type (users' included)."""
-    if subset == "common":
-        return list(D.BUILTIN_TYPES)
+    ``"common"`` the build's five, ``"all"`` every registered type (users' included); imagecorruptions'
+    subsets (``"noise"``, ``"blur"``, ``"weather"``, ``"digital"``, ``"validation"``) give the names of
+    theirs that have a counterpart here (``"blur"``: ``["motion_blur"]``; ``"weather"``: none)."""
+    if subset == "common":  # the paper's five, whatever else is registered
+        return list(D.PAPER_TYPES)
     if subset == "all":
         return list(D.DISTORTIONS)
-    raise MyRMBError(f"unknown corruption subset {subset!r}; valid: common, all")
+    if subset in IMAGECORRUPTIONS_SUBSETS:
+        return [n for n in IMAGECORRUPTIONS_SUBSETS[subset] if n in IMAGECORRUPTIONS_NAMES]
+    valid = ", ".join(["common", "all", *IMAGECORRUPTIONS_SUBSETS])
+    raise MyRMBValueError(f"unknown corruption subset {subset!r}; valid: {valid}")
+
+
+def _our_name(name: str) -> str:
+    """A type of ours for a name of ours or of imagecorruptions'; theirs without a counterpart is refused."""
+    if name in IMAGECORRUPTIONS_NAMES:
+        return IMAGECORRUPTIONS_NAMES[name]
+    if name in IMAGECORRUPTIONS_ALL and name not in D.DISTORTIONS:
+        pairs = ", ".join(f"{k} -> {v}" for k, v in IMAGECORRUPTIONS_NAMES.items())
+        raise MyRMBValueError(
+            f"corrupt: imagecorruptions' {name!r} has no counterpart in MyRMB; theirs that do: {pairs}; "
+            f"ours: {', '.join(D.DISTORTIONS)}"
+        )
+    return name
+
+
+def _from_0_255(image: object, what: str) -> object:
+    """imagecorruptions' range: an integer image, or a float one with values above 1, in 0..255 becomes
+    uint8 (its result is uint8, as imagecorruptions returns); anything else passes on unchanged."""
+    if not isinstance(image, np.ndarray) or image.dtype == np.uint8 or image.size == 0:
+        return image
+    if np.issubdtype(image.dtype, np.integer):
+        lo, hi = int(image.min()), int(image.max())
+    elif np.issubdtype(image.dtype, np.floating) and np.isfinite(image).all() and image.max() > 1:
+        lo, hi = float(image.min()), float(image.max())
+    else:
+        return image
+    if lo < 0 or hi > 255:
+        raise MyRMBValueError(
+            f"{what}: an image must lie in 0..255 (or, if float, in [0, 1]), found {lo:g}..{hi:g}"
+        )
+    return np.asarray(image).round().astype(np.uint8)
 
 
 def _as_rgb_uint8(image: np.ndarray, what: str) -> tuple[np.ndarray, tuple]:
@@ -112,9 +166,12 @@ def corrupt(
     (``corrupt(image, severity=3, corruption_name="gb")``; ``corruption_number`` indexes
     ``get_corruption_names("all")`` when no name is given).
 
-    ``image`` is an (H, W) or (H, W, C) numpy array, 1 or 3 channels, uint8 or float in [0, 1]; the
-    result has its shape and dtype. ``rng`` gives the random draws (noise field, motion angle), a fresh
-    generator by default; ``distortions.image_rng(seed, name, level, key)`` reproduces a build's image.
+    ``corruption_name`` is one of ours or one of imagecorruptions' that has a counterpart here
+    (``IMAGECORRUPTIONS_NAMES``: ``gaussian_noise`` is ``agn``, at our levels). ``image`` is an (H, W)
+    or (H, W, C) numpy array, 1 or 3 channels: uint8, float in [0, 1] (the result keeps its dtype), or any
+    other integer or float image in 0..255 (the result is uint8, as imagecorruptions returns). ``rng``
+    gives the random draws (noise field, motion angle), a fresh generator by default;
+    ``distortions.image_rng(seed, name, level, key)`` reproduces a build's image.
     The earlier call ``corrupt(image, name, level, rng)`` still works, with a DeprecationWarning.
     """
     if isinstance(severity, str):  # corrupt(image, type, level, rng): the call before 0.3
@@ -131,9 +188,9 @@ def corrupt(
         if not 0 <= corruption_number < len(names):
             raise MyRMBError(f"corrupt: give corruption_name, or corruption_number in 0..{len(names) - 1}")
         corruption_name = names[corruption_number]
-    spec = D.get_distortion(corruption_name)
+    spec = D.get_distortion(_our_name(corruption_name))
     params = spec.params(_level(severity, "corrupt: severity"))
-    rgb, how = _as_rgb_uint8(image, "corrupt: image")
+    rgb, how = _as_rgb_uint8(_from_0_255(image, "corrupt: image"), "corrupt: image")
     if rgb.shape[0] != 1:
         raise MyRMBError(f"corrupt: one image at a time, got shape {image.shape}")
     out, _ = spec.fn(rgb[0], params, rng if rng is not None else np.random.default_rng())
@@ -146,7 +203,8 @@ class MyRMBDistortion(torch.nn.Module):
     Args:
         type: a registered distortion type (``agn``, ``gb``, ``mb``, ``jpeg``, ``md`` or a user's).
         level: 1 (mild) .. 5 (severe), or a range ``(lo, hi)`` to draw each image's level from.
-        seed: None draws fresh randomness on every call; a seed makes the draws reproducible.
+        seed: None draws fresh randomness on every call from torch's generator (``torch.manual_seed``
+            repeats it, a DataLoader worker draws its own); a seed makes the draws reproducible.
         key: with ``seed``, the build's key of the image, ``(task, ref_id, view)``: the output equals the
             dataset's distorted image. With a seed and no key, call i of this transform uses key ``(i,)``
             (image j of a batch: ``(i, j)``); inside a DataLoader worker the key also holds the worker's
@@ -237,8 +295,8 @@ class MyRMBDistortion(torch.nn.Module):
     def _distort(self, images: np.ndarray) -> np.ndarray:
         """(N, H, W, 3) uint8 -> the same, each image drawn its level and whether it is distorted."""
         n = len(images)
-        if self.seed is None:
-            choice, keys = np.random.default_rng(), None
+        if self.seed is None:  # torch's generator, as torchvision's random transforms draw
+            choice, keys = np.random.default_rng(int(torch.randint(0, 2**62, ()).item())), None
         else:
             keys = self._keys(n)
             choice = make_rng(self.seed, "transform-choice", *keys[0])
@@ -249,7 +307,7 @@ class MyRMBDistortion(torch.nn.Module):
             rows = np.flatnonzero(apply & (levels == lv))
             if keys is None:  # fresh draws: one image at a time, imagecorruptions' call
                 for i in rows:
-                    out[i] = corrupt(images[i], severity=int(lv), corruption_name=self.type)
+                    out[i] = corrupt(images[i], severity=int(lv), corruption_name=self.type, rng=choice)
             else:
                 picked = [keys[i] for i in rows]
                 out[rows] = D.distort(images[rows], self.type, int(lv), seed=self.seed, keys=picked).images

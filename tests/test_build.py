@@ -137,6 +137,10 @@ def test_validate_accepts_the_build_and_info_counts(tiny_build, run_cli):
     assert rep["tasks"]["high"]["types"] == {"none": 10, "agn": 50, "gb": 50, "mb": 50, "jpeg": 50, "md": 50}
     assert rep["tasks"]["low"]["splits"] == {"test": 52, "train": 156, "val": 52}
     assert rep["content_digest"] == summary["content_digest"]
+    code, text, _ = run_cli("info", path)  # issue 53: readable text, no Python dicts
+    held = rep["tasks"]["high"]["policy_metrics"]["accuracy"]
+    assert code == 0 and f"held out: accuracy {held:.4g}, final loss " in text
+    assert "{" not in text and "'" not in text
 
 
 def _corrupt(src, dst, fn):
@@ -340,16 +344,14 @@ def test_stats_figures_and_label_checks(tiny_build, tmp_path, run_cli):
     path, _ = tiny_build
     code, out, err = run_cli("stats", path, "--out", tmp_path / "stats")
     assert code == 0, err
-    for name in (
-        "high_accuracy.png",
-        "high_ed.png",
-        "low_mae.png",
-        "low_ed.png",
-        "high_cells.csv",
-        "low_cells.csv",
-    ):
+    for stem in ("high_accuracy", "high_ed", "low_mae", "low_ed"):  # issue 53: vectors for papers too
+        for fmt in ("png", "svg", "pdf"):
+            assert (tmp_path / "stats" / f"{stem}.{fmt}").stat().st_size > 0
+    assert "additive Gaussian noise" in (tmp_path / "stats" / "low_ed.svg").read_text()  # type names
+    for name in ("high_cells.csv", "low_cells.csv"):
         assert (tmp_path / "stats" / name).stat().st_size > 0
     import pandas as pd
+    from scipy import stats as scipy_stats
 
     cells = pd.read_csv(tmp_path / "stats" / "low_cells.csv")
     assert len(cells) == 26 and set(cells.columns) >= {"distortion", "level", "n", "ed", "mae"}
@@ -359,6 +361,9 @@ def test_stats_figures_and_label_checks(tiny_build, tmp_path, run_cli):
         row = cells[(cells.distortion == "gb") & (cells.level == 4)].iloc[0]
         assert row.ed == pytest.approx(g["ed"][()][sel].mean(), rel=1e-5)
         assert row.mae == pytest.approx(g["policy_mae"][()][sel].mean(), rel=1e-5)
+        ed = g["ed"][()][sel]  # the 95% interval's half-width, as scipy gives it
+        lo, _ = scipy_stats.t.interval(0.95, len(ed) - 1, loc=ed.mean(), scale=scipy_stats.sem(ed))
+        assert row.ed_ci95 == pytest.approx(ed.mean() - lo, rel=1e-4)
     rep = json.loads((tmp_path / "stats" / "stats.json").read_text())
     assert -1 <= rep["low"]["spearman_ed_vs_harm"] <= 1
     assert "Spearman" in out

@@ -96,10 +96,11 @@ def test_methods_lists_every_method(exe):
     assert rows["lpips"]["higher_is_better"] is False
     assert rows["clipiqa+"]["kind"] == "nr" and rows["clipiqa+"]["extra"] == "clip"
     assert [w["file"] for w in rows["dists"]["weights"]] == ["vgg16-397923af.pth", "dists_weights.pt"]
-    from myrmb_data.iqa.external import WEIGHT_FREE  # pyiqa's metrics that load no weight file are ready
+    from myrmb_data.iqa.external import MIN_SIDE, WEIGHT_FREE  # pyiqa's weight-free metrics that fit
 
     ready = {n for n, m in rows.items() if m["ready"] and n.startswith("pyiqa:")}
-    assert ready == {f"pyiqa:{n}" for n in WEIGHT_FREE}
+    assert ready == {f"pyiqa:{n}" for n in WEIGHT_FREE if MIN_SIDE.get(n, 0) <= 128}
+    assert rows["learned"]["state"] == "needs a checkpoint" and not rows["learned"]["ready"]
 
 
 def test_card_keeps_a_given_card_in_step(exe, tmp_path):

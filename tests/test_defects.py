@@ -12,6 +12,7 @@ from installed import myrmb, ok, refused
 from scipy import stats
 
 from myrmb_data.criteria import minmax, normalise
+from myrmb_data.errors import MyRMBError
 from myrmb_data.iqa.evaluate import evaluate, per_sample_scores
 from myrmb_data.iqa.registry import get_method
 from myrmb_data.preview import history_text
@@ -93,12 +94,59 @@ def test_methods_tell_which_pyiqa_metrics_need_weights_and_name_the_missing_file
     pytest.importorskip("pyiqa")
     lines = ok(myrmb("methods")).splitlines()
     line = {ln.split()[0]: ln for ln in lines}
-    assert "no weights needed" in line["pyiqa:gmsd"] and "no weights needed" in line["pyiqa:ms_ssim"]
-    assert "needs weights that pyiqa downloads" in line["pyiqa:lpips"]  # `--json`: test_cli_process
+    assert ", ready  (" in line["pyiqa:gmsd"]
+    assert "cannot run at this resolution: views of at least 161 px a side" in line["pyiqa:ms_ssim"]
+    assert "needs weights: the files pyiqa fetches on first use" in line["pyiqa:lpips"]
+    assert "needs a checkpoint: a model from `myrmb train-iqa`" in line["learned"]
+    assert "needs weights: alexnet-owt-7be5be79.pth in " in line["lpips"]
+    assert (
+        lines[-1] == f"{len(lines) - 1} methods: " + lines[-1].split(": ", 1)[1] and " ready, " in lines[-1]
+    )
     env = {"TORCH_HOME": str(tmp_path / "torch")}
     res = myrmb("eval-iqa", "--method", "pyiqa:lpips", "--dataset", tiny_build[0], env=env)
     hub = tmp_path / "torch" / "hub" / "checkpoints"
     refused(res, "pyiqa metric 'lpips' needs alexnet-owt-7be5be79.pth in", str(hub))
+    assert "Downloading" not in res.stdout + res.stderr  # pyiqa's own line never reaches the user
+
+
+@pytest.mark.slow
+def test_methods_ready_lists_only_what_scores_the_tiny_build(tiny_build):
+    """Issue 53: every method `methods --ready` lists scores the tiny build (its 128 px views); each
+    weight-free pyiqa metric it leaves out for size fails at 128 px and scores at its stated side."""
+    pytest.importorskip("pyiqa")
+    import dataclasses
+
+    from myrmb_data.iqa.evaluate import method_scores, select_rows
+    from myrmb_data.iqa.external import MIN_SIDE, WEIGHT_FREE, PyiqaScorer
+    from myrmb_data.iqa.registry import MethodOptions
+    from myrmb_data.store import DatasetFile
+
+    rows = json.loads(ok(myrmb("methods", "--ready", "--json")))
+    names = [m["name"] for m in rows]
+    assert all(m["state"] == "ready" for m in rows) and "psnr" in names and "learned" not in names
+    assert {f"pyiqa:{n}" for n in WEIGHT_FREE if MIN_SIDE.get(n, 0) <= 128} <= set(names)
+    with DatasetFile(tiny_build[0]) as f:
+        test = select_rows(f, "high", "test", False)
+        few = np.flatnonzero(test.ref_id == test.ref_id[0])[:2]  # two samples of one reference: fast
+        test = dataclasses.replace(
+            test,
+            **{
+                k: getattr(test, k)[few] for k in ("index", "sample_id", "ref_id", "distortion", "level", "q")
+            },
+        )
+        for name in names:
+            scores = method_scores(f, "high", test, name, MethodOptions())
+            assert len(scores) == 2 and np.isfinite(scores).all(), name
+    rng = np.random.default_rng(0)
+    for metric, side in MIN_SIDE.items():
+        scorer = PyiqaScorer(metric)
+        for n, fits in ((128, False), (side - 1, False), (side, True)):
+            x = rng.integers(0, 256, (2, n, n, 3), dtype=np.uint8)
+            if fits:
+                assert np.isfinite(scorer.score_group(x[0], x[1:])).all()
+            else:
+                with pytest.raises(MyRMBError, match="cannot score"):
+                    scorer.score_group(x[0], x[1:])
 
 
 def test_the_weight_free_table_is_what_pyiqa_creates_without_a_download():
@@ -144,8 +192,10 @@ def test_show_distortions_opens_each_row_with_the_clean_image(tmp_path):
     sheet = cv2.cvtColor(cv2.imread(str(out)), cv2.COLOR_BGR2RGB)
     tile = 256  # a 128-px view at scale 2
     assert sheet.shape[1] == 6 * tile  # clean, then levels 1..5
-    first, second = sheet[:tile, :tile], sheet[tile + 28 : 2 * tile + 28, :tile]
-    assert np.array_equal(first, second)  # the same clean tile opens every type's row
+    first = sheet[:tile, :tile]
+    # the second row starts below the first's captions (20 px lines, one to three)
+    starts = [y for y in range(tile + 20, tile + 61, 20) if np.array_equal(sheet[y : y + tile, :tile], first)]
+    assert len(starts) == 1  # the same clean tile opens every type's row
 
 
 def test_the_board_page_sorts_rmse_best_first():

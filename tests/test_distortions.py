@@ -22,7 +22,7 @@ def _keys(n, view="side"):
     return [("high", i, view) for i in range(n)]
 
 
-@pytest.mark.parametrize("name", D.BUILTIN_TYPES)
+@pytest.mark.parametrize("name", D.PAPER_TYPES)
 def test_mean_psnr_falls_strictly_with_level(views, name):
     psnr = []
     for level in range(1, 6):
@@ -31,7 +31,7 @@ def test_mean_psnr_falls_strictly_with_level(views, name):
     assert all(a > b for a, b in zip(psnr, psnr[1:])), psnr
 
 
-@pytest.mark.parametrize("name", D.BUILTIN_TYPES)
+@pytest.mark.parametrize("name", D.PAPER_TYPES)
 def test_batch_equals_one_at_a_time_and_seed_fixes_bytes(views, name):
     imgs = views[:13]
     keys = _keys(13)
@@ -53,8 +53,8 @@ def test_same_bytes_in_another_process(views):
     imgs = views[:6]
     ctx = mp.get_context("spawn")
     with ctx.Pool(1) as pool:
-        child = pool.map(_distort_in_child, [(imgs, name, 3) for name in D.BUILTIN_TYPES])
-    for name, img in zip(D.BUILTIN_TYPES, child):
+        child = pool.map(_distort_in_child, [(imgs, name, 3) for name in D.PAPER_TYPES])
+    for name, img in zip(D.PAPER_TYPES, child):
         np.testing.assert_array_equal(img, D.distort(imgs, name, 5, 3, _keys(6)).images)
 
 
@@ -152,6 +152,14 @@ def test_a_user_distortion_registers_like_the_built_ins(views):
         with pytest.raises(MyRMBError, match="has 6 levels; a dataset holds 1 to 5"):
             D.register_distortion("inv6", invert, [{"max_shift": 0}] * 6)
         assert "inversion" not in D.DISTORTIONS and "inv6" not in D.DISTORTIONS
+        # issue 52: a new type joins neither the paper preset, nor corrupt()'s common names, nor what a
+        # file that predates recorded types is read as
+        from myrmb_data.presets import get_preset
+        from myrmb_data.store.schema import DEFAULT_PARAMS, LEGACY_TYPES
+        from myrmb_data.transforms import get_corruption_names
+
+        assert get_preset("paper").types == D.PAPER_TYPES == LEGACY_TYPES == tuple(get_corruption_names())
+        assert "invert" in get_corruption_names("all") and "shift" not in DEFAULT_PARAMS
     finally:
         D.DISTORTIONS.pop("invert", None)
 
@@ -183,6 +191,8 @@ def test_show_distortions_draws_the_grid(tmp_path, run_cli):
     code, _, err = run_cli("show-distortions", "--out", out, "--task", "low", "--seed", "3")
     assert code == 0, err
     img = cv2.imread(str(out))
-    assert img.shape[1] == 6 * 256 and img.shape[0] == 5 * (256 + 28)  # the clean column, then levels 1-5
+    assert img.shape[1] == 6 * 256  # the clean column, then levels 1-5
+    # five rows of 256 px tiles, each captioned in 20 px lines, wrapped to the tile (issue 53: readable)
+    assert 5 * (256 + 20) <= img.shape[0] <= 5 * (256 + 3 * 20) and (img.shape[0] - 5 * 256) % 20 == 0
     code, _, err = run_cli("show-distortions", "--out", out, "--task", "low", "--view", "side")
     assert code == 2 and "no view 'side'" in err

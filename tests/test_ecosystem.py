@@ -125,40 +125,72 @@ def test_iqa_folder_loads_in_pyiqas_no_reference_and_full_reference_datasets(tin
     path, _ = tiny_build
     rows = _rows(path, "high")
     q = dict(zip(rows["sample_id"], rows["q"]))
-    common = {"dataroot_target": str(folder_export), "phase": "test", "split_index": "split"}
-    nr = GeneralNRDataset({**common, "meta_info_file": str(folder_export / "meta_info_nr.csv")})
-    n_test = sum(
-        int((_rows(path, t)["split"] == "test").sum()) * len(task_spec(t).views) for t in ("high", "low")
-    )
-    assert len(nr) == n_test  # references included
-    item = nr[0]
-    sid, view = Path(item["img_path"]).stem.rsplit("_", 1)
-    assert float(item["mos_label"]) == pytest.approx(q[sid], rel=1e-6)
+    root = folder_export / "high"  # one folder per task (issue 53): one task's q in each
+    common = {"dataroot_target": str(root), "phase": "test", "split_index": "split"}
+    nr = GeneralNRDataset({**common, "meta_info_file": str(root / "meta_info_nr.csv")})
+    assert len(nr) == int((rows["split"] == "test").sum()) * len(task_spec("high").views)  # references too
+    table = pd.read_csv(root / "meta_info_nr.csv")
+    item, first = nr[0], table[table["split"] == "test"].iloc[0]
+    assert Path(item["img_path"]).name == Path(first["dist_name"]).name
+    assert float(item["mos_label"]) == pytest.approx(q[first["sample_id"]], rel=1e-6)
     got = (item["img"].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
-    assert np.array_equal(got, _image(path, "high", view, sid))
-    fr = GeneralFRDataset({**common, "meta_info_file": str(folder_export / "meta_info.csv")})
+    assert np.array_equal(got, _image(path, "high", first["view"], first["sample_id"]))
+    fr = GeneralFRDataset({**common, "meta_info_file": str(root / "meta_info.csv")})
     pair = fr[0]
-    assert float(pair["mos_label"]) == pytest.approx(
-        q[Path(pair["img_path"]).stem.rsplit("_", 1)[0]], rel=1e-6
-    )
-    assert Path(pair["ref_img_path"]).stem.split("-")[2] == "none"
+    ref = Path(pair["img_path"]).name.split("_")[0] + ".png"  # KADID's rule: the name's first part
+    assert Path(pair["ref_img_path"]).name == ref
 
 
 def test_iqa_folder_has_kadid10ks_dmos_csv(tiny_build, folder_export):
     path, _ = tiny_build
-    dmos = pd.read_csv(folder_export / "dmos.csv")
-    assert list(dmos.columns) == ["dist_img", "ref_img", "dmos", "var"]
-    rows = pd.concat([_rows(path, t) for t in ("high", "low")])
-    q = dict(zip(rows["sample_id"], rows["q"]))
-    n = sum(int((_rows(path, t)["level"] > 0).sum()) * len(task_spec(t).views) for t in ("high", "low"))
-    assert len(dmos) == n and (dmos["var"] == 0).all()  # one judge: no spread between raters
-    for r in dmos.iloc[::61].itertuples():
-        task, name = r.dist_img.split("/")
-        sid, view = name[: -len(".png")].rsplit("_", 1)
-        assert r.dmos == pytest.approx(q[sid], rel=1e-6)
-        assert np.array_equal(_png(folder_export / "images" / r.dist_img), _image(path, task, view, sid))
-        ref_sid = r.ref_img.split("/")[1].rsplit("_", 1)[0]
-        assert np.array_equal(_png(folder_export / "images" / r.ref_img), _image(path, task, view, ref_sid))
+    for task in ("high", "low"):
+        dmos = pd.read_csv(folder_export / task / "dmos.csv")
+        assert list(dmos.columns)[:4] == ["dist_img", "ref_img", "dmos", "var"]
+        assert {"split", "view", "sample_id"} <= set(dmos.columns)
+        rows = _rows(path, task)
+        q = dict(zip(rows["sample_id"], rows["q"]))
+        split = dict(zip(rows["sample_id"], rows["split"]))
+        assert len(dmos) == int((rows["level"] > 0).sum()) * len(task_spec(task).views)
+        assert (dmos["var"] == 0).all()  # one judge: no spread between raters
+        assert (dmos["ref_img"] == dmos["dist_img"].str.split("_").str[0] + ".png").all()
+        assert (dmos["dist_img"].str.fullmatch(r"R\d{5}-[a-z0-9]+_\d\d_\d\d\.png")).all()
+        assert (dmos["split"] == dmos["sample_id"].map(split)).all()
+        for r in dmos.iloc[::61].itertuples():
+            assert r.dmos == pytest.approx(q[r.sample_id], rel=1e-6)
+            img = _png(folder_export / task / "images" / r.dist_img)
+            assert np.array_equal(img, _image(path, task, r.view, r.sample_id))
+            ref_sid = rows.loc[(rows["ref_id"] == rows.set_index("sample_id").loc[r.sample_id, "ref_id"])
+                               & (rows["level"] == 0), "sample_id"].iloc[0]  # fmt: skip
+            ref = _png(folder_export / task / "images" / r.ref_img)
+            assert np.array_equal(ref, _image(path, task, r.view, ref_sid))
+
+
+def test_a_pyiqa_loop_on_the_iqa_folder_gives_eval_iqas_srcc(tiny_build, folder_export):
+    """Issue 53: PSNR computed by pyiqa on each task's exported pairs, pooled over each sample's views
+    as the benchmark pools them, ranks the test split as `eval-iqa --method psnr` does."""
+    import pyiqa
+    from pyiqa.data.general_fr_dataset import GeneralFRDataset
+    from scipy import stats
+
+    path, _ = tiny_build
+    psnr = pyiqa.create_metric("psnr", device="cpu")
+    for task in ("high", "low"):
+        root = folder_export / task
+        opts = {"dataroot_target": str(root), "phase": "test", "split_index": "split"}
+        fr = GeneralFRDataset({**opts, "meta_info_file": str(root / "meta_info.csv")})
+        table = pd.read_csv(root / "meta_info.csv")
+        table = table[table["split"] == "test"].reset_index(drop=True)
+        scores = []
+        for i in range(len(fr)):
+            item = fr[i]
+            assert Path(item["img_path"]).name == Path(table["dist_name"][i]).name
+            scores.append(float(psnr(item["img"][None], item["ref_img"][None])))
+        table["psnr"] = scores
+        pooled = table.groupby("sample_id").agg(psnr=("psnr", "mean"), q=("score", "first"))
+        srcc = stats.spearmanr(pooled["psnr"], pooled["q"])[0]
+        want = mr.evaluate(path, task, method="psnr", n_boot=0)
+        assert want["n"] == len(pooled)
+        assert srcc == pytest.approx(want["criteria"]["srcc"], abs=1e-9)
 
 
 # ---- LeRobot ----------------------------------------------------------------------------------------
@@ -301,6 +333,59 @@ def test_imagecorruptions_call_and_names(tiny_build):
     assert corrupt(img[..., 0], severity=1, corruption_name="jpeg").shape == img.shape[:2]
     with pytest.raises(MyRMBError, match="corruption_number"):
         corrupt(img, severity=1)
+
+
+def test_imagecorruptions_examples_run_with_its_names():
+    """Issue 53: imagecorruptions' README examples, run against ours; its names with a counterpart are
+    ours under another name (the same draws), the rest are refused by name."""
+    image = _picture()
+    for name, ours in (
+        ("gaussian_noise", "agn"),
+        ("gaussian_blur", "gb"),
+        ("motion_blur", "mb"),
+        ("jpeg_compression", "jpeg"),
+    ):
+        corrupted = corrupt(image, corruption_name=name, severity=1, rng=np.random.default_rng(3))
+        assert corrupted.dtype == np.uint8 and corrupted.shape == image.shape
+        same = corrupt(image, corruption_name=ours, severity=1, rng=np.random.default_rng(3))
+        assert np.array_equal(corrupted, same) and not np.array_equal(corrupted, image)
+    assert get_corruption_names("blur") == ["motion_blur"] and get_corruption_names("weather") == []
+    assert get_corruption_names("noise") == ["gaussian_noise"]
+    assert get_corruption_names("validation") == ["gaussian_blur"]
+    assert get_corruption_names("digital") == ["jpeg_compression"]
+    for corruption in get_corruption_names("blur"):  # the README's loop
+        for severity in range(5):
+            assert corrupt(image, corruption_name=corruption, severity=severity + 1).shape == image.shape
+    with pytest.raises(ValueError, match="imagecorruptions' 'snow' has no counterpart in MyRMB"):
+        corrupt(image, corruption_name="snow", severity=1)
+    with pytest.raises(ValueError, match="valid: common, all, noise, blur"):
+        get_corruption_names("robustness")
+
+
+def test_corrupt_returns_uint8_for_0_255_images_of_any_dtype():
+    """Issue 53: as imagecorruptions, an image in 0..255 of any dtype comes back uint8; float in [0, 1]
+    keeps its dtype; out of range is refused."""
+    image = _picture()
+    want = corrupt(image, severity=2, corruption_name="gb")
+    for dtype in (np.float64, np.float32, np.int64, np.int32, np.uint16):
+        out = corrupt(image.astype(dtype), severity=2, corruption_name="gb")
+        assert out.dtype == np.uint8 and np.array_equal(out, want), dtype
+    unit = corrupt(image.astype(np.float32) / 255, severity=2, corruption_name="gb")
+    assert unit.dtype == np.float32 and np.array_equal((unit * 255).round().astype(np.uint8), want)
+    for bad in (image.astype(np.int64) * 2, image.astype(np.float64) - 10):
+        with pytest.raises(ValueError, match="corrupt: image: an image must lie in 0..255"):
+            corrupt(bad, severity=2, corruption_name="gb")
+
+
+def test_an_unseeded_transform_draws_from_torchs_generator():
+    """Issue 53: like torchvision's random transforms, torch.manual_seed repeats an unseeded draw."""
+    image, t = _picture(), MyRMBDistortion("agn", (1, 5))
+    torch.manual_seed(7)
+    first = [t(image) for _ in range(3)]
+    torch.manual_seed(7)
+    again = [t(image) for _ in range(3)]
+    assert all(np.array_equal(a, b) for a, b in zip(first, again))
+    assert not np.array_equal(first[0], first[1])
 
 
 def test_albumentations_pipeline_with_p_and_severity_range():

@@ -51,13 +51,15 @@ def toy_task():
 
 
 @pytest.mark.slow  # a tiny build of three tasks: about 35 s
-def test_a_registered_task_is_built_validated_labelled_and_evaluated(toy_task, tmp_path, monkeypatch):
+def test_a_registered_task_is_built_validated_labelled_and_evaluated(toy_task, tmp_path, monkeypatch, capfd):
     import myrmb_data as mr
     from myrmb_data.judge import judge_report
 
     monkeypatch.setenv("MYRMB_CACHE", str(tmp_path / "cache"))
     path = tmp_path / "toy.h5"
-    summary = mr.create_dataset(path, preset="tiny", log=lambda *a: None)
+    capfd.readouterr()
+    summary = mr.create_dataset(path, preset="tiny", log=lambda *a: None, progress=False)
+    assert capfd.readouterr() == ("", "")  # issue 53: a quiet library when asked (it trains: > 2 s stages)
     assert summary["counts"]["toy"] == 8 * 26 and summary["counts"]["high"] == 10 * 26
     mr.validate(path)
     with mr.DatasetFile(path) as f:

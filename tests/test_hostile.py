@@ -316,7 +316,7 @@ def test_export_killed_then_rerun(tiny_build, tmp_path):
     proc.wait()
     assert not out.exists()  # a killed export leaves nothing under the final name
     ok(myrmb("export", tiny_build[0], "--format", "iqa-folder", "--out", out))
-    assert (out / "meta_info.csv").is_file()
+    assert (out / "high" / "meta_info.csv").is_file()
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".partial")]  # the dead one's removed
 
 
@@ -464,7 +464,7 @@ def _assert_whole(name: str, out: Path) -> None:
     if name == "export":
         # export.json is written last, inside the folder that is published whole
         info = json.loads((out / "export.json").read_text())
-        assert info["format"] == "iqa-folder" and (out / "meta_info.csv").is_file(), info
+        assert info["format"] == "iqa-folder" and (out / "high" / "meta_info.csv").is_file(), info
     else:
         with h5py.File(out, "r") as f:
             assert len(f["low/z"]) == 40, list(f)
@@ -697,8 +697,8 @@ def test_a_transform_refuses_a_level_it_cannot_apply(kwargs, error, needle):
     [
         (np.zeros((0, 0, 3), np.uint8), ValueError, "the image is empty (shape (0, 0, 3))"),
         (np.full((8, 8, 3), np.nan), ValueError, "the float image has NaN or infinite values"),
-        (np.full((8, 8, 3), 200.0), ValueError, "a float image must lie in [0, 1], found 200..200"),
-        (np.zeros((8, 8, 3), np.int64), TypeError, "expected uint8 or float images, got int64"),
+        (np.full((8, 8, 3), 300.0), ValueError, "must lie in"),
+        (np.full((8, 8, 3), -2.0), ValueError, "must lie in"),
     ],
 )
 def test_a_transform_refuses_an_image_it_cannot_distort(image, error, needle):
@@ -712,6 +712,12 @@ def test_a_transform_refuses_an_image_it_cannot_distort(image, error, needle):
         assert needle in str(exc.value)
     with pytest.raises(TypeError, match="severity must be an int"):
         corrupt(np.zeros((8, 8, 3), np.uint8), severity=2.5, corruption_name="gb")
+    # the transform takes torch's conventions (uint8, or float in [0, 1]); corrupt also imagecorruptions'
+    # 0..255 of any dtype (issue 53)
+    with pytest.raises(ValueError, match="a float image must lie in \\[0, 1\\], found 200..200"):
+        MyRMBDistortion("gb", 2, seed=0)(np.full((8, 8, 3), 200.0))
+    with pytest.raises(TypeError, match="expected uint8 or float images, got int64"):
+        MyRMBDistortion("gb", 2, seed=0)(np.zeros((8, 8, 3), np.int64))
 
 
 def test_an_export_replaces_only_an_earlier_export(tiny_build, tmp_path):

@@ -99,26 +99,23 @@ def test_iqa_folder_export_equals_the_file(tiny_build, tmp_path, run_cli):
     out = tmp_path / "kadid"
     code, _, err = run_cli("export", path, "--format", "iqa-folder", "--out", out)
     assert code == 0, err
-    with open(out / "meta_info.csv") as fh:
-        rows = list(csv.DictReader(fh))
-    assert list(rows[0]) == list(myrmb_data.exports.folder.META_COLUMNS)
     with h5py.File(path) as f:
-        n = sum(
-            int((f[t]["level"][()] > 0).sum()) * len(myrmb_data.tasks.task_spec(t).views)
-            for t in ("high", "low")
-        )
-        assert len(rows) == n
-        for r in rows[::97]:
-            g = f[r["task"]]
-            i = int(np.flatnonzero(decode(g["sample_id"][()]) == r["sample_id"])[0])
-            img = cv2.cvtColor(cv2.imread(str(out / r["dist_name"])), cv2.COLOR_BGR2RGB)
-            assert np.array_equal(img, g[f"images/{r['view']}"][i])
-            (ref,) = np.flatnonzero((g["ref_id"][()] == g["ref_id"][i]) & (g["level"][()] == 0))
-            ref_img = cv2.cvtColor(cv2.imread(str(out / r["ref_name"])), cv2.COLOR_BGR2RGB)
-            assert np.array_equal(ref_img, g[f"images/{r['view']}"][ref])
-            assert float(r["score"]) == pytest.approx(float(g["q"][i]), rel=1e-7)
-            assert r["split"] == decode(g["split"][i : i + 1])[0] and int(r["level"]) == g["level"][i]
-            assert r["type"] == decode(g["distortion"][i : i + 1])[0]
+        for task in ("high", "low"):
+            with open(out / task / "meta_info.csv") as fh:
+                rows = list(csv.DictReader(fh))
+            assert list(rows[0]) == list(myrmb_data.exports.folder.META_COLUMNS)
+            g = f[task]
+            assert len(rows) == int((g["level"][()] > 0).sum()) * len(myrmb_data.tasks.task_spec(task).views)
+            for r in rows[::97]:
+                i = int(np.flatnonzero(decode(g["sample_id"][()]) == r["sample_id"])[0])
+                img = cv2.cvtColor(cv2.imread(str(out / task / r["dist_name"])), cv2.COLOR_BGR2RGB)
+                assert np.array_equal(img, g[f"images/{r['view']}"][i])
+                (ref,) = np.flatnonzero((g["ref_id"][()] == g["ref_id"][i]) & (g["level"][()] == 0))
+                ref_img = cv2.cvtColor(cv2.imread(str(out / task / r["ref_name"])), cv2.COLOR_BGR2RGB)
+                assert np.array_equal(ref_img, g[f"images/{r['view']}"][ref])
+                assert float(r["score"]) == pytest.approx(float(g["q"][i]), rel=1e-7)
+                assert r["split"] == decode(g["split"][i : i + 1])[0] and int(r["level"]) == g["level"][i]
+                assert r["type"] == decode(g["distortion"][i : i + 1])[0]
     rec = json.loads((out / "export.json").read_text())
     assert rec["source_content_digest"] == summary["content_digest"] and rec["format"] == "iqa-folder"
     code, _, err = run_cli("export", path, "--format", "iqa-folder", "--out", out)

@@ -24,7 +24,7 @@ from myrmb_data.sources import get_source
 def pairs():
     refs = get_source().references("high", range(6), seed=0).arrays["images/wrist45"]
     dist = np.concatenate(
-        [D.distort(refs, t, 3, 0, [("t", i, "v") for i in range(6)]).images for t in D.BUILTIN_TYPES]
+        [D.distort(refs, t, 3, 0, [("t", i, "v") for i in range(6)]).images for t in D.PAPER_TYPES]
     )
     return np.tile(refs, (5, 1, 1, 1)), dist
 

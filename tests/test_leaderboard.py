@@ -387,7 +387,7 @@ def test_board_json_validates_and_round_trips_into_render(subs, tmp_path, run_cl
     js = board / "leaderboard.json"
     obj = json.loads(js.read_text())
     lb.Board.model_validate(obj)  # the schema
-    assert obj["format"] == "myrmb-board/1" and [e["rank"] for e in obj["entries"]] == [1, 2]
+    assert obj["format"] == "myrmb-board/1" and [e["rank"] for e in obj["entries"]] == [1, 1]  # a tie
     entry = next(e for e in obj["entries"] if e["meta"]["method"] == "PSNR learned")
     assert entry["evaluation"] == "verified" and entry["meta"]["venue"] == "X 2026"
     assert entry["meta"]["training_data"] == "myrmb-train" and len(entry["predictions_sha256"]) == 64
@@ -436,7 +436,10 @@ def test_records_carry_date_reported_scores_and_flags_and_the_page_shows_rank_an
         entries["PSNR flagged"]["reported_matches"] is None and entries["PSNR flagged"]["meta"]["unreliable"]
     )
     readme = (board / "README.md").read_text()
-    assert "PSNR boast (reported scores differ)" in readme and "PSNR flagged (unreliable)" in readme
+    assert (
+        f"PSNR boast (reported scores differ: SRCC {srcc + 0.2:.4f} reported, {srcc:.4f} verified)" in readme
+    )
+    assert "PSNR flagged (unreliable)" in readme
     assert "| submitted |" in readme and rec["submitted"] in readme
     page = (board / "index.html").read_text()
     digest = meta["dataset_digest"]
@@ -502,3 +505,71 @@ def test_the_published_entries_cite_what_the_registry_says_of_each_method():
         cite = by_title[title]
         assert meta["authors"] == list(cite.authors) and meta["code"] == cite.code, path.name
         assert meta["paper"] == cite.paper and meta["architecture"].startswith(cite.architecture), path.name
+
+
+def test_eval_iqa_scores_out_goes_straight_into_submit(subs, tmp_path):
+    """Issue 53: the installed executable, in a folder outside any checkout, writes a method's
+    per-sample scores (one file per task) and `submit` takes them as they are, scoring exactly as
+    eval-iqa did."""
+    from installed import myrmb, ok, refused
+
+    path, _, df, meta = subs
+    res = ok(
+        myrmb(
+            "eval-iqa",
+            "--method",
+            "psnr",
+            "--dataset",
+            path,
+            "--scores-out",
+            "p.csv",
+            "--json",
+            "--bootstrap",
+            "0",
+            cwd=tmp_path,
+        )
+    )
+    direct = {r["task"]: r for r in json.loads(res)}
+    high, low = pd.read_csv(tmp_path / "p-high.csv"), pd.read_csv(tmp_path / "p-low.csv")
+    assert list(high.columns) == ["sample_id", "score"] and len(low) == direct["low"]["n"]
+    assert high.equals(df)  # the scores submit's own helper computes
+    (tmp_path / "meta.json").write_text(json.dumps(meta))
+    ok(
+        myrmb(
+            "submit", "p-high.csv", "--meta", "meta.json", "--dataset", path, "--board", "board", cwd=tmp_path
+        )
+    )
+    rec = json.loads((tmp_path / "board" / "submissions" / "psnr-test-high.json").read_text())
+    assert rec["result"]["criteria"] == direct["high"]["criteria"]
+    low_only = ("eval-iqa", "--method", "psnr", "--dataset", path, "--task", "low", "--scores-out", "low.csv")
+    one = ok(myrmb(*low_only, "--bootstrap", "0", cwd=tmp_path))
+    assert "wrote low.csv" in one and pd.read_csv(tmp_path / "low.csv").equals(low)
+    before = (tmp_path / "low.csv").read_bytes()
+    refused(myrmb(*low_only, cwd=tmp_path), "low.csv")  # never over an earlier file without --force
+    assert (tmp_path / "low.csv").read_bytes() == before
+
+
+def test_board_ranks_ties_equal_shows_what_was_reported_and_explains_its_columns(subs, tmp_path, run_cli):
+    """Issue 53: two identical scores share a rank; a report the scores contradict is shown with its
+    values; the template leaves `reported` empty; the pages say what FR/NR and the directions mean."""
+    path, d, df, meta = subs
+    code, out, _ = run_cli("leaderboard", "template", "--dataset", path, "--task", "high")
+    assert code == 0 and json.loads(out)["reported"] == {}
+    board = tmp_path / "board"
+    for name, reported in (("PSNR one", {}), ("PSNR two", {"srcc": 0.1})):
+        preds, m = _write(tmp_path, {**meta, "method": name, "reported": reported}, df)
+        code, _, err = run_cli("submit", preds, "--meta", m, "--dataset", path, "--board", board)
+        assert code == 0, err
+    md = (board / "README.md").read_text()
+    srcc = json.loads((board / "submissions" / "psnr-one-high.json").read_text())["result"]["criteria"][
+        "srcc"
+    ]
+    assert (
+        "| 1 | PSNR one | FR |" in md
+        and "| 1 | PSNR two (reported scores differ: SRCC 0.1000 reported, " in md
+    )
+    assert f"SRCC 0.1000 reported, {srcc:.4f} verified)" in md
+    assert "FR: full-reference" in md and "RMSE: lower is better" in md
+    assert "RMSE: lower is better" in (board / "index.html").read_text()
+    ranks = [e["rank"] for e in json.loads((board / "leaderboard.json").read_text())["entries"]]
+    assert ranks == [1, 1]

@@ -245,8 +245,8 @@ def export_cmd(
     fmt: o.ExportFormat = typer.Option(
         ...,
         "--format",
-        help="hf: Parquet and a Hub card for Hugging Face datasets; iqa-folder: PNGs with pyiqa's FR and "
-        "NR CSVs and KADID-10k's dmos.csv; lerobot: a LeRobot v3.0 dataset per task",
+        help="hf: Parquet and a Hub card for Hugging Face datasets; iqa-folder: a folder of PNGs per task "
+        "with pyiqa's FR and NR CSVs and KADID-10k's dmos.csv; lerobot: a LeRobot v3.0 dataset per task",
     ),
     out: Path = typer.Option(..., "--out", help="folder to write"),
     force: bool = o.ForceOpt,

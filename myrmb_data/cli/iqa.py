@@ -35,10 +35,16 @@ def eval_iqa(
     device: str = o.DeviceOpt,
     as_json: bool = typer.Option(False, "--json", help="print the result as JSON"),
     out: Path = typer.Option(None, "--out", help="write the result JSON here"),
+    scores_out: Path = typer.Option(
+        None,
+        "--scores-out",
+        help="write the per-sample scores here, CSV sample_id,score, as submit takes them "
+        "(both tasks: STEM-high.csv and STEM-low.csv)",
+    ),
     force: bool = o.ForceOpt,
 ) -> None:
     """Score an IQA method against MyRMB's quality labels: PLCC, SRCC, KRCC, RMSE, per type, intervals."""
-    from myrmb_data.iqa.evaluate import EvalRequest, format_result, run_eval
+    from myrmb_data.iqa.evaluate import EvalRequest, format_result, run_eval, scores_paths
     from myrmb_data.iqa.registry import MethodOptions
     from myrmb_data.progress import StageTimer
 
@@ -58,13 +64,17 @@ def eval_iqa(
         normalisation=normalisation,
         labels=labels,
         out=out,
+        scores_out=scores_out,
         force=force,
     )
     results = run_eval(req, stage=StageTimer().stage)
     if as_json:
         typer.echo(json.dumps(results[0] if len(results) == 1 else results, indent=2))
         return
-    typer.echo("\n".join(format_result(r) for r in results) + (f"\nwrote {out}" if out else ""))
+    written = [out] if out else []
+    if scores_out:
+        written += scores_paths(scores_out, [r["task"] for r in results]).values()
+    typer.echo("\n".join([*(format_result(r) for r in results), *(f"wrote {p}" for p in written)]))
 
 
 @app.command("train-iqa")
@@ -80,7 +90,7 @@ def train_iqa_cmd(
     seed: int = o.SeedOpt,
     resume: bool = typer.Option(False, "--resume", help="continue an interrupted run from <stem>.last.pt"),
     force: bool = typer.Option(False, "--force", help="overwrite --out and start over"),
-    weights_dir: Path = typer.Option(None, "--weights-dir", help="where the CLIP weights are (clipiqa+)"),
+    weights_dir: Path = o.ClipWeightsDirOpt,
     device: str = o.DeviceOpt,
 ) -> None:
     """Train the learned IQA model on the train split; keep the best-validation checkpoint.
@@ -110,7 +120,7 @@ def predict_iqa_cmd(
     split: o.Split = o.SplitOpt,
     out: Path = typer.Option(..., "--out", help="CSV to write: sample_id,score"),
     include_references: bool = o.IncludeRefsOpt,
-    weights_dir: Path = typer.Option(None, "--weights-dir", help="where the CLIP weights are (clipiqa+)"),
+    weights_dir: Path = o.ClipWeightsDirOpt,
     device: str = o.DeviceOpt,
     force: bool = o.ForceOpt,
 ) -> None:
@@ -140,7 +150,7 @@ def gradient_maps_cmd(
     ref: int = typer.Option(None, "--ref", help="reference index (default: the first of --split)"),
     level: int = typer.Option(3, "--level", min=1, max=5, help="distortion level shown"),
     split: o.Split = typer.Option("test", "--split", help="split to take the default reference from"),
-    weights_dir: Path = typer.Option(None, "--weights-dir", help="where the CLIP weights are (clipiqa+)"),
+    weights_dir: Path = o.ClipWeightsDirOpt,
     device: str = o.DeviceOpt,
     force: bool = o.ForceOpt,
 ) -> None:
@@ -176,12 +186,19 @@ def report(
 
 
 @app.command()
-def methods(weights_dir: Path = o.WeightsDirOpt, as_json: bool = o.JsonOpt) -> None:
-    """Every IQA method: full- or no-reference, which way is better, weights needed, and whether it runs."""
-    from myrmb_data.iqa.registry import describe_methods, method_line
+def methods(
+    weights_dir: Path = o.WeightsDirOpt,
+    ready: bool = typer.Option(False, "--ready", help="only the methods that can score here now"),
+    as_json: bool = o.JsonOpt,
+) -> None:
+    """Every IQA method: full- or no-reference, which way is better, and whether it runs here (ready, or
+    what it needs: weight files and where they go, a checkpoint, an extra, larger views)."""
+    from myrmb_data.iqa.registry import describe_methods, method_line, methods_summary
 
     rows = describe_methods(weights_dir)
+    shown = [m for m in rows if m["ready"]] if ready else rows
     if as_json:
-        typer.echo(json.dumps(rows, indent=2))
+        typer.echo(json.dumps(shown, indent=2))
         return
-    typer.echo("\n".join(f"{method_line(m)}  ({m['description']})" for m in rows))
+    typer.echo("\n".join(f"{method_line(m)}  ({m['description']})" for m in shown))
+    typer.echo(methods_summary(rows) + ("; shown: the ready ones" if ready else ""))

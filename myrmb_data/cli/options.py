@@ -19,7 +19,7 @@ import typer
 from myrmb_data.devices import DEVICE_HELP, resolve_device
 from myrmb_data.errors import MyRMBError
 from myrmb_data.exports import FORMATS
-from myrmb_data.fileio import require_file
+from myrmb_data.fileio import require_file, require_folder
 from myrmb_data.iqa.registry import METHODS
 from myrmb_data.presets import IQA_PRESETS, PRESETS
 from myrmb_data.store import COMPRESSIONS, SPLITS
@@ -79,7 +79,19 @@ DatasetOpt = typer.Option(
 FileArg = typer.Argument(..., help="a MyRMB dataset file", callback=lambda p: require_file(p))
 DeviceOpt = typer.Option("auto", "--device", help=DEVICE_HELP, callback=resolve_device)
 JsonOpt = typer.Option(False, "--json", help="print JSON")
-WeightsDirOpt = typer.Option(None, "--weights-dir", help="extra folder to look for weight files in")
+
+
+def _weights_folder(value: Path | None) -> Path | None:
+    """A --weights-dir the user names must be a folder, whether or not the method reads it."""
+    return None if value is None else require_folder(value, "--weights-dir")
+
+
+WeightsDirOpt = typer.Option(
+    None, "--weights-dir", help="extra folder to look for weight files in", callback=_weights_folder
+)
+ClipWeightsDirOpt = typer.Option(
+    None, "--weights-dir", help="where the CLIP weights are (clipiqa+)", callback=_weights_folder
+)
 SplitOpt = typer.Option("test", "--split", help="the split to score")
 IncludeRefsOpt = typer.Option(False, "--include-references", help="score the references too")
 BoardOpt = typer.Option(Path("leaderboard"), "--board", help="the leaderboard folder")
@@ -99,7 +111,10 @@ BootstrapOpt = typer.Option(
 LabelsOpt = typer.Option(
     None, "--labels", help="score against these labels (task,sample_id,q; `myrmb judge-agreement --out`)"
 )
-METHOD_HELP = f"an IQA method: {', '.join(METHODS)} (`myrmb methods` lists them)"
+METHOD_HELP = (
+    f"an IQA method: a built-in ({', '.join(m for m in METHODS if m != 'learned')}), learned (with "
+    "--checkpoint) or pyiqa:NAME (any pyiqa metric); `myrmb methods --ready` lists what runs here"
+)
 
 
 def policies(
@@ -140,4 +155,4 @@ def training_run(device: str) -> Iterator[tuple[str, object, bool]]:
 
     with process_group(device) as dev:
         main = is_main()
-        yield dev, StageTimer(show=None if main else False), main
+        yield dev, StageTimer(quiet=not main), main

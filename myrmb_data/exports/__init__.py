@@ -4,8 +4,9 @@
   ``datasets.load_dataset(DIR, "high")`` loads, typed (views as ``Image``, categories as ``ClassLabel``,
   splits ``train``/``validation``/``test``), each distorted row carrying its reference's views, and a
   Hub-ready ``README.md`` card.
-- ``iqa-folder`` (``exports.folder``): one PNG per view and sample, with pyiqa's full-reference
-  ``meta_info.csv``, a no-reference ``meta_info_nr.csv`` and a KADID-10k ``dmos.csv``.
+- ``iqa-folder`` (``exports.folder``): a folder per task, one PNG per view and sample named as KADID-10k
+  names its images, with pyiqa's full-reference ``meta_info.csv``, a no-reference ``meta_info_nr.csv``
+  and a KADID-10k ``dmos.csv``.
 - ``lerobot`` (``exports.lerobot``): a LeRobot v3.0 dataset per task (``meta/info.json``, episodes,
   ``observation.images.<view>``, ``observation.state``, ``action``, the label as ``quality.q``).
 

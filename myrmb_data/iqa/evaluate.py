@@ -321,6 +321,7 @@ def evaluate(
     any_rows: bool = False,
     stage=None,
     normalisation: str = "paper",
+    keep_scores: bool = False,
 ) -> dict:
     """One task's result: the method's (or the predictions') criteria against q, with metadata.
 
@@ -330,6 +331,7 @@ def evaluate(
     replaces the stored q on the rows it labels. ``stage`` (``StageTimer.stage``) shows progress.
     ``normalisation`` (``criteria.normalise``) puts the scores on the labels' scale for RMSE: ``paper``
     keeps scores already there (``Method.unit_scale``; predictions all in [0, 1]), ``minmax`` rescales all.
+    ``keep_scores`` adds ``"scores"``: the scored rows' ``sample_id,score`` (a DataFrame, not JSON).
     """
     _check_choices(method, predictions, fit, view_pool, normalisation)
     opts = opts or MethodOptions()
@@ -362,6 +364,7 @@ def evaluate(
         "toolkit_version": __version__,
         "device": _device_text(opts),
         "seconds": round(time.perf_counter() - start, 2),
+        **({"scores": pd.DataFrame({"sample_id": rows.sample_id, "score": raw})} if keep_scores else {}),
     }
 
 
@@ -426,7 +429,18 @@ class EvalRequest:
     normalisation: str = "paper"  # criteria.normalise: how scores meet the labels' scale for RMSE
     labels: Path | None = None  # a task,sample_id,q CSV to score against instead of the stored q
     out: Path | None = None  # the result JSON
+    scores_out: Path | None = None  # the per-sample scores, sample_id,score (one file per task)
     force: bool = False
+
+
+def scores_paths(scores_out: Path, tasks: list[str]) -> dict[str, Path]:
+    """Where ``eval-iqa --scores-out`` writes each task's scores: the path itself for one task, else
+    one file per task beside it (``p.csv`` -> ``p-high.csv``, ``p-low.csv``), one task's each as
+    ``submit`` takes them."""
+    scores_out = Path(scores_out)
+    if len(tasks) == 1:
+        return {tasks[0]: scores_out}
+    return {t: scores_out.with_name(f"{scores_out.stem}-{t}{scores_out.suffix or '.csv'}") for t in tasks}
 
 
 def checkpoints_by_task(paths) -> dict[str, Path]:
@@ -445,12 +459,16 @@ def checkpoints_by_task(paths) -> dict[str, Path]:
 
 
 def run_eval(req: EvalRequest, stage=None) -> list[dict]:
-    """Every task's result of ``req``; with ``req.out`` also written there as JSON (checked first)."""
+    """Every task's result of ``req``; with ``req.out`` also written there as JSON, with
+    ``req.scores_out`` each task's per-sample scores as CSV (every output checked first)."""
     inputs = [req.dataset, req.predictions, req.labels, *req.checkpoints]
     if req.out is not None:
         check_writable(req.out, req.force, inputs)
     predicted = predicted_tasks(req.dataset, req.predictions) if req.predictions is not None else None
     plan = tasks_to_score(req.task, req.method, checkpoints_by_task(req.checkpoints), predicted)
+    csvs = scores_paths(req.scores_out, [t for t, _ in plan]) if req.scores_out is not None else {}
+    for path in csvs.values():
+        check_writable(path, req.force, [*inputs, req.out])
     results = [
         evaluate(
             req.dataset,
@@ -468,9 +486,14 @@ def run_eval(req: EvalRequest, stage=None) -> list[dict]:
             labels=req.labels,
             any_rows=True,
             stage=stage,
+            keep_scores=bool(csvs),
         )
         for t, ckpt in plan
     ]
+    for r in results:
+        if csvs:
+            with atomic_target(csvs[r["task"]], req.force, [*inputs, req.out]) as tmp:
+                r.pop("scores").to_csv(tmp, index=False)
     if req.out is not None:
         payload = results[0] if len(results) == 1 else results
         with atomic_target(req.out, req.force, inputs) as tmp:

@@ -10,6 +10,7 @@ naming it and pyiqa's cache folder, as the built-in methods do (no fallback, no 
 from __future__ import annotations
 
 import contextlib
+import io
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -28,6 +29,19 @@ WEIGHT_FREE = frozenset(
     {"ssim", "ssimc", "psnr", "psnry", "fsim", "ms_ssim", "vif", "gmsd", "nlpd", "vsi", "cw_ssim", "mad"}
     | {"piqe", "entropy"}
 )
+
+
+# the smallest view side a weight-free metric scores (pyiqa 0.1.16's ms_ssim: four halvings under an
+# 11 px window; 160 px fails, 161 px scores); ``tests/test_defects.py`` measures each against 128 px
+MIN_SIDE = {"ms_ssim": 161}
+
+
+def pyiqa_caches() -> tuple[str, str]:
+    """The folders pyiqa's weight files go in: its own cache and torch hub's checkpoints."""
+    import torch.hub
+    from pyiqa.utils.download_util import DEFAULT_CACHE_DIR
+
+    return str(DEFAULT_CACHE_DIR), str(Path(torch.hub.get_dir()) / "checkpoints")
 
 
 class DownloadRefused(Exception):
@@ -97,8 +111,8 @@ class PyiqaScorer:
         pyiqa = _pyiqa()
         from pyiqa.utils.download_util import DEFAULT_CACHE_DIR
 
-        try:
-            with no_downloads():
+        try:  # pyiqa prints its "Downloading: ..." before the download it is refused: not the user's
+            with no_downloads(), contextlib.redirect_stdout(io.StringIO()):
                 self.metric = pyiqa.create_metric(metric, device=torch.device(device))
         except DownloadRefused as exc:
             raise MyRMBError(

@@ -33,20 +33,22 @@ def register_method(method: Method, replace: bool = False) -> Method:
     return method
 
 
+STATES = ("ready", "needs weights", "needs a checkpoint", "needs an extra", "cannot run at this resolution")
+
+
 def describe_methods(weights_dir: Path | None = None) -> list[dict]:
-    """Every registered method with its facts, its weight files and whether it can run here."""
+    """Every registered method with its facts, its weight files and its ``state`` here (``STATES``),
+    with ``needs``: what it lacks, in words (the files and where they go, the checkpoint, the extra)."""
     import importlib.util
 
-    from myrmb_data.iqa.weights import USABLE, status
+    from myrmb_data.iqa.weights import status
 
     files = {r["key"]: r for r in status(weights_dir)}
     rows = []
     for m in [*METHODS.values(), *_pyiqa_methods()]:
-        keys = m.weights(MethodOptions(weights_dir=weights_dir))
+        weights = [files[k] for k in m.weights(MethodOptions(weights_dir=weights_dir))]
         missing_extra = m.requires is not None and importlib.util.find_spec(m.requires[0]) is None
-        via_pyiqa = m.name.startswith("pyiqa:")
-        # a pyiqa metric is ready where it loads no weight file (pyiqa would download the others)
-        weight_free = not via_pyiqa or m.name[len("pyiqa:") :] in _pyiqa_weight_free()
+        state, needs = _state(m, weights, missing_extra)
         rows.append(
             {
                 "name": m.name,
@@ -56,9 +58,13 @@ def describe_methods(weights_dir: Path | None = None) -> list[dict]:
                 "description": m.description,
                 "extra": m.requires[1] if m.requires else None,
                 "extra_installed": not missing_extra,
-                "weights": [files[k] for k in keys],
-                "weights_fetched_by": "pyiqa" if via_pyiqa and not weight_free else None,
-                "ready": not missing_extra and weight_free and all(files[k]["state"] in USABLE for k in keys),
+                "weights": weights,
+                "weights_fetched_by": "pyiqa"
+                if state == "needs weights" and m.name.startswith("pyiqa:")
+                else None,
+                "state": state,
+                "needs": needs,
+                "ready": state == "ready",
             }
         )
     if importlib.util.find_spec("pyiqa") is None:  # one row saying how to get pyiqa's metrics
@@ -73,10 +79,49 @@ def describe_methods(weights_dir: Path | None = None) -> list[dict]:
                 "extra_installed": False,
                 "weights": [],
                 "weights_fetched_by": "pyiqa",
+                "state": "needs an extra",
+                "needs": install_hint("pyiqa"),
                 "ready": False,
             }
         )
     return rows
+
+
+def _state(m: Method, weights: list[dict], missing_extra: bool) -> tuple[str, str]:
+    """(one of ``STATES``, what the method still needs, in words)."""
+    from myrmb_data.iqa.weights import USABLE
+    from myrmb_data.tasks import IMAGE_SIZE
+
+    if missing_extra:
+        return "needs an extra", install_hint(m.requires[1])
+    if m.checkpoint:
+        return "needs a checkpoint", "a model from `myrmb train-iqa`, given by --checkpoint (one per task)"
+    if m.name.startswith("pyiqa:"):
+        from myrmb_data.iqa.external import MIN_SIDE, WEIGHT_FREE, pyiqa_caches
+
+        metric = m.name[len("pyiqa:") :]
+        if metric not in WEIGHT_FREE:
+            return "needs weights", (
+                f"the files pyiqa fetches on first use, into {' or '.join(pyiqa_caches())}; the toolkit "
+                f"downloads none (`myrmb eval-iqa --method {m.name}` names the first it lacks)"
+            )
+        if MIN_SIDE.get(metric, 0) > IMAGE_SIZE:
+            return "cannot run at this resolution", (
+                f"views of at least {MIN_SIDE[metric]} px a side; the dataset's are {IMAGE_SIZE}x{IMAGE_SIZE}"
+            )
+        return "ready", ""
+    lacking = [w for w in weights if w["state"] not in USABLE]
+    if lacking:
+        where = "; ".join(f"{w['file']} in {Path(w['path']).parent} ({w['state']})" for w in lacking)
+        return "needs weights", f"{where}: fetch where you have a network, then `myrmb weights import FILE`"
+    return "ready", ""
+
+
+def methods_summary(rows: list[dict]) -> str:
+    """One line: how many methods, and how many are in each state."""
+    counts = {s: sum(r["state"] == s for r in rows) for s in STATES}
+    parts = [f"{n} {s.replace('needs', 'need') if n > 1 else s}" for s, n in counts.items() if n]
+    return f"{len(rows)} methods: " + ", ".join(parts)
 
 
 def _pyiqa_weight_free() -> frozenset[str]:
@@ -304,12 +349,5 @@ def method_line(m: dict) -> str:
     better = {True: "higher is better", False: "lower is better", None: "direction per metric"}[
         m["higher_is_better"]
     ]
-    if not m["extra_installed"]:
-        state = f"needs {install_hint(m['extra'])}"
-    elif m["weights_fetched_by"]:
-        state = f"needs weights that {m['weights_fetched_by']} downloads on first use (none here)"
-    elif not m["weights"]:
-        state = "no weights needed"
-    else:
-        state = "ready" if m["ready"] else "weights missing"
+    state = m["state"] + (f": {m['needs']}" if m["needs"] else "")
     return f"{m['name']:<9} {kind}, {better}, {state}"

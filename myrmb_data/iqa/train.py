@@ -82,7 +82,9 @@ def _check_outputs(out: Path, dataset: Path, *, resume: bool, force: bool) -> No
     nor replaces another run's checkpoint, log or best checkpoint without ``force``."""
     state_path, csv_path = side_files(out)
     if resume and not state_path.is_file():
-        raise MyRMBError(f"{state_path}: no resume state (nothing to resume; drop --resume)")
+        raise MyRMBError(
+            f"{out}: no resume state beside it ({state_path.name}); nothing to resume: drop --resume"
+        )
     if not resume and state_path.exists() and not force:
         raise MyRMBError(
             f"{state_path}: an interrupted run left its resume state; pass --resume to continue it "

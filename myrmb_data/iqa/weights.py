@@ -20,7 +20,7 @@ import shutil
 from pathlib import Path
 
 from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import atomic_target, file_sha256, make_folder, read_json, require_file
+from myrmb_data.fileio import atomic_target, check_folder, file_sha256, make_folder, read_json, require_file
 from myrmb_data.iqa.base import WeightFile
 
 WEIGHTS: dict[str, WeightFile] = {
@@ -229,15 +229,17 @@ def import_files(paths: list[Path], weights_dir: Path | None = None) -> list[tup
             w = next((x for x in WEIGHTS.values() if x.sha256 and digest.startswith(x.sha256)), None)
         if w is None:
             raise MyRMBError(f"{src}: not a known weight file (known: {', '.join(sorted(by_name))})")
+        dest_dir = Path(weights_dir) if weights_dir else cache_dirs()[w.cache]
+        check_folder(dest_dir, [], force=True, inputs=[src], create=False)  # the places first
+        plan.append((src, w, dest_dir))
+    for src, w, _ in plan:
         if checksum_ok(w, src) is False:
             raise MyRMBError(f"{src}: SHA-256 does not match {w.sha256} expected for {w.filename}")
         if w.tensors:
             _check_content(w, src)
-        dest_dir = Path(weights_dir) if weights_dir else cache_dirs()[w.cache]
-        make_folder(dest_dir)
-        plan.append((src, w, dest_dir))
     done = []
     for src, w, dest_dir in plan:
+        make_folder(dest_dir)
         dest = dest_dir / w.filename
         with atomic_target(dest, force=True, inputs=[src]) as tmp:
             shutil.copyfile(src, tmp)

@@ -151,7 +151,8 @@ def _check_board(board: Path, slug: str, meta: SubmissionMeta, replace: bool) ->
 def metadata_template(dataset: Path, task: str) -> dict:
     """A ``META.json`` to fill in: every field of ``SubmissionMeta`` with its example or default, and the
     build's digest and the task set."""
-    known = {"dataset_digest": dataset_digest(dataset), "task": task_spec(task).name}
+    # "reported" stays empty: a block left as the example would be shown as a report the scores contradict
+    known = {"dataset_digest": dataset_digest(dataset), "task": task_spec(task).name, "reported": {}}
     return {
         name: known.get(name, f.examples[0] if f.examples else f.default)
         for name, f in SubmissionMeta.model_fields.items()

@@ -35,6 +35,19 @@ def _rows(recs: list[dict], task: str) -> list[dict]:
     return sorted(rows, key=lambda r: (-r["result"]["criteria"][RANKED_BY], r["meta"]["method"]))
 
 
+def _ranks(rows: list[dict]) -> list[int]:
+    """Competition ranks of rows sorted best first: equal scores share a rank (1, 1, 3)."""
+    scores = [r["result"]["criteria"][RANKED_BY] for r in rows]
+    return [scores.index(v) + 1 for v in scores]
+
+
+# what the pages say of their columns
+LEGEND = (
+    "FR: full-reference (scores a view against its clean reference); NR: no-reference (the view alone). "
+    "PLCC, SRCC and KRCC: higher is better; RMSE: lower is better."
+)
+
+
 def _cell(rec: dict, k: str) -> str:
     v = rec["result"]["criteria"][k]
     ci = rec["result"].get("intervals", {}).get(k)
@@ -47,7 +60,12 @@ def _flags(rec: dict) -> str:
     if rec["meta"].get("unreliable"):
         marks.append("unreliable")
     if reported_matches(rec) is False:
-        marks.append("reported scores differ")
+        verified = rec["result"]["criteria"]
+        said = ", ".join(
+            f"{k.upper()} {v:.4f} reported, {verified[k]:.4f} verified"
+            for k, v in rec["meta"]["reported"].items()
+        )
+        marks.append(f"reported scores differ: {said}")
     return f" ({'; '.join(marks)})" if marks else ""
 
 
@@ -74,6 +92,8 @@ def render_markdown(recs: list[dict]) -> str:
         f"ranked by SRCC; brackets are 95% bootstrap intervals over references ({N_BOOT} resamples).",
         "Submit with `myrmb submit PREDS.csv --meta META.json --dataset myrmb.h5`. RMSE as the paper",
         "defines it: scores already on the labels' [0, 1] scale as they are, others min-max normalised.",
+        "",
+        LEGEND,
     ]
     digest = board_build(recs)
     if digest:
@@ -99,7 +119,7 @@ def render_markdown(recs: list[dict]) -> str:
         extra = ["of ceiling"] if ceiling is not None else []
         head = [*LEFT_COLUMNS, *map(str.upper, COLUMNS), *extra, *RIGHT_COLUMNS, "links"]
         lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-        for i, r in enumerate(rows, 1):
+        for i, r in zip(_ranks(rows), rows):
             m = r["meta"]
             links = " ".join(f"[{k}](<{m[k]}>)" for k in ("paper", "code") if m[k])
             lines.append(
@@ -129,7 +149,8 @@ small {{ color: #666; }}
 </style></head><body>
 <h1>MyRMB leaderboard</h1>
 <p>Test split; 95% bootstrap intervals over references; every score verified by <code>myrmb submit</code>
-from the predictions. Click a column header to sort it, best first.</p>{digest}
+from the predictions. Click a column header to sort it, best first.</p>
+<p>{legend}</p>{digest}
 {tables}
 <script>
 function sortTable(th) {{
@@ -177,7 +198,7 @@ def render_html(recs: list[dict]) -> str:
             for h in (*LEFT_COLUMNS, *COLUMNS, *extra, *RIGHT_COLUMNS)
         )
         body = []
-        for rank, r in enumerate(rows, 1):
+        for rank, r in zip(_ranks(rows), rows):
             m, c = r["meta"], r["result"]["criteria"]
             ci = r["result"].get("intervals", {})
             flags = _flags(r)
@@ -207,13 +228,14 @@ def render_html(recs: list[dict]) -> str:
     build = (
         f"\n<p>Dataset content digest: <code>{e(digest)}</code> (one build per board).</p>" if digest else ""
     )
-    return _HTML.format(tables="\n".join(parts), digest=build)
+    return _HTML.format(tables="\n".join(parts), digest=build, legend=e(LEGEND))
 
 
 def board_json(recs: list[dict]) -> dict:
     entries = []
     for task in TASKS:
-        for rank, r in enumerate(_rows(recs, task), 1):
+        rows = _rows(recs, task)
+        for rank, r in zip(_ranks(rows), rows):
             entry = {k: r.get(k) for k in _ENTRY_KEYS}
             entries.append(
                 {

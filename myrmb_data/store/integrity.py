@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import h5py
 import numpy as np
 
-from myrmb_data.distortions import BUILTIN_TYPES, MAX_LEVEL
+from myrmb_data.distortions import MAX_LEVEL
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import require_file
 from myrmb_data.store.schema import (
@@ -24,6 +24,7 @@ from myrmb_data.store.schema import (
     JUDGE_PREFIX,
     KIND_DATASET,
     KIND_SHARD,
+    LEGACY_TYPES,
     MAX_JUDGES,
     MIB,
     ROW_COLUMNS,
@@ -410,7 +411,7 @@ def check_layout(path: Path, f: h5py.File) -> None:
 
 def distortion_names(f: h5py.File) -> set[str]:
     """The distortion names a file's rows may carry: its recorded types' and the references'."""
-    types = attr(f, "distortion_params") or {t: () for t in BUILTIN_TYPES}
+    types = attr(f, "distortion_params") or {t: () for t in LEGACY_TYPES}
     return {DISTORTION_NONE, *map(str, types)}
 
 

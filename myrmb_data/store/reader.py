@@ -12,7 +12,6 @@ from typing import TYPE_CHECKING
 import h5py
 import numpy as np
 
-from myrmb_data.distortions import BUILTIN_TYPES
 from myrmb_data.errors import MyRMBError
 from myrmb_data.sources.base import PROVENANCE, ReferenceBatch
 from myrmb_data.store.integrity import (
@@ -30,6 +29,7 @@ from myrmb_data.store.schema import (
     INDEX_COLUMNS,
     KIND_DATASET,
     KIND_REFERENCES,
+    LEGACY_TYPES,
     ROW_COLUMNS,
     SPLITS,
     fields,
@@ -137,8 +137,8 @@ class DatasetFile:
 
     @property
     def types(self) -> tuple[str, ...]:
-        """The distortion types the build used, in its order (the built-ins' for older files)."""
-        return tuple(attr(self._open(), "distortion_params") or BUILTIN_TYPES)
+        """The distortion types the build used, in its order (``LEGACY_TYPES`` for older files)."""
+        return tuple(attr(self._open(), "distortion_params") or LEGACY_TYPES)
 
     @property
     def complete(self) -> bool:

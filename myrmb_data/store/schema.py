@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from myrmb_data.distortions import BUILTIN_TYPES, MAX_LEVEL, NAME_BYTES, param_names
+from myrmb_data.distortions import MAX_LEVEL, NAME_BYTES
 from myrmb_data.tasks import TASKS, task_spec
 
 SCHEMA_VERSION = 1
@@ -19,8 +19,10 @@ KIND_SHARD = "myrmb-shard"  # a dataset file of one reference range, raw ed, q n
 DISTORTION_NONE = "none"
 MIB = 1 << 20
 SPLITS = ("train", "val", "test")
-# The parameters of a file built before files recorded theirs (``distortion_params``): the built-ins'.
-DEFAULT_PARAMS = param_names(BUILTIN_TYPES)
+# What a file written before files recorded their types (``distortion_params``) holds: these types and
+# these parameters, fixed for good (whatever the registry or the presets become)
+LEGACY_TYPES = ("agn", "gb", "mb", "jpeg", "md")
+DEFAULT_PARAMS = ("noise_sigma", "blur_sigma", "motion_length", "motion_angle", "jpeg_quality")
 # Image compression (benchmarks/store.py, 128x128 views, one per chunk): none reads ~57k img/s at 1.0 of raw
 # size; lzf ~8k img/s at 0.60 but its output is not byte-stable between runs (liblzf leaves its hash table
 # uninitialised); gzip-1 ~4.5k img/s at 0.48, byte-stable. The default keeps files byte-identical and
