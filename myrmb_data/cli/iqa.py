@@ -35,16 +35,11 @@ def eval_iqa(
     device: str = o.DeviceOpt,
     as_json: bool = typer.Option(False, "--json", help="print the result as JSON"),
     out: Path = typer.Option(None, "--out", help="write the result JSON here"),
-    scores_out: Path = typer.Option(
-        None,
-        "--scores-out",
-        help="write the per-sample scores here, CSV sample_id,score, as submit takes them "
-        "(both tasks: STEM-high.csv and STEM-low.csv)",
-    ),
+    scores_out: Path = typer.Option(None, "--scores-out", help=o.SCORES_OUT_HELP),
     force: bool = o.ForceOpt,
 ) -> None:
     """Score an IQA method against MyRMB's quality labels: PLCC, SRCC, KRCC, RMSE, per type, intervals."""
-    from myrmb_data.iqa.evaluate import EvalRequest, format_result, run_eval, scores_paths
+    from myrmb_data.iqa.evaluate import EvalRequest, format_result, run_eval, written_files
     from myrmb_data.iqa.registry import MethodOptions
     from myrmb_data.progress import StageTimer
 
@@ -71,10 +66,8 @@ def eval_iqa(
     if as_json:
         typer.echo(json.dumps(results[0] if len(results) == 1 else results, indent=2))
         return
-    written = [out] if out else []
-    if scores_out:
-        written += scores_paths(scores_out, [r["task"] for r in results]).values()
-    typer.echo("\n".join([*(format_result(r) for r in results), *(f"wrote {p}" for p in written)]))
+    lines = [*map(format_result, results), *(f"wrote {p}" for p in written_files(req, results))]
+    typer.echo("\n".join(lines))
 
 
 @app.command("train-iqa")

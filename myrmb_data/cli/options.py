@@ -111,6 +111,10 @@ BootstrapOpt = typer.Option(
 LabelsOpt = typer.Option(
     None, "--labels", help="score against these labels (task,sample_id,q; `myrmb judge-agreement --out`)"
 )
+SCORES_OUT_HELP = (
+    "write the per-sample scores here, CSV sample_id,score, as submit takes them (both tasks: STEM-high.csv "
+    "and STEM-low.csv)"
+)
 METHOD_HELP = (
     f"an IQA method: a built-in ({', '.join(m for m in METHODS if m != 'learned')}), learned (with "
     "--checkpoint) or pyiqa:NAME (any pyiqa metric); `myrmb methods --ready` lists what runs here"

@@ -65,20 +65,20 @@ def image_names(f: DatasetFile, task: str, view: str) -> np.ndarray:
 
 def write(f: DatasetFile, out: Path, progress=None) -> dict:
     counts: dict = {}
-    for task in TASKS:
+    # every task's names and judge variance first: a file that cannot give them is refused before a write
+    plan = {t: ({v: image_names(f, t, v) for v in task_spec(t).views}, judge_variance(f, t)) for t in TASKS}
+    for task, (names, spread) in plan.items():
         idx = f.index(task)
         counts[task] = {s: int((idx["split"] == s).sum()) for s in SPLITS}  # references too
-        _write_task(f, task, out / task, progress)
+        _write_task(f, task, out / task, names, spread, progress)
     return counts
 
 
-def _write_task(f: DatasetFile, task: str, out: Path, progress) -> None:
+def _write_task(f: DatasetFile, task: str, out: Path, names: dict, spread: np.ndarray, progress) -> None:
     views = task_spec(task).views
     (out / "images").mkdir(parents=True)
-    names = {v: image_names(f, task, v) for v in views}
     ref_row = f.reference_rows(task)
     idx = f.index(task)
-    spread = judge_variance(f, task)
     keys = [f"images/{v}" for v in views] + ["q", "ed", *INDEX_COLUMNS]
     with (
         open(out / "meta_info.csv", "w", newline="") as fr,

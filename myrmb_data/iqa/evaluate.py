@@ -330,15 +330,11 @@ def evaluate(
     ``labels`` (a ``task,sample_id,q`` CSV, e.g. a second judge's from ``myrmb judge-agreement --out``)
     replaces the stored q on the rows it labels. ``stage`` (``StageTimer.stage``) shows progress.
     ``normalisation`` (``criteria.normalise``) puts the scores on the labels' scale for RMSE: ``paper``
-    keeps scores already there (``Method.unit_scale``; predictions all in [0, 1]), ``minmax`` rescales all.
-    ``keep_scores`` adds ``"scores"``: the scored rows' ``sample_id,score`` (a DataFrame, not JSON).
-    """
+    keeps scores already there (``Method.unit_scale``; predictions all in [0, 1]), ``minmax`` rescales all;
+    ``keep_scores`` adds ``"scores"``, the rows' ``sample_id,score`` (a DataFrame, not JSON)."""
     _check_choices(method, predictions, fit, view_pool, normalisation)
-    opts = opts or MethodOptions()
-    stage = stage or no_stage
-    task = task_spec(task).name
-    start = time.perf_counter()
-    which = (task, split, include_references, labels)
+    opts, stage, task = opts or MethodOptions(), stage or no_stage, task_spec(task).name
+    start, which = time.perf_counter(), (task, split, include_references, labels)
     rows, raw, hib, name, unit, digest = _scores(
         dataset, which, method, predictions, opts, view_pool, stage, any_rows
     )
@@ -441,6 +437,12 @@ def scores_paths(scores_out: Path, tasks: list[str]) -> dict[str, Path]:
     if len(tasks) == 1:
         return {tasks[0]: scores_out}
     return {t: scores_out.with_name(f"{scores_out.stem}-{t}{scores_out.suffix or '.csv'}") for t in tasks}
+
+
+def written_files(req: EvalRequest, results: list[dict]) -> list[Path]:
+    """The files ``run_eval(req)`` wrote: the result JSON, then the scores per task."""
+    scores = scores_paths(req.scores_out, [r["task"] for r in results]) if req.scores_out else {}
+    return [*([req.out] if req.out else []), *scores.values()]
 
 
 def checkpoints_by_task(paths) -> dict[str, Path]:
