@@ -511,7 +511,7 @@ def create_dataset(
 ) -> dict:
     """Build a MyRMB dataset file, as ``myrmb build-dataset`` does; returns the build summary.
 
-    ``preset`` is ``"paper"`` (56,992 samples) or ``"tiny"`` (520, about a minute on a laptop);
+    ``preset`` is ``"paper"`` (56,992 samples) or ``"tiny"`` (520, seconds: 14 s on a 2-core CPU);
     ``source`` is ``"synthetic"`` (the embedded world), ``"luo-raw:PATH"`` or ``"rlds:PATH"``. The same
     seed gives the same bytes. The paper preset's default build (synthetic, seed 0) is labelled by the
     shipped panel (``frozen``) without training; every other configuration trains its judges (or takes
