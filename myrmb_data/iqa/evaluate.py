@@ -469,7 +469,7 @@ def run_eval(req: EvalRequest, stage=None) -> list[dict]:
     predicted = predicted_tasks(req.dataset, req.predictions) if req.predictions is not None else None
     plan = tasks_to_score(req.task, req.method, checkpoints_by_task(req.checkpoints), predicted)
     csvs = scores_paths(req.scores_out, [t for t, _ in plan]) if req.scores_out is not None else {}
-    for path in csvs.values():
+    for path in csvs.values():  # nor over the result JSON
         check_writable(path, req.force, [*inputs, req.out])
     results = [
         evaluate(
@@ -492,10 +492,9 @@ def run_eval(req: EvalRequest, stage=None) -> list[dict]:
         )
         for t, ckpt in plan
     ]
-    for r in results:
-        if csvs:
-            with atomic_target(csvs[r["task"]], req.force, [*inputs, req.out]) as tmp:
-                r.pop("scores").to_csv(tmp, index=False)
+    for r in results if csvs else ():
+        with atomic_target(csvs[r["task"]], req.force, [*inputs, req.out]) as tmp:
+            r.pop("scores").to_csv(tmp, index=False)
     if req.out is not None:
         payload = results[0] if len(results) == 1 else results
         with atomic_target(req.out, req.force, inputs) as tmp:

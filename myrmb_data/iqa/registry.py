@@ -124,12 +124,6 @@ def methods_summary(rows: list[dict]) -> str:
     return f"{len(rows)} methods: " + ", ".join(parts)
 
 
-def _pyiqa_weight_free() -> frozenset[str]:
-    from myrmb_data.iqa.external import WEIGHT_FREE
-
-    return WEIGHT_FREE
-
-
 def _pyiqa_methods() -> list[Method]:
     """pyiqa's metrics as methods, where pyiqa is installed."""
     import importlib.util

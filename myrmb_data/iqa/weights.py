@@ -230,7 +230,7 @@ def import_files(paths: list[Path], weights_dir: Path | None = None) -> list[tup
         if w is None:
             raise MyRMBError(f"{src}: not a known weight file (known: {', '.join(sorted(by_name))})")
         dest_dir = Path(weights_dir) if weights_dir else cache_dirs()[w.cache]
-        check_folder(dest_dir, [], force=True, inputs=[src], create=False)  # the places first
+        check_folder(dest_dir, [], force=True, create=False)  # every destination before any checksum
         plan.append((src, w, dest_dir))
     for src, w, _ in plan:
         if checksum_ok(w, src) is False:
