@@ -11,6 +11,10 @@ pip install --no-deps ./judges
 # and pull transformers, bitsandbytes and tensorboard, none of which its weight-free metrics import.
 # Users do the same: pip install 'myrmb[pyiqa]' && pip install --no-deps pyiqa (docs/install.md).
 pip install -c constraints.txt --no-deps pyiqa
+# lerobot 0.4.4, for the test that loads the LeRobot export with LeRobotDataset: into .lerobot/ (read
+# with PYTHONPATH), apart from the pinned set, since it requires torch<2.11 and datasets<5, which the pins
+# cannot hold; its dataset code runs on them with accelerate and av beside it.
+pip install -c constraints.txt --no-deps --upgrade --target .lerobot lerobot accelerate av
 if command -v chromium >/dev/null && command -v chromedriver >/dev/null; then
     exit 0
 fi

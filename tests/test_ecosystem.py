@@ -196,75 +196,113 @@ def test_a_pyiqa_loop_on_the_iqa_folder_gives_eval_iqas_srcc(tiny_build, folder_
 # ---- LeRobot ----------------------------------------------------------------------------------------
 
 
+LEROBOT = Path(__file__).resolve().parents[1] / ".lerobot"  # lerobot 0.4.4, installed by setup.sh
+READER = Path(__file__).with_name("lerobot_reader.py")
+
+
+def _nested(value) -> np.ndarray:
+    """A list column of nested lists, as Parquet gives it back (arrays of arrays), as one array."""
+    return np.array(json.loads(json.dumps(value, default=lambda a: a.tolist())), np.float64)
+
+
+def _lerobot_reads(root: Path) -> dict:
+    """What LeRobot's own code makes of an exported task folder (``tests/lerobot_reader.py``)."""
+    assert (LEROBOT / "lerobot").is_dir(), f"{LEROBOT}: missing; ./setup.sh installs lerobot there"
+    env = {**__import__("os").environ, "PYTHONPATH": str(LEROBOT)}
+    done = subprocess.run(
+        [sys.executable, str(READER), str(root)], env=env, capture_output=True, text=True, timeout=600
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    return json.loads(done.stdout)
+
+
 @pytest.mark.slow
-def test_lerobot_export_follows_the_v3_layout(tiny_build, tmp_path, run_cli):
-    """Read back with pyarrow and checked against LeRobot v3.0's layout (the ``lerobot`` package itself
-    needs ``datasets<5``, which the pinned set cannot hold)."""
-    import datasets
+def test_lerobot_export_is_whole_demonstrations_that_lerobot_loads(tiny_build, tmp_path, run_cli):
+    """``LeRobotDataset`` (lerobot 0.4.4) loads each task: episodes are whole source episodes, one per
+    distortion and level, ``delta_timestamps`` gives the real neighbouring frames, and stats.json is what
+    LeRobot's own stats functions compute; the frame the build sampled is the stored sample, with its q."""
     import pyarrow.parquet as pq
 
     path, summary = tiny_build
     out = tmp_path / "tiny_lerobot"
-    code, _, err = run_cli("export", path, "--format", "lerobot", "--out", out)
+    code, _, err = run_cli("export", path, "--format", "lerobot", "--out", out, "--episodes", "1")
     assert code == 0, err
     for task in ("high", "low"):
         root = out / task
         info = json.loads((root / "meta" / "info.json").read_text())
-        assert info["codebase_version"] == "v3.0" and info["video_path"] is None
+        seen = _lerobot_reads(root)
         rows = _rows(path, task)
-        assert info["total_frames"] == len(rows) and info["total_tasks"] == 1
-        feats = info["features"]
-        for v in task_spec(task).views:
-            assert feats[f"observation.images.{v}"]["dtype"] == "image"
-        assert {
-            "observation.state",
-            "action",
-            "timestamp",
-            "frame_index",
-            "episode_index",
-            "index",
-            "task_index",
-        } <= set(feats)
-        episodes = pd.read_parquet(root / "meta" / "episodes" / "chunk-000" / "file-000.parquet")
-        assert len(episodes) == info["total_episodes"]
-        assert (episodes["dataset_to_index"] - episodes["dataset_from_index"] == episodes["length"]).all()
-        assert episodes["dataset_from_index"].iloc[0] == 0
-        assert (
-            episodes["dataset_from_index"].to_numpy()[1:] == episodes["dataset_to_index"].to_numpy()[:-1]
-        ).all()
-        lo, hi = map(int, info["splits"]["validation"].split(":"))
-        assert episodes["length"].iloc[lo:hi].sum() == int((rows["split"] == "val").sum())
-        tasks = pd.read_parquet(root / "meta" / "tasks.parquet")
-        assert tasks.loc[task_spec(task).description, "task_index"] == 0
+        per_ref = int((rows["ref_id"] == rows["ref_id"].iloc[0]).sum())
+        assert seen["episodes"] == 3 * per_ref  # the first reference of each split, clean and distorted
+        assert min(seen["lengths"]) > 1 and seen["frames"] == info["total_frames"]
+        assert seen["fps"] == {"high": 1, "low": 10}[task]
+        assert seen["action_is_pad"] == [False] * 3 and seen["image_is_pad"] == [False] * 2
+        assert np.array_equal(seen["action"], seen["neighbours"])  # frames t-1, t, t+1 of one episode
+        width = len(info["features"]["observation.state"]["names"])
+        assert seen["state_shape"] == ([] if width == 1 else [width]) and width == {"high": 7, "low": 1}[task]
         stats = json.loads((root / "meta" / "stats.json").read_text())
-        assert np.array(stats[f"observation.images.{task_spec(task).views[0]}"]["mean"]).shape == (3, 1, 1)
-        frames = []
-        for ep in episodes.itertuples():
-            file = root / info["data_path"].format(chunk_index=ep[4], file_index=ep[5])
-            frames.append(file)
-        table = pq.read_table(sorted(set(frames))[0])
-        schema_features = datasets.Features.from_arrow_schema(table.schema)  # the HF metadata LeRobot reads
-        assert isinstance(schema_features[f"observation.images.{task_spec(task).views[0]}"], datasets.Image)
-        data = table.to_pandas()
-        assert (data["index"].to_numpy() == np.arange(len(data))).all()
-        q = dict(zip(rows["sample_id"], rows["q"]))
-        first = data.iloc[0]
-        names = feats["distortion.type"]["names"]
-        levels = feats["distortion.level"]["names"]
-        matching = rows[
-            (rows["distortion"] == names[int(first["distortion.type"])])
-            & (rows["level"] == int(first["distortion.level"]))
-        ]
+        assert set(stats) == set(seen["stats"])
+        for key, s in stats.items():
+            for name, value in s.items():
+                assert np.allclose(value, seen["stats"][key][name], rtol=1e-6, atol=1e-7), (key, name)
+        episodes = pd.read_parquet(root / "meta" / "episodes" / "chunk-000" / "file-000.parquet")
+        for e, by_key in seen["image_episodes"].items():  # LeRobot's image stats of a few episodes
+            for key, s in by_key.items():
+                for name, value in s.items():
+                    assert np.allclose(
+                        _nested(episodes.iloc[int(e)][f"stats/{key}/{name}"]), value, rtol=1e-6
+                    )
+        assert "q01" in stats["action"] and np.shape(
+            stats["observation.images." + task_spec(task).views[0]]["q99"]
+        ) == (3, 1, 1)
+        data = pd.concat(pq.read_table(p).to_pandas() for p in sorted(root.glob("data/chunk-000/*.parquet")))
+        names = info["features"]["distortion.type"]["names"]
         view = task_spec(task).views[0]
-        img = cv2.imdecode(
-            np.frombuffer(first[f"observation.images.{view}"]["bytes"], np.uint8), cv2.IMREAD_COLOR
-        )
-        hits = [
-            s for s in matching["sample_id"] if np.array_equal(_image(path, task, view, s), img[..., ::-1])
-        ]
-        assert len(hits) == 1 and float(first["quality.q"]) == pytest.approx(q[hits[0]], rel=1e-6)
-        assert levels[0] == "reference"
+        for ep in episodes.to_dict("records"):
+            frames = data[data["episode_index"] == ep["episode_index"]]
+            n = ep["length"]
+            assert len(frames) == n and frames["frame_index"].tolist() == list(range(n))
+            assert np.allclose(frames["timestamp"], np.arange(n) / info["fps"])
+            assert frames["observation.state"].map(np.ravel).map(tuple).nunique() > 1  # the robot moves
+            labelled = frames[frames["quality.labelled"] == 1]
+            assert (
+                len(labelled) == 1 and frames.loc[frames["quality.labelled"] == 0, "quality.q"].isna().all()
+            )
+            match = rows[
+                (rows["ref_id"] == ep["myrmb/ref_id"])
+                & (rows["distortion"] == names[int(labelled["distortion.type"].iloc[0])])
+                & (rows["level"] == int(labelled["distortion.level"].iloc[0]))
+            ]
+            assert len(match) == 1
+            assert float(labelled["quality.q"].iloc[0]) == pytest.approx(float(match["q"].iloc[0]), rel=1e-6)
+            img = cv2.imdecode(
+                np.frombuffer(labelled[f"observation.images.{view}"].iloc[0]["bytes"], np.uint8), 1
+            )
+            assert np.array_equal(img[..., ::-1], _image(path, task, view, match["sample_id"].iloc[0]))
     assert json.loads((out / "export.json").read_text())["source_content_digest"] == summary["content_digest"]
+
+
+def test_lerobot_export_refuses_episodes_that_render_otherwise(tiny_build, tmp_path, run_cli, monkeypatch):
+    """A source that no longer renders the build's sampled frame (another toolkit or world) is refused,
+    one line naming the file, and nothing is written."""
+    from myrmb_data.sources.synthetic.world import SyntheticSource
+
+    real = SyntheticSource.episode
+
+    def shifted(self, task, episode, seed, stream="reference"):
+        ep = real(self, task, episode, seed, stream)
+        for key in ep.arrays:
+            if key.startswith("images/"):
+                ep.arrays[key] = ep.arrays[key] ^ np.uint8(1)
+        return ep
+
+    monkeypatch.setattr(SyntheticSource, "episode", shifted)
+    out = tmp_path / "refused"
+    code, _, err = run_cli("export", tiny_build[0], "--format", "lerobot", "--out", out, "--episodes", "1")
+    assert code == 2 and str(tiny_build[0]) in err and "renders differently" in err
+    assert not out.exists() and not list(tmp_path.iterdir())
+    code, _, err = run_cli("export", tiny_build[0], "--format", "hf", "--out", out, "--episodes", "1")
+    assert code == 2 and "lerobot format only" in err and not out.exists()
 
 
 # ---- transforms -------------------------------------------------------------------------------------

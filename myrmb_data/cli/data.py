@@ -249,6 +249,9 @@ def export_cmd(
         "with pyiqa's FR and NR CSVs and KADID-10k's dmos.csv; lerobot: a LeRobot v3.0 dataset per task",
     ),
     out: Path = typer.Option(..., "--out", help="folder to write"),
+    episodes: int = typer.Option(
+        None, "--episodes", min=1, help="lerobot: the first N source episodes of each split (default: all)"
+    ),
     force: bool = o.ForceOpt,
 ) -> None:
     """Export a build for Hugging Face `datasets`, pyiqa / KADID-10k image-folder loaders, or LeRobot."""
@@ -256,9 +259,10 @@ def export_cmd(
     from myrmb_data.progress import StageTimer
 
     timer = StageTimer()
-    counts = export(file, fmt, out, force=force, stage=timer.stage)
+    counts = export(file, fmt, out, force=force, episodes=episodes, stage=timer.stage)
     rows = ", ".join(f"{t} " + "/".join(str(n) for n in c.values()) for t, c in counts.items())
-    typer.echo(f"wrote {out} ({fmt}; rows train/val/test: {rows})")
+    what = "frames" if fmt == "lerobot" else "rows"
+    typer.echo(f"wrote {out} ({fmt}; {what} train/val/test: {rows})")
     typer.echo(timer.summary())
 
 

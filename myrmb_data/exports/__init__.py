@@ -113,27 +113,40 @@ def _quiet(extra: tuple[str, str] | None) -> Iterator[None]:
             datasets.enable_progress_bars()
 
 
-def export(path: Path, fmt: str, out: Path, *, force: bool = False, progress=None, stage=None) -> dict:
-    """Export the dataset file ``path`` as ``fmt`` into the folder ``out``; returns rows per task/split.
-    ``stage`` (``StageTimer.stage``) shows it as one progress bar over every row."""
+def export(
+    path: Path,
+    fmt: str,
+    out: Path,
+    *,
+    force: bool = False,
+    episodes: int | None = None,
+    progress=None,
+    stage=None,
+) -> dict:
+    """Export the dataset file ``path`` as ``fmt`` into the folder ``out``; returns rows (lerobot: frames)
+    per task/split. ``episodes`` (lerobot only) keeps the first that many source episodes of each split.
+    ``stage`` (``StageTimer.stage``) shows it as one progress bar over every row of the build exported."""
     if fmt not in WRITERS:
         raise MyRMBError(f"unknown export format {fmt!r}; valid: {', '.join(FORMATS)}")
     module, extra = WRITERS[fmt]
     if extra is not None:
         require_extra(*extra, f"export --format {fmt}")
-    writer = importlib.import_module(module).write
+    options = {} if episodes is None else {"episodes": episodes}
+    if options and fmt != "lerobot":
+        raise MyRMBError(f"a limit on episodes applies to the lerobot format only, not {fmt}")
+    writer = importlib.import_module(module)
     path, out = Path(path), Path(out)
     if force and out.is_dir() and not out.is_symlink():  # a link is refused as every output's is
         _check_replaceable(out)
     with DatasetFile(path, complete=True) as f:
-        total = sum(f.count(t) for t in f.tasks)
+        total = writer.rows(f, **options) if hasattr(writer, "rows") else sum(f.count(t) for t in f.tasks)
         with (
             (stage or no_stage)(f"export {fmt}", total) as step,
             atomic_folder(out, force, [path]) as tmp,
         ):
             try:
                 with _quiet(extra):
-                    counts = writer(f, tmp, progress or step)
+                    counts = writer.write(f, tmp, progress or step, **options)
                 _record(tmp, fmt, path, f, counts)
             except OSError as exc:  # a full disk, a quota, permissions: nothing of the export is kept
                 raise MyRMBError(f"{out}: cannot write the export ({exc.strerror or exc})") from None

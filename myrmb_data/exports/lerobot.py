@@ -1,40 +1,78 @@
-"""``export --format lerobot``: each task as a LeRobot dataset (format v3.0, ``DIR/<task>/``), the layout
-``lerobot.datasets.lerobot_dataset.LeRobotDataset`` reads:
+"""``export --format lerobot``: each task as a LeRobot dataset (format v3.0, ``DIR/<task>/``) of whole
+demonstrations seen through distorted cameras, the layout ``lerobot.datasets.lerobot_dataset.LeRobotDataset``
+reads.
 
-- ``meta/info.json``: codebase version, fps, frame and episode counts, the splits as episode ranges, the
-  data path pattern and every feature (dtype, shape, names);
-- ``meta/tasks.parquet`` (task string -> ``task_index``), ``meta/episodes/chunk-000/file-000.parquet``
-  (one row per episode: its frames' range and data file), ``meta/stats.json`` (min, max, mean, std, count);
+A build stores one sampled frame per source episode (its reference). The export renders every frame of
+each of those episodes again from the build's source and recorded configuration (``Episode``: the
+synthetic world renders them; the build's seed and world version), and writes each one 1 + 5 x 5 times:
+clean, and under each distortion type and level, with the build's distortion parameters. The frame the
+build sampled is distorted with the build's own random draws, and the export checks that it equals the
+stored sample, clean and distorted, byte for byte: a toolkit or world that renders differently is
+refused, never exported as the build's. That frame carries the build's labels (``quality.q``,
+``quality.ed``, ``quality.labelled`` 1); the judges did not label the others (NaN, 0).
+
+- ``meta/info.json``: codebase version, the source's ``fps`` (the low level: the Route controller's
+  10 Hz; the high level: one frame per skill decision), frame and episode counts, the splits as episode
+  ranges (train, validation, test: the build's split of the reference), the data path and every feature;
+- ``meta/tasks.parquet``, ``meta/episodes/chunk-000/file-000.parquet`` (an episode's frame range and data
+  file, and ``myrmb/*``: its split, reference, distortion, level and the labelled frame);
+- ``meta/stats.json``: min, max, mean, std, count and q01, q10, q50, q90, q99 per feature as LeRobot
+  computes them (per episode, then aggregated: quantiles weighted by frame count; images per channel in
+  [0, 1]); ``quality.q`` and ``quality.ed`` over their labelled frames only;
 - ``data/chunk-000/file-NNN.parquet``: the frames, views as ``Image`` (PNG), written by ``datasets``.
 
-An episode is one source episode's references under one distortion type and level (or clean), in step
-order; episodes are grouped by split (``train``, ``validation``, ``test``). Each frame holds
-``observation.images.<view>``, ``observation.state`` (z), the high level's ``observation.skill_history``,
-``action`` (the expert's: the skill at the high level, the 4-D action at the low level), and the build's
-labels as ``quality.q``, ``quality.ed``, ``distortion.type`` and ``distortion.level`` (``names`` in
-``info.json``). Frames are the references a build sampled, not every step: ``timestamp`` is the frame's
-index over ``FPS``, ``source.step`` the step it came from.
+Each frame holds ``observation.images.<view>``, ``observation.state`` (the task's non-image inputs as
+floats: z, and the high level's skill history tokens), ``action`` (the expert's: the low level's 4-D
+command; the high level's skill one-hot, with its id in ``skill``), the distortion, and
+``source.episode`` / ``source.step``.
 """
 
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from myrmb_data import distortions as D
+from myrmb_data.errors import MyRMBError
 from myrmb_data.exports import png_bytes
 from myrmb_data.exports.hf import HF_SPLITS, LEVEL_NAMES
 from myrmb_data.heads import Categorical
+from myrmb_data.sources import Episode, episodes_of, get_source
 from myrmb_data.store import DISTORTION_NONE, SPLITS, DatasetFile
-from myrmb_data.tasks import HISTORY_LEN, IMAGE_SIZE, TASKS, task_spec
+from myrmb_data.tasks import IMAGE_SIZE, TASKS, task_spec
 
 CODEBASE_VERSION = "v3.0"
-FPS = 10
 CHUNKS_SIZE = 1000
 FILE_FRAMES = 2000  # frames per data file (an episode is never split between files)
 IMAGE_NAMES = ["height", "width", "channels"]
+QUANTILES = (0.01, 0.10, 0.50, 0.90, 0.99)  # LeRobot's DEFAULT_QUANTILES
+LABELS = ("quality.q", "quality.ed")  # NaN on the frames the judges did not label
+
+
+@dataclass
+class _Variant:
+    """One LeRobot episode: a source episode under one distortion and level, and its build row."""
+
+    split: str
+    ref_id: int
+    distortion: str
+    level: int
+    row: int
+
+
+def _state_names(task: str) -> list[str]:
+    """``observation.state``: each non-image input of the task, flattened (``history_1`` ...)."""
+    names = []
+    for ft in task_spec(task).features:
+        if ft.name in task_spec(task).input_names:
+            n = int(np.prod(ft.shape)) if ft.shape else 1
+            names += [ft.name] if n == 1 else [f"{ft.name}_{i + 1}" for i in range(n)]
+    return names
 
 
 def _features(task: str, types: tuple[str, ...]) -> dict:
@@ -47,20 +85,28 @@ def _features(task: str, types: tuple[str, ...]) -> dict:
         }
         for v in spec.views
     }
-    feats["observation.state"] = {"dtype": "float32", "shape": [1], "names": ["z"]}
-    if "history" in spec.input_names:
-        feats["observation.skill_history"] = {"dtype": "int64", "shape": [HISTORY_LEN], "names": None}
-    label = next(ft for ft in spec.features if ft.name == spec.label)  # the expert's decision: the action
-    if label.shape:
-        feats["action"] = {"dtype": "float32", "shape": list(label.shape), "names": list(spec.head.names)}
+    names = _state_names(task)
+    feats["observation.state"] = {"dtype": "float32", "shape": [len(names)], "names": names}
+    if isinstance(spec.head, Categorical):
+        classes = list(spec.head.classes)
+        feats["action"] = {"dtype": "float32", "shape": [len(classes)], "names": classes}  # one-hot
+        feats[spec.label] = {"dtype": "int64", "shape": [1], "names": classes}
     else:
-        feats["action"] = {"dtype": "int64", "shape": [1], "names": [spec.label]}
-    feats["quality.q"] = {"dtype": "float32", "shape": [1], "names": None}
-    feats["quality.ed"] = {"dtype": "float32", "shape": [1], "names": None}
+        shape = next(ft.shape for ft in spec.features if ft.name == spec.label)
+        feats["action"] = {"dtype": "float32", "shape": list(shape), "names": list(spec.head.names)}
+    for k in (*LABELS, "quality.labelled"):
+        feats[k] = {"dtype": "float32" if k in LABELS else "int64", "shape": [1], "names": None}
     feats["distortion.type"] = {"dtype": "int64", "shape": [1], "names": [DISTORTION_NONE, *types]}
     feats["distortion.level"] = {"dtype": "int64", "shape": [1], "names": list(LEVEL_NAMES)}
-    feats["source.step"] = {"dtype": "int64", "shape": [1], "names": None}
-    for k in ("timestamp", "frame_index", "episode_index", "index", "task_index"):
+    for k in (
+        "source.episode",
+        "source.step",
+        "timestamp",
+        "frame_index",
+        "episode_index",
+        "index",
+        "task_index",
+    ):
         feats[k] = {"dtype": "float32" if k == "timestamp" else "int64", "shape": [1], "names": None}
     return feats
 
@@ -80,150 +126,317 @@ def _hf_features(feats: dict):
     return ds.Features(out)
 
 
-def _episodes(f: DatasetFile, task: str) -> list[tuple[str, np.ndarray]]:
-    """(split, file rows in step order) of every episode, grouped by split."""
+def _variants(f: DatasetFile, task: str, episodes: int | None = None) -> dict[int, list[_Variant]]:
+    """The build's rows per reference (clean first, then the file's order), references by split then id;
+    the first ``episodes`` references of each split (all with None)."""
     idx = f.index(task)
-    idx["episode"] = f.column(task, "episode")
-    idx["step"] = f.column(task, "step")
     idx["row"] = np.arange(len(idx))
-    order = {s: i for i, s in enumerate(SPLITS)}
-    idx["split_order"] = idx["split"].map(order)
-    idx = idx.sort_values(["split_order", "episode", "distortion", "level", "step", "row"], kind="stable")
-    groups = idx.groupby(["split_order", "episode", "distortion", "level"], sort=False)
-    return [(SPLITS[int(key[0])], g["row"].to_numpy()) for key, g in groups]
+    idx["split_order"] = idx["split"].map({s: i for i, s in enumerate(SPLITS)})
+    idx = idx.sort_values(["split_order", "ref_id"], kind="stable")  # the file's variant order per reference
+    if episodes is not None:
+        first = idx.groupby("split")["ref_id"].transform(lambda r: r.isin(np.unique(r)[:episodes]))
+        idx = idx[first.to_numpy(bool)]
+    out: dict[int, list[_Variant]] = {}
+    for r in idx.itertuples():
+        v = _Variant(str(r.split), int(r.ref_id), str(r.distortion), int(r.level), int(r.row))
+        out.setdefault(v.ref_id, []).append(v)
+    for variants in out.values():
+        variants.sort(key=lambda v: v.level > 0)  # the clean episode first
+    return out
+
+
+def _source(f: DatasetFile):
+    """The build's source, as it recorded it; refused when this toolkit's differs from the recorded one."""
+    spec = str(f.attrs.get("source_spec") or "")
+    source = get_source(spec)
+    if source.describe() != f.attrs.get("source"):
+        raise MyRMBError(
+            f"{f.path}: built from source {f.attrs.get('source')}, but this toolkit's {spec!r} is "
+            f"{source.describe()}: it cannot render the build's episodes"
+        )
+    return source
+
+
+def _check_frame(f: DatasetFile, task: str, row: int, images: dict[str, np.ndarray], what: str) -> None:
+    stored = f.sample(task, [f"images/{v}" for v in images], row)
+    for v, img in images.items():
+        if not np.array_equal(stored[f"images/{v}"], img):
+            raise MyRMBError(
+                f"{f.path}: the {task}-level {what} of row {row} renders differently from the stored sample "
+                f"({v} view): this toolkit or its source is not the one that made the build"
+            )
+
+
+def _distorted(f: DatasetFile, task: str, ep: Episode, var: _Variant, seed: int) -> dict[str, np.ndarray]:
+    """Every frame's views under the variant's distortion; the sampled frame with the build's draws."""
+    spec = task_spec(task)
+    out = {}
+    for v in spec.views:
+        frames = ep.arrays[f"images/{v}"]
+        if var.level == 0:
+            out[v] = frames
+            continue
+        keys = [
+            (task, var.ref_id, v) if t == ep.sampled else (task, var.ref_id, v, "frame", t)
+            for t in range(len(ep))
+        ]
+        out[v] = D.distort(frames, var.distortion, var.level, seed=seed, keys=keys).images
+    _check_frame(f, task, var.row, {v: out[v][ep.sampled] for v in spec.views}, "frame its build sampled")
+    return out
+
+
+def _frame_values(task: str, ep: Episode, t: int) -> dict:
+    """The features of frame ``t`` that do not depend on the distortion."""
+    spec = task_spec(task)
+    state = [float(x) for name in spec.input_names for x in np.atleast_1d(ep.arrays[name][t])]
+    values: dict = {"observation.state": state if len(state) > 1 else state[0]}  # (1,): a scalar column
+    label = ep.arrays[spec.label][t]
+    if isinstance(spec.head, Categorical):
+        values["action"] = np.eye(len(spec.head.classes), dtype=np.float32)[int(label)].tolist()
+        values[spec.label] = int(label)
+    else:
+        values["action"] = label.astype(float).tolist()
+    return values
 
 
 class _Stats:
-    """Running min, max, mean and std per feature (per channel for images, in [0, 1]), as LeRobot's."""
+    """LeRobot's statistics (``lerobot.datasets.compute_stats``, 0.4.4): per episode min, max, mean, std,
+    count and quantiles from a 5,000-bin histogram over the episode's range, then aggregated over episodes
+    (``aggregate_stats``: quantiles weighted by count); images per channel over every pixel in [0, 1],
+    counted in frames. NaN values (the frames the judges did not label) are left out."""
 
     def __init__(self) -> None:
-        self.acc: dict[str, list] = {}
+        self.episodes: dict[str, list[dict]] = {}
+        self.current: dict[str, dict] = {}  # the episode being written's, for its row in meta/episodes
 
-    def add(self, key: str, value: np.ndarray, image: bool = False) -> None:
-        x = (
-            value.reshape(-1, 3).astype(np.float64) / 255
-            if image
-            else np.atleast_1d(value).astype(np.float64)[None]
-        )
-        a = self.acc.setdefault(
-            key, [x.min(0), x.max(0), np.zeros(x.shape[1]), np.zeros(x.shape[1]), 0, image]
-        )
-        a[0], a[1] = np.minimum(a[0], x.min(0)), np.maximum(a[1], x.max(0))
-        a[2] += x.sum(0)
-        a[3] += (x * x).sum(0)
-        a[4] += len(x)
+    def _add(self, key: str, stats: dict) -> None:
+        self.episodes.setdefault(key, []).append(stats)
+        self.current[key] = stats
 
-    def to_json(self, frames: int) -> dict:
+    def episode_columns(self) -> dict[str, list]:
+        """The current episode's stats as LeRobot's ``meta/episodes`` columns (``stats/<key>/<stat>``)."""
+        cols = {
+            f"stats/{key}/{name}": np.atleast_1d(np.asarray(v, np.float64))
+            .reshape((3, 1, 1) if key.startswith("observation.images.") and name != "count" else (-1,))
+            .tolist()
+            for key, s in self.current.items()
+            for name, v in s.items()
+        }
+        self.current = {}
+        return cols
+
+    def add_episode(self, key: str, values: np.ndarray, image: bool = False) -> None:
+        if image:  # the frames LeRobot samples; the histogram of their uint8 values, per channel
+            values = values[_sample_indices(len(values))]
+            x = np.stack([np.bincount(values[..., c].ravel(), minlength=256) for c in range(3)], 1)
+            s = _histogram_stats(np.tile(np.arange(256.0)[:, None], (1, 3)), x, len(values))
+            self._add(key, {k: v if k == "count" else v / 255 for k, v in s.items()})
+            return
+        x = values.reshape(len(values), -1).astype(np.float64)
+        x = x[~np.isnan(x).any(1)]
+        if len(x):
+            self._add(key, _histogram_stats(x, np.ones_like(x), len(x)))
+
+    def to_json(self, image_keys: set[str]) -> dict:
         out = {}
-        for k, (lo, hi, s, s2, n, image) in self.acc.items():
-            mean = s / n
-            std = np.sqrt(np.maximum(s2 / n - mean * mean, 0))
-            shape = (3, 1, 1) if image else (-1,)
-            out[k] = {
-                "min": lo.reshape(shape).tolist(),
-                "max": hi.reshape(shape).tolist(),
-                "mean": mean.reshape(shape).tolist(),
-                "std": std.reshape(shape).tolist(),
-                "count": [frames],
+        for key, eps in self.episodes.items():
+            counts = np.array([e["count"] for e in eps], np.float64)
+            total = counts.sum()
+            mean = sum(e["mean"] * c for e, c in zip(eps, counts)) / total
+            var = sum((e["std"] ** 2 + (e["mean"] - mean) ** 2) * c for e, c in zip(eps, counts)) / total
+            agg = {
+                "min": np.min([e["min"] for e in eps], 0),
+                "max": np.max([e["max"] for e in eps], 0),
+                "mean": mean,
+                "std": np.sqrt(var),
             }
+            for q in QUANTILES:
+                agg[_qkey(q)] = sum(e[_qkey(q)] * c for e, c in zip(eps, counts)) / total
+            shape = (3, 1, 1) if key in image_keys else (-1,)
+            out[key] = {k: np.asarray(v).reshape(shape).tolist() for k, v in agg.items()}
+            out[key]["count"] = [int(total)]
         return out
 
 
-def _text(value) -> str:
-    return value.decode() if isinstance(value, bytes) else str(value)
+def _qkey(q: float) -> str:
+    return f"q{int(q * 100):02d}"
 
 
-def _frames(f: DatasetFile, task: str, episodes, first: int, stats: _Stats, types, task_index: int):
+BINS = 5000  # LeRobot's RunningQuantileStats
+
+
+def _sample_indices(frames: int) -> np.ndarray:
+    """The frames of an episode LeRobot's image stats read (``sample_indices``): all of them up to 500."""
+    n = max(min(100, frames), min(int(frames**0.75), 10_000))
+    return np.round(np.linspace(0, frames - 1, n)).astype(int)
+
+
+def _histogram_stats(values: np.ndarray, weights: np.ndarray, count: int) -> dict:
+    """One episode's stats of each column of ``values`` (rows x columns), each row counted ``weights``
+    times, as LeRobot's ``get_feature_stats`` computes them (its quantiles from a histogram; with fewer
+    than two rows, every quantile is the mean)."""
+    w = weights.astype(np.float64)
+    n = w.sum(0)
+    mean = (values * w).sum(0) / n
+    present = w > 0
+    lo = np.where(present, values, np.inf).min(0)
+    hi = np.where(present, values, -np.inf).max(0)
+    s = {
+        "min": lo,
+        "max": hi,
+        "mean": mean,
+        "std": np.sqrt(np.maximum((values * values * w).sum(0) / n - mean * mean, 0)),
+        "count": count,
+    }
+    for q in QUANTILES:
+        s[_qkey(q)] = mean.copy()
+    if n[0] < 2:
+        return s
+    for c in range(values.shape[1]):
+        edges = np.linspace(lo[c] - 1e-10, hi[c] + 1e-10, BINS + 1)
+        hist, _ = np.histogram(values[:, c], bins=edges, weights=w[:, c])
+        cum = np.cumsum(hist)
+        for q in QUANTILES:
+            s[_qkey(q)][c] = _histogram_quantile(cum, edges, q * n[c])
+    return s
+
+
+def _histogram_quantile(cum: np.ndarray, edges: np.ndarray, target: float) -> float:
+    idx = int(np.searchsorted(cum, target))
+    if idx == 0:
+        return float(edges[0])
+    if idx >= len(cum):
+        return float(edges[-1])
+    inside = cum[idx] - cum[idx - 1]
+    if inside == 0:
+        return float(edges[idx])
+    return float(edges[idx] + (target - cum[idx - 1]) / inside * (edges[idx + 1] - edges[idx]))
+
+
+@dataclass
+class _Build:
+    """What every episode of one task's export reads: the file, its seed and types, the running stats."""
+
+    f: DatasetFile
+    task: str
+    seed: int
+    types: tuple[str, ...]
+    stats: _Stats
+
+
+def _episode_frames(b: _Build, ep: Episode, var: _Variant, ids: dict) -> Iterator[dict]:
+    """The frames of one LeRobot episode (``ids``: its episode index and its first frame's index)."""
+    f, task, stats = b.f, b.task, b.stats
     spec = task_spec(task)
-    type_id = {name: i for i, name in enumerate([DISTORTION_NONE, *types])}
-    keys = [f"images/{v}" for v in spec.views] + ["z", spec.label, "q", "ed", "distortion", "level", "step"]
-    history = "history" in spec.input_names
-    if history:
-        keys.append("history")
-    index = first
-    for ep, (_, rows) in episodes:
-        for frame, row in enumerate(rows):
-            s = f.sample(task, keys, int(row))
-            out = {
-                f"observation.images.{v}": {"bytes": png_bytes(s[f"images/{v}"]), "path": None}
-                for v in spec.views
-            }
-            for v in spec.views:
-                stats.add(f"observation.images.{v}", s[f"images/{v}"], image=True)
-            values = {
-                "observation.state": float(s["z"]),  # a shape-(1,) feature is a scalar column
-                "action": s[spec.label].astype(float).tolist() if s[spec.label].shape else int(s[spec.label]),
-                "quality.q": float(s["q"]),
-                "quality.ed": float(s["ed"]),
-                "distortion.type": type_id[_text(s["distortion"])],
-                "distortion.level": int(s["level"]),
-                "source.step": int(s["step"]),
-                "timestamp": frame / FPS,
-                "frame_index": frame,
-                "episode_index": ep,
-                "index": index,
-                "task_index": task_index,
-            }
-            if history:
-                values["observation.skill_history"] = s["history"].astype(int).tolist()
-            for k, v in values.items():
-                stats.add(k, np.asarray(v, np.float64))
-            out.update(values)
-            index += 1
-            yield out
+    views = _distorted(f, task, ep, var, b.seed)
+    labels = f.sample(task, ["q", "ed"], var.row)
+    type_id = {name: i for i, name in enumerate([DISTORTION_NONE, *b.types])}
+    columns: dict[str, list] = {}
+    for t in range(len(ep)):
+        labelled = t == ep.sampled
+        values = {
+            **_frame_values(task, ep, t),
+            "quality.q": float(labels["q"]) if labelled else float("nan"),
+            "quality.ed": float(labels["ed"]) if labelled else float("nan"),
+            "quality.labelled": int(labelled),
+            "distortion.type": type_id[var.distortion],
+            "distortion.level": var.level,
+            "source.episode": ep.episode,
+            "source.step": t,
+            "timestamp": t / ep.fps,
+            "frame_index": t,
+            "episode_index": ids["episode"],
+            "index": ids["first"] + t,
+            "task_index": 0,
+        }
+        for k, v in values.items():
+            columns.setdefault(k, []).append(v)
+        yield {
+            f"observation.images.{v}": {"bytes": png_bytes(views[v][t]), "path": None} for v in spec.views
+        } | values
+    for v in spec.views:
+        stats.add_episode(f"observation.images.{v}", views[v], image=True)
+    for k, v in columns.items():
+        stats.add_episode(k, np.asarray(v, np.float64))
 
 
-def _write_task(f: DatasetFile, task: str, out: Path, progress=None) -> dict:
-    import datasets as ds
+class _DataFiles:
+    """Frames into ``data/chunk-000/file-NNN.parquet``, at most ``FILE_FRAMES`` a file, whole episodes."""
 
-    types = f.types
-    feats = _features(task, types)
-    episodes = list(enumerate(_episodes(f, task)))
-    description = task_spec(task).description
-    stats = _Stats()
-    files: list[list] = [[]]  # episodes per data file, whole episodes only
-    size = 0
-    for ep in episodes:
-        if files[-1] and size + len(ep[1][1]) > FILE_FRAMES:
-            files.append([])
-            size = 0
-        files[-1].append(ep)
-        size += len(ep[1][1])
-    rows, first = [], 0
-    for file_index, eps in enumerate(files):
-        if not eps:
-            continue
-        frames = list(_frames(f, task, eps, first, stats, types, 0))  # at most FILE_FRAMES rows
-        data = ds.Dataset.from_list(frames, features=_hf_features(feats))
-        path = out / "data" / "chunk-000" / f"file-{file_index:03d}.parquet"
+    def __init__(self, out: Path, feats: dict) -> None:
+        self.out, self.features = out, _hf_features(feats)
+        self.frames: list[dict] = []
+        self.index = 0
+
+    def add(self, episode: list[dict]) -> int:
+        """Queue one episode's frames; returns the file it goes in."""
+        if self.frames and len(self.frames) + len(episode) > FILE_FRAMES:
+            self.flush()
+        self.frames += episode
+        return self.index
+
+    def flush(self) -> None:
+        import datasets as ds
+
+        if not self.frames:
+            return
+        path = self.out / "data" / "chunk-000" / f"file-{self.index:03d}.parquet"
         path.parent.mkdir(parents=True, exist_ok=True)
-        data.to_parquet(str(path))
-        for ep, (split, r) in eps:
+        ds.Dataset.from_list(self.frames, features=self.features).to_parquet(str(path))
+        self.frames, self.index = [], self.index + 1
+
+
+def _write_task(f: DatasetFile, task: str, out: Path, progress=None, episodes: int | None = None) -> dict:
+    source, seed = _source(f), int(f.attrs["seed"])
+    render = episodes_of(source)
+    build = _Build(f, task, seed, f.types, _Stats())
+    feats = _features(task, build.types)
+    episode_col = f.column(task, "episode")
+    files, rows = _DataFiles(out, feats), []
+    first = 0
+    for variants in _variants(f, task, episodes).values():
+        ep = render(task, int(episode_col[variants[0].row]), seed)
+        for var in variants:
+            ids = {"episode": len(rows), "first": first}
+            frames = list(_episode_frames(build, ep, var, ids))
+            file_index = files.add(frames)
             rows.append(
-                {
-                    "episode_index": ep,
-                    "tasks": [description],
-                    "length": len(r),
-                    "data/chunk_index": 0,
-                    "data/file_index": file_index,
-                    "dataset_from_index": first,
-                    "dataset_to_index": first + len(r),
-                    "meta/episodes/chunk_index": 0,
-                    "meta/episodes/file_index": 0,
-                    "myrmb/split": HF_SPLITS[split],
-                }
+                _episode_row(task, ids, len(frames), file_index, var, ep) | build.stats.episode_columns()
             )
-            first += len(r)
-        if progress:
-            progress(sum(len(r) for _, (_, r) in eps))
-    _write_meta(f, task, out, rows, feats, stats)
+            first += len(frames)
+            if progress:
+                progress(1)
+    files.flush()
+    image_keys = {k for k, ft in feats.items() if ft["dtype"] == "image"}
+    _write_meta(f, task, out, rows, feats, build.stats.to_json(image_keys), ep.fps if rows else 1)
     return {name: sum(r["length"] for r in rows if r["myrmb/split"] == name) for name in HF_SPLITS.values()}
 
 
-def _write_meta(f: DatasetFile, task: str, out: Path, rows: list[dict], feats: dict, stats: _Stats) -> None:
+def _episode_row(task: str, ids: dict, length: int, file_index: int, var: _Variant, ep: Episode) -> dict:
+    return {
+        "episode_index": ids["episode"],
+        "tasks": [task_spec(task).description],
+        "length": length,
+        "data/chunk_index": 0,
+        "data/file_index": file_index,
+        "dataset_from_index": ids["first"],
+        "dataset_to_index": ids["first"] + length,
+        "meta/episodes/chunk_index": 0,
+        "meta/episodes/file_index": 0,
+        "myrmb/split": HF_SPLITS[var.split],
+        "myrmb/ref_id": var.ref_id,
+        "myrmb/distortion": var.distortion,
+        "myrmb/level": var.level,
+        "myrmb/labelled_frame": ep.sampled,
+        "myrmb/timing": ep.timing,
+    }
+
+
+def _write_meta(
+    f: DatasetFile, task: str, out: Path, rows: list[dict], feats: dict, stats: dict, fps: int
+) -> None:
     """``meta/``: the episodes table, the task, the stats and ``info.json``."""
     description = task_spec(task).description
-    first = sum(r["length"] for r in rows)
     (out / "meta" / "episodes" / "chunk-000").mkdir(parents=True)
     pd.DataFrame(rows).to_parquet(out / "meta" / "episodes" / "chunk-000" / "file-000.parquet")
     pd.DataFrame({"task_index": [0]}, index=pd.Index([description], name="task")).to_parquet(
@@ -238,20 +451,26 @@ def _write_meta(f: DatasetFile, task: str, out: Path, rows: list[dict], feats: d
         "codebase_version": CODEBASE_VERSION,
         "robot_type": "myrmb-cable-routing",
         "total_episodes": len(rows),
-        "total_frames": first,
+        "total_frames": sum(r["length"] for r in rows),
         "total_tasks": 1,
         "chunks_size": CHUNKS_SIZE,
         "data_files_size_in_mb": 100,
         "video_files_size_in_mb": 200,
-        "fps": FPS,
+        "fps": fps,
         "splits": splits,
         "data_path": "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
         "video_path": None,
         "features": feats,
-        "myrmb": {"source_content_digest": f.digest, "task": task, **_classes(task_spec(task))},
+        "myrmb": {
+            "source_content_digest": f.digest,
+            "task": task,
+            "frames": "every frame of each sampled source episode, rendered again from the build's source",
+            "timing": rows[0]["myrmb/timing"] if rows else None,
+            **_classes(task_spec(task)),
+        },
     }
     (out / "meta" / "info.json").write_text(json.dumps(info, indent=2) + "\n")
-    (out / "meta" / "stats.json").write_text(json.dumps(stats.to_json(first), indent=1) + "\n")
+    (out / "meta" / "stats.json").write_text(json.dumps(stats, indent=1) + "\n")
 
 
 def _classes(spec) -> dict:
@@ -259,9 +478,15 @@ def _classes(spec) -> dict:
     return {f"{spec.head.noun}s": list(spec.head.classes)} if isinstance(spec.head, Categorical) else {}
 
 
-def write(f: DatasetFile, out: Path, progress=None) -> dict:
+def rows(f: DatasetFile, episodes: int | None = None) -> int:
+    """The build's rows the export covers (one LeRobot episode each): its progress bar's total."""
+    return sum(sum(map(len, _variants(f, t, episodes).values())) for t in TASKS if t in f.tasks)
+
+
+def write(f: DatasetFile, out: Path, progress=None, episodes: int | None = None) -> dict:
+    """Every task of ``f`` into ``out/<task>``; frames per split of each."""
     counts = {}
     for task in TASKS:
         if task in f.tasks:
-            counts[task] = _write_task(f, task, out / task, progress)
+            counts[task] = _write_task(f, task, out / task, progress, episodes)
     return counts

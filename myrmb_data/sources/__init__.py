@@ -12,7 +12,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from myrmb_data.errors import MyRMBError
-from myrmb_data.sources.base import ReferenceBatch, ReferenceSource
+from myrmb_data.sources.base import Episode, ReferenceBatch, ReferenceSource, episodes_of
 from myrmb_data.tasks import TASKS
 
 
@@ -61,6 +61,11 @@ class PerTaskSource:
             raise MyRMBError(f"--source gives no source for the {task}-level task")
         return self.sources[task].references(task, indices, seed, stream, workers, progress)
 
+    def episode(self, task: str, episode: int, seed: int, stream: str = "reference") -> Episode:
+        if task not in self.sources:
+            raise MyRMBError(f"the source gives nothing for the {task}-level task")
+        return episodes_of(self.sources[task])(task, episode, seed, stream)
+
 
 def get_source(spec: str = "synthetic", trust_pickle: bool = False) -> ReferenceSource:
     """The source named by ``spec``: ``NAME``, ``NAME:PATH`` or ``high=SPEC,low=SPEC``."""
@@ -78,4 +83,4 @@ def get_source(spec: str = "synthetic", trust_pickle: bool = False) -> Reference
     return SOURCES[name](arg or None, trust_pickle)
 
 
-__all__ = ["ReferenceBatch", "ReferenceSource", "SOURCES", "get_source"]
+__all__ = ["Episode", "ReferenceBatch", "ReferenceSource", "SOURCES", "episodes_of", "get_source"]

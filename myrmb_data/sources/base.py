@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -57,6 +57,24 @@ class ReferenceBatch:
         return ReferenceBatch(task, arrays, prov)
 
 
+@dataclass
+class Episode:
+    """One source episode, every frame in step order: what the LeRobot export writes as a demonstration.
+
+    ``arrays`` maps each feature of the task to a (T, ...) array; ``sampled`` is the frame the build took
+    as its reference; frame t is at ``t / fps`` seconds, and ``timing`` says what that time means."""
+
+    task: str
+    episode: int
+    arrays: dict[str, np.ndarray]
+    sampled: int
+    fps: int
+    timing: str
+
+    def __len__(self) -> int:
+        return len(next(iter(self.arrays.values())))
+
+
 class ReferenceSource(Protocol):
     """A source of reference samples. Sample ``i`` must depend only on (seed, task, stream, i).
 
@@ -79,3 +97,14 @@ class ReferenceSource(Protocol):
         workers: int = 1,
         progress=None,
     ) -> ReferenceBatch: ...
+
+
+def episodes_of(source) -> Callable[..., Episode]:
+    """``source.episode`` (task, episode, seed, stream -> ``Episode``): the whole episodes a source can
+    give; one error line for a source that gives sampled frames only."""
+    if not callable(getattr(source, "episode", None)):
+        raise MyRMBError(
+            f"source {getattr(source, 'name', source)!r} gives sampled frames only, not whole episodes "
+            "(the synthetic world renders them)"
+        )
+    return source.episode

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import copy
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -10,9 +11,9 @@ import numpy as np
 
 from myrmb_data.errors import MyRMBError
 from myrmb_data.seeding import rng as make_rng
-from myrmb_data.sources.base import ReferenceBatch
+from myrmb_data.sources.base import Episode, ReferenceBatch
 from myrmb_data.sources.synthetic import scene as sc
-from myrmb_data.sources.synthetic.expert import N_CLIPS, TaskState, route_rollout, run_episode
+from myrmb_data.sources.synthetic.expert import DT, N_CLIPS, TaskState, route_rollout, run_episode
 from myrmb_data.sources.synthetic.render import render
 from myrmb_data.tasks import IMAGE_SIZE, task_spec
 from myrmb_data.workers import worker_pool
@@ -54,20 +55,19 @@ def get_world(version: str) -> World:
     return WORLDS[name]
 
 
-def _high_sample(world: World, seed: int, stream: str, i: int, draw: bool) -> dict[str, np.ndarray]:
+def _high_stream(world: World, seed: int, stream: str, i: int):
+    """Episode ``i`` of (seed, stream) at the high level: its random stream (where the picture's draws
+    come from), board, the expert's decisions and the decision the build samples."""
     r = make_rng(seed, "synthetic", stream, "high", i)
     layout = sc.sample_layout(r, world.entry_ends)
     decisions = run_episode(r)
     step = int(r.integers(len(decisions)))
-    d = decisions[step]
+    return r, layout, decisions, step
+
+
+def _high_frame(layout: sc.Layout, d, r: np.random.Generator, draw: bool) -> dict[str, np.ndarray]:
     grip = sc.decision_gripper(layout, d.state, r)
-    out = {
-        "z": np.float32(grip.z),
-        "history": np.array(d.history, np.int8),
-        "skill": np.int8(int(d.skill)),
-        "episode": np.int32(i),
-        "step": np.int32(step),
-    }
+    out = {"z": np.float32(grip.z), "history": np.array(d.history, np.int8), "skill": np.int8(int(d.skill))}
     if draw:
         scene = sc.build_scene(layout, grip, sc.cable_points(layout, d.state, grip, r))
         for view, cam in sc.cameras(layout, grip).items():
@@ -75,11 +75,21 @@ def _high_sample(world: World, seed: int, stream: str, i: int, draw: bool) -> di
     return out
 
 
-def low_state(
-    seed: int, stream: str, i: int, world: World = WORLDS[WORLD_VERSION]
-) -> tuple[np.random.Generator, sc.Layout, int, int, sc.Gripper, np.ndarray]:
-    """Where low-level sample ``i`` of (seed, stream) stands: its random stream (to draw the cable from),
-    board layout, target clip, Route step, gripper and the expert's action; the first draws of its stream."""
+def _high_sample(world: World, seed: int, stream: str, i: int, draw: bool) -> dict[str, np.ndarray]:
+    r, layout, decisions, step = _high_stream(world, seed, stream, i)
+    return {**_high_frame(layout, decisions[step], r, draw), "episode": np.int32(i), "step": np.int32(step)}
+
+
+def _high_episode(world: World, seed: int, stream: str, i: int, draw: bool) -> tuple[list[dict], int]:
+    """Every decision of episode ``i``, each drawn from the stream as the sampled one is (so the sampled
+    frame is the build's reference, byte for byte), and which one the build sampled."""
+    r, layout, decisions, step = _high_stream(world, seed, stream, i)
+    return [_high_frame(layout, d, copy.deepcopy(r), draw) for d in decisions], step
+
+
+def _low_stream(seed: int, stream: str, i: int, world: World):
+    """Episode ``i`` of (seed, stream) at the low level: its random stream, board, target clip, the Route
+    rollout and the step the build samples; the first draws of its stream."""
     r = make_rng(seed, "synthetic", stream, "low", i)
     layout = sc.sample_layout(r, world.entry_ends)
     k = int(r.integers(N_CLIPS))
@@ -87,18 +97,21 @@ def low_state(
     start = np.array([world.u_centre + r.uniform(*u), r.uniform(*w), r.uniform(*dz), r.uniform(*dyaw)])
     steps = route_rollout(start, r, layout.entries[k])
     step = int(r.integers(len(steps)))
+    return r, layout, k, steps, step
+
+
+def low_state(
+    seed: int, stream: str, i: int, world: World = WORLDS[WORLD_VERSION]
+) -> tuple[np.random.Generator, sc.Layout, int, int, sc.Gripper, np.ndarray]:
+    """Where low-level sample ``i`` of (seed, stream) stands: its random stream (to draw the cable from),
+    board layout, target clip, Route step, gripper and the expert's action; the first draws of its stream."""
+    r, layout, k, steps, step = _low_stream(seed, stream, i, world)
     grip = sc.gripper_from_clip(layout, k, steps[step].pose, held=True)
     return r, layout, k, step, grip, steps[step].action
 
 
-def _low_sample(world: World, seed: int, stream: str, i: int, draw: bool) -> dict[str, np.ndarray]:
-    r, layout, k, step, grip, action = low_state(seed, stream, i, world)
-    out = {
-        "z": np.float32(grip.z),
-        "action": action.astype(np.float32),
-        "episode": np.int32(i),
-        "step": np.int32(step),
-    }
+def _low_frame(layout: sc.Layout, k: int, grip: sc.Gripper, action, r, draw: bool) -> dict[str, np.ndarray]:
+    out = {"z": np.float32(grip.z), "action": action.astype(np.float32)}
     if draw:
         state = TaskState(held=True, tangled=False, routed=k, at_clip=k)
         scene = sc.build_scene(layout, grip, sc.cable_points(layout, state, grip, r))
@@ -106,6 +119,22 @@ def _low_sample(world: World, seed: int, stream: str, i: int, draw: bool) -> dic
         for view in task_spec("low").views:
             out[f"images/{view}"] = render(scene, cams[view])
     return out
+
+
+def _low_sample(world: World, seed: int, stream: str, i: int, draw: bool) -> dict[str, np.ndarray]:
+    r, layout, k, step, grip, action = low_state(seed, stream, i, world)
+    return {**_low_frame(layout, k, grip, action, r, draw), "episode": np.int32(i), "step": np.int32(step)}
+
+
+def _low_episode(world: World, seed: int, stream: str, i: int, draw: bool) -> tuple[list[dict], int]:
+    """Every control step of episode ``i``'s Route rollout, drawn as the sampled one is, and which step the
+    build sampled."""
+    r, layout, k, steps, step = _low_stream(seed, stream, i, world)
+    frames = []
+    for s in steps:
+        grip = sc.gripper_from_clip(layout, k, s.pose, held=True)
+        frames.append(_low_frame(layout, k, grip, s.action, copy.deepcopy(r), draw))
+    return frames, step
 
 
 # sampler(world, seed, stream, i, draw) -> sample i's features (its views too if ``draw``), episode, step
@@ -132,6 +161,30 @@ def unregister_sampler(task: str) -> None:
 
 register_sampler("high", _high_sample)
 register_sampler("low", _low_sample)
+
+
+@dataclass(frozen=True)
+class EpisodeRenderer:
+    """How the world renders a task's whole episodes: ``frames(world, seed, stream, i, draw)`` -> (every
+    frame's features, the index of the one the sampler takes), at ``fps`` frames a second."""
+
+    frames: Callable[[World, int, str, int, bool], tuple[list[dict], int]]
+    fps: int
+    timing: str
+
+
+_EPISODES: dict[str, EpisodeRenderer] = {
+    "high": EpisodeRenderer(
+        _high_episode, 1, "one frame per skill decision (skills take no fixed time in the synthetic world)"
+    ),
+    "low": EpisodeRenderer(_low_episode, round(1 / DT), f"the Route controller's step, {DT} s"),
+}
+
+
+def register_episodes(task: str, renderer: EpisodeRenderer) -> None:
+    """Let the synthetic world render whole episodes of ``task`` (for the LeRobot export)."""
+    task_spec(task)
+    _EPISODES[task] = renderer
 
 
 def _columns(task: str, n: int, draw: bool) -> dict[str, np.ndarray]:
@@ -210,3 +263,13 @@ class SyntheticSource:
         prov = {"episode": cols.pop("episode"), "step": cols.pop("step")}
         batch = ReferenceBatch(spec.name, cols, prov)
         return batch.check("synthetic source") if render_images else batch
+
+    def episode(self, task: str, episode: int, seed: int, stream: str = "reference") -> Episode:
+        """Every frame of source episode ``episode`` of ``task`` (reference ``episode`` of the stream:
+        every reference is its own episode here), rendered as the build renders its sampled frame."""
+        if task not in _EPISODES:
+            raise MyRMBError(f"the synthetic world cannot render whole episodes of task {task!r}")
+        how = _EPISODES[task]
+        frames, sampled = how.frames(self.world, seed, stream, int(episode), True)
+        arrays = {k: np.stack([fr[k] for fr in frames]) for k in frames[0]}
+        return Episode(task, int(episode), arrays=arrays, sampled=sampled, fps=how.fps, timing=how.timing)
