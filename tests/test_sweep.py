@@ -279,9 +279,13 @@ def _cases():
                 yield pytest.param(recipe, pos, "input", kind, id=f"{label}-@{name}-{kind}")
         for pos, arg in enumerate(recipe):
             if arg.startswith("^"):
+                has_input = any("@" in a for a in recipe)
                 for kind in OUTPUT_KINDS:
-                    yield pytest.param(recipe, pos, "output", kind, id=f"{label}-{arg}-{kind}")
-                if any("@" in a for a in recipe):
+                    # a folder that exists, for a command with inputs, is the "an input" case's: the folder
+                    # of its inputs (a command that writes beside files, or deletes them, changes an input)
+                    if not (arg == "^dir" and kind == "exists" and has_input):
+                        yield pytest.param(recipe, pos, "output", kind, id=f"{label}-{arg}-{kind}")
+                if has_input:
                     yield pytest.param(recipe, pos, "output", "an input", id=f"{label}-{arg}-an input")
 
 
