@@ -155,3 +155,66 @@ def test_a_sharded_panel_build_merges_to_the_single_build(panel_build, tmp_path)
         build_dataset(part, cfg, log=lambda *_: None, shard=(i, 2))
     summary = merge(parts[::-1], tmp_path / "merged.h5")
     assert summary["content_digest"] == panel_build[1]["content_digest"]
+
+
+@pytest.mark.slow
+def test_panel_harm_measures_the_label_against_every_judges_decisions(panel_build, tiny_build, run_cli):
+    """Judge 0's figures are ``meaning``'s on the same rows; the panel's are the label against the mean
+    harm of both judges' decisions, judge 1's recomputed here from its cached checkpoint."""
+    import torch
+    from scipy.stats import mannwhitneyu, spearmanr
+
+    from myrmb_data.build import run_policy
+    from myrmb_data.judge import meaning
+    from myrmb_data.panel_harm import _panel_criteria, panel_meaning
+    from myrmb_data.reference_policy import cache_dir, load_checkpoint
+    from myrmb_data.tasks import task_spec
+
+    path, _ = panel_build
+    rep = panel_meaning(path)
+    with DatasetFile(path) as f:
+        for task in ("high", "low"):
+            m = meaning(f, task, np.zeros(f.count(task)))
+            mine = rep[task]["judge_0"]
+            if task == "high":
+                assert mine["auc_ed_right_to_wrong"] == pytest.approx(m["auc_ed"], nan_ok=True)
+            else:
+                assert mine["auc_ed_harmful"] == pytest.approx(m["auc_ed_harmful"], nan_ok=True)
+                assert mine["spearman_ed_error_rise"] == pytest.approx(m["spearman_ed_error_rise"])
+        spec, sha = task_spec("low"), f.attrs["panel"]["low"][1]["sha256"]
+        ckpt = next(p for p in cache_dir().glob("low-*.pt") if load_checkpoint(p, "low")[2] == sha)
+        policy = load_checkpoint(ckpt, "low")[0]
+        rows = np.arange(f.count("low"))
+        out, _ = run_policy(policy, next(f.blocks("low", policy.input_keys, rows, size=len(rows))), "fp32", 2)
+        action = f.column("low", "action")
+        err = np.stack(
+            [
+                f.decision_score("low"),
+                np.abs(spec.head.decide(torch.from_numpy(out)).numpy() - action).mean(1),
+            ]
+        )
+        ref = np.array([f.reference_rows("low")[int(r)] for r in f.index("low")["ref_id"]])
+        dist, ed = f.column("low", "level") > 0, f.column("low", "ed").astype(np.float64)
+
+        def by_hand(err):
+            rise, clean = (err - err[:, ref]).mean(0), err[:, ref].mean(0)
+            worse = rise[dist] > clean[dist]
+            u = mannwhitneyu(ed[dist][worse], ed[dist][~worse]).statistic if worse.any() else np.nan
+            return u / (worse.sum() * (~worse).sum()), spearmanr(ed[dist], rise[dist])[0], int(worse.sum())
+
+        auc, rho, positives = by_hand(err)
+        got = rep["low"]["panel"]
+        assert got["spearman_ed_error_rise"] == pytest.approx(rho, abs=1e-6) and got["positives"] == positives
+        assert got["auc_ed_harmful"] == pytest.approx(auc, abs=1e-6, nan_ok=True)
+        # the tiny judges rarely double their error: a third judge whose error grows with the label does
+        err = np.vstack([err, err[0] + 3 * ed])
+        auc, rho, positives = by_hand(err)
+        got = _panel_criteria(f, "low", rows, err)["panel"]
+        assert positives > 10 and got["auc_ed_harmful"] == pytest.approx(auc, abs=1e-9)
+        assert got["spearman_ed_error_rise"] == pytest.approx(rho, abs=1e-9) and got["positives"] == positives
+    code, _, err = run_cli("panel-harm", tiny_build[0])
+    assert code == 2 and "one judge per task" in err
+    code, _, err = run_cli(
+        "panel-harm", path, "--policy", f"low={tiny_build[0]}", "--policy", f"low={tiny_build[0]}"
+    )
+    assert code == 2 and "not judge 0" in err

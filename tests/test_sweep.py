@@ -80,6 +80,7 @@ LINES = [
     "weights status --weights-dir @wdir",
     "weights import @weightfile --weights-dir ^dir",
     "experiment decision --dataset @h5 --iqa @ckpt --iqa @ckptlow --preset tiny --seeds 1 --out ^dir",
+    "panel-harm @h5",
     "leaderboard render --board @board",
     "leaderboard check --dataset @h5 --board @board",
     "leaderboard rebase --dataset @h5 --board @board",

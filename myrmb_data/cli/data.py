@@ -323,3 +323,25 @@ def judge_agreement(
     typer.echo(json.dumps(rep, indent=2) if as_json else "\n".join(format_agreement(rep)))
     if out is not None and not as_json:
         typer.echo(f"wrote {out} (score against it: myrmb eval-iqa --labels {out})")
+
+
+@app.command("panel-harm")
+def panel_harm(
+    file: Path = o.FileArg,
+    policy: list[str] = typer.Option(
+        None, "--policy", help="TASK=CHECKPOINT, repeated in panel order (default: shipped or cached judges)"
+    ),
+    references: int = typer.Option(
+        None, "--references", min=3, help="seeded references per task (default: all)"
+    ),
+    seed: int = typer.Option(0, "--seed", min=0, help="which references"),
+    as_json: bool = o.JsonOpt,
+) -> None:
+    """Does a panel build's label track the harm to the panel's decisions? Every judge decides every row
+    again; the label's criteria against the judges' mean harm, beside judge 0's (the decisions stored)."""
+    from myrmb_data.panel_harm import format_panel_meaning, panel_meaning
+    from myrmb_data.progress import StageTimer
+
+    policies = o.policies(policy, [], [])
+    rep = panel_meaning(file, policies, references=references, seed=seed, stage=StageTimer().stage)
+    typer.echo(json.dumps(rep, indent=2) if as_json else "\n".join(format_panel_meaning(rep)))
