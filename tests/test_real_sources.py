@@ -1,5 +1,6 @@
 """Real sources: Luo et al.'s pickles and the RLDS TFRecord shards, in their upstream layouts."""
 
+import json
 import struct
 
 import crc32c
@@ -176,6 +177,37 @@ def test_luo_raw_builds_a_tiny_myrmb_end_to_end(tmp_path, run_cli, policy_cache)
         )
         np.testing.assert_allclose(f["low/action"][i], want[0], atol=1e-6)
         assert f.attrs["source_spec"] == f"luo-raw:{root}"
+    _exports_whole_trajectories(run_cli, out, tmp_path / "lerobot", {"low": [14, 20, 17]}, "--trust-pickle")
+
+
+def _exports_whole_trajectories(run_cli, build, out, lengths, *extra):
+    """The LeRobot export of a real build: each reference's whole source episode at 10 fps, its sampled
+    step carrying the label and the stored sample's pixels."""
+    import pandas as pd
+
+    code, _, err = run_cli("export", build, "--format", "lerobot", "--out", out, "--episodes", "1", *extra)
+    assert code == 0, err
+    with h5py.File(build, "r") as f:
+        for task, n in lengths.items():
+            info = json.loads((out / task / "meta" / "info.json").read_text())
+            assert info["fps"] == 10
+            eps = pd.read_parquet(out / task / "meta" / "episodes" / "chunk-000" / "file-000.parquet")
+            data = pd.concat(pd.read_parquet(p) for p in sorted((out / task / "data").rglob("*.parquet")))
+            for ep in eps.to_dict("records"):
+                frames = data[data["episode_index"] == ep["episode_index"]]
+                assert len(frames) == n[int(frames["source.episode"].iloc[0])]  # the whole trajectory
+                row = np.flatnonzero(
+                    (f[f"{task}/ref_id"][()] == ep["myrmb/ref_id"])
+                    & (f[f"{task}/distortion"][()] == ep["myrmb/distortion"].encode())
+                    & (f[f"{task}/level"][()] == ep["myrmb/level"])
+                )[0]
+                assert ep["myrmb/labelled_frame"] == f[f"{task}/step"][row]
+                one = frames[frames["quality.labelled"] == 1]
+                assert one["frame_index"].tolist() == [f[f"{task}/step"][row]]
+                img = cv2.imdecode(
+                    np.frombuffer(one["observation.images.wrist45"].iloc[0]["bytes"], np.uint8), 1
+                )
+                assert np.array_equal(img[..., ::-1], f[f"{task}/images/wrist45"][row])
 
 
 def test_luo_raw_skill_map_and_bad_files(tmp_path, run_cli):
@@ -234,6 +266,7 @@ def test_rlds_builds_the_low_level_task_end_to_end(tmp_path, run_cli, policy_cac
         np.testing.assert_allclose(
             f["low/action"][i], np.clip([*wv[step[i]], rd[step[i], 2]], -1, 1), atol=1e-6
         )
+    _exports_whole_trajectories(run_cli, out, tmp_path / "lerobot", {"low": [12, 15, 18]})
 
 
 @pytest.mark.slow

@@ -252,6 +252,7 @@ def export_cmd(
     episodes: int = typer.Option(
         None, "--episodes", min=1, help="lerobot: the first N source episodes of each split (default: all)"
     ),
+    trust_pickle: bool = o.TrustOpt,
     force: bool = o.ForceOpt,
 ) -> None:
     """Export a build for Hugging Face `datasets`, pyiqa / KADID-10k image-folder loaders, or LeRobot."""
@@ -259,7 +260,9 @@ def export_cmd(
     from myrmb_data.progress import StageTimer
 
     timer = StageTimer()
-    counts = export(file, fmt, out, force=force, episodes=episodes, stage=timer.stage)
+    counts = export(
+        file, fmt, out, force=force, episodes=episodes, trust_pickle=trust_pickle, stage=timer.stage
+    )
     rows = ", ".join(f"{t} " + "/".join(str(n) for n in c.values()) for t, c in counts.items())
     what = "frames" if fmt == "lerobot" else "rows"
     typer.echo(f"wrote {out} ({fmt}; {what} train/val/test: {rows})")

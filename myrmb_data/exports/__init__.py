@@ -120,20 +120,22 @@ def export(
     *,
     force: bool = False,
     episodes: int | None = None,
+    trust_pickle: bool = False,
     progress=None,
     stage=None,
 ) -> dict:
     """Export the dataset file ``path`` as ``fmt`` into the folder ``out``; returns rows (lerobot: frames)
-    per task/split. ``episodes`` (lerobot only) keeps the first that many source episodes of each split.
+    per task/split. ``episodes`` (lerobot only) keeps the first that many source episodes of each split;
+    ``trust_pickle`` lets the lerobot export read a source of pickles again (luo-raw).
     ``stage`` (``StageTimer.stage``) shows it as one progress bar over every row of the build exported."""
     if fmt not in WRITERS:
         raise MyRMBError(f"unknown export format {fmt!r}; valid: {', '.join(FORMATS)}")
     module, extra = WRITERS[fmt]
     if extra is not None:
         require_extra(*extra, f"export --format {fmt}")
-    options = {} if episodes is None else {"episodes": episodes}
-    if options and fmt != "lerobot":
+    if episodes is not None and fmt != "lerobot":
         raise MyRMBError(f"a limit on episodes applies to the lerobot format only, not {fmt}")
+    options = {"episodes": episodes, "trust_pickle": trust_pickle} if fmt == "lerobot" else {}
     writer = importlib.import_module(module)
     path, out = Path(path), Path(out)
     if force and out.is_dir() and not out.is_symlink():  # a link is refused as every output's is

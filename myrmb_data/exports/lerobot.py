@@ -63,6 +63,8 @@ class _Variant:
     distortion: str
     level: int
     row: int
+    episode: int  # the source episode and the step of it the build sampled
+    step: int
 
 
 def _state_names(task: str) -> list[str]:
@@ -131,6 +133,7 @@ def _variants(f: DatasetFile, task: str, episodes: int | None = None) -> dict[in
     the first ``episodes`` references of each split (all with None)."""
     idx = f.index(task)
     idx["row"] = np.arange(len(idx))
+    idx["episode"], idx["step"] = f.column(task, "episode"), f.column(task, "step")
     idx["split_order"] = idx["split"].map({s: i for i, s in enumerate(SPLITS)})
     idx = idx.sort_values(["split_order", "ref_id"], kind="stable")  # the file's variant order per reference
     if episodes is not None:
@@ -138,17 +141,25 @@ def _variants(f: DatasetFile, task: str, episodes: int | None = None) -> dict[in
         idx = idx[first.to_numpy(bool)]
     out: dict[int, list[_Variant]] = {}
     for r in idx.itertuples():
-        v = _Variant(str(r.split), int(r.ref_id), str(r.distortion), int(r.level), int(r.row))
+        v = _Variant(
+            str(r.split),
+            int(r.ref_id),
+            str(r.distortion),
+            int(r.level),
+            int(r.row),
+            int(r.episode),
+            int(r.step),
+        )
         out.setdefault(v.ref_id, []).append(v)
     for variants in out.values():
         variants.sort(key=lambda v: v.level > 0)  # the clean episode first
     return out
 
 
-def _source(f: DatasetFile):
+def _source(f: DatasetFile, trust_pickle: bool = False):
     """The build's source, as it recorded it; refused when this toolkit's differs from the recorded one."""
     spec = str(f.attrs.get("source_spec") or "")
-    source = get_source(spec)
+    source = get_source(spec, trust_pickle)
     if source.describe() != f.attrs.get("source"):
         raise MyRMBError(
             f"{f.path}: built from source {f.attrs.get('source')}, but this toolkit's {spec!r} is "
@@ -168,7 +179,8 @@ def _check_frame(f: DatasetFile, task: str, row: int, images: dict[str, np.ndarr
 
 
 def _distorted(f: DatasetFile, task: str, ep: Episode, var: _Variant, seed: int) -> dict[str, np.ndarray]:
-    """Every frame's views under the variant's distortion; the sampled frame with the build's draws."""
+    """Every frame's views under the variant's distortion; the sampled frame (``var.step``) with the
+    build's draws."""
     spec = task_spec(task)
     out = {}
     for v in spec.views:
@@ -177,11 +189,13 @@ def _distorted(f: DatasetFile, task: str, ep: Episode, var: _Variant, seed: int)
             out[v] = frames
             continue
         keys = [
-            (task, var.ref_id, v) if t == ep.sampled else (task, var.ref_id, v, "frame", t)
+            (task, var.ref_id, v) if t == var.step else (task, var.ref_id, v, "frame", t)
             for t in range(len(ep))
         ]
         out[v] = D.distort(frames, var.distortion, var.level, seed=seed, keys=keys).images
-    _check_frame(f, task, var.row, {v: out[v][ep.sampled] for v in spec.views}, "frame its build sampled")
+    if not 0 <= var.step < len(ep):
+        raise MyRMBError(f"{f.path}: row {var.row} comes from step {var.step} of a {len(ep)}-frame episode")
+    _check_frame(f, task, var.row, {v: out[v][var.step] for v in spec.views}, "frame its build sampled")
     return out
 
 
@@ -333,7 +347,7 @@ def _episode_frames(b: _Build, ep: Episode, var: _Variant, ids: dict) -> Iterato
     type_id = {name: i for i, name in enumerate([DISTORTION_NONE, *b.types])}
     columns: dict[str, list] = {}
     for t in range(len(ep)):
-        labelled = t == ep.sampled
+        labelled = t == var.step
         values = {
             **_frame_values(task, ep, t),
             "quality.q": float(labels["q"]) if labelled else float("nan"),
@@ -386,16 +400,16 @@ class _DataFiles:
         self.frames, self.index = [], self.index + 1
 
 
-def _write_task(f: DatasetFile, task: str, out: Path, progress=None, episodes: int | None = None) -> dict:
-    source, seed = _source(f), int(f.attrs["seed"])
+def _write_task(f: DatasetFile, task: str, out: Path, progress=None, **options) -> dict:
+    episodes = options.get("episodes")
+    source, seed = _source(f, options.get("trust_pickle", False)), int(f.attrs["seed"])
     render = episodes_of(source)
     build = _Build(f, task, seed, f.types, _Stats())
     feats = _features(task, build.types)
-    episode_col = f.column(task, "episode")
     files, rows = _DataFiles(out, feats), []
     first = 0
     for variants in _variants(f, task, episodes).values():
-        ep = render(task, int(episode_col[variants[0].row]), seed)
+        ep = render(task, variants[0].episode, seed)
         for var in variants:
             ids = {"episode": len(rows), "first": first}
             frames = list(_episode_frames(build, ep, var, ids))
@@ -427,7 +441,7 @@ def _episode_row(task: str, ids: dict, length: int, file_index: int, var: _Varia
         "myrmb/ref_id": var.ref_id,
         "myrmb/distortion": var.distortion,
         "myrmb/level": var.level,
-        "myrmb/labelled_frame": ep.sampled,
+        "myrmb/labelled_frame": var.step,
         "myrmb/timing": ep.timing,
     }
 
@@ -478,15 +492,18 @@ def _classes(spec) -> dict:
     return {f"{spec.head.noun}s": list(spec.head.classes)} if isinstance(spec.head, Categorical) else {}
 
 
-def rows(f: DatasetFile, episodes: int | None = None) -> int:
+def rows(f: DatasetFile, episodes: int | None = None, trust_pickle: bool = False) -> int:
     """The build's rows the export covers (one LeRobot episode each): its progress bar's total."""
     return sum(sum(map(len, _variants(f, t, episodes).values())) for t in TASKS if t in f.tasks)
 
 
-def write(f: DatasetFile, out: Path, progress=None, episodes: int | None = None) -> dict:
-    """Every task of ``f`` into ``out/<task>``; frames per split of each."""
+def write(f: DatasetFile, out: Path, progress=None, episodes: int | None = None, trust_pickle=False) -> dict:
+    """Every task of ``f`` into ``out/<task>``; frames per split of each. The build's source is read
+    again (``trust_pickle`` for a source of pickles)."""
     counts = {}
     for task in TASKS:
         if task in f.tasks:
-            counts[task] = _write_task(f, task, out / task, progress, episodes)
+            counts[task] = _write_task(
+                f, task, out / task, progress, episodes=episodes, trust_pickle=trust_pickle
+            )
     return counts

@@ -61,13 +61,13 @@ class ReferenceBatch:
 class Episode:
     """One source episode, every frame in step order: what the LeRobot export writes as a demonstration.
 
-    ``arrays`` maps each feature of the task to a (T, ...) array; ``sampled`` is the frame the build took
-    as its reference; frame t is at ``t / fps`` seconds, and ``timing`` says what that time means."""
+    ``arrays`` maps each feature of the task to a (T, ...) array, frame t being step t of the episode
+    (the ``step`` a reference records); frame t is at ``t / fps`` seconds, and ``timing`` says what that
+    time means."""
 
     task: str
     episode: int
     arrays: dict[str, np.ndarray]
-    sampled: int
     fps: int
     timing: str
 

@@ -34,8 +34,8 @@ from scipy.spatial.transform import Rotation
 
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import require_file, require_folder
-from myrmb_data.sources.base import ReferenceBatch
-from myrmb_data.sources.real import FramePlan, check_array, check_images
+from myrmb_data.sources.base import Episode, ReferenceBatch
+from myrmb_data.sources.real import DECISION_FPS, ROUTING_FPS, FramePlan, check_array, check_images
 from myrmb_data.tasks import HISTORY_LEN, SKILLS
 
 SKILL_MAP = (0, 1, 2, 3)
@@ -220,3 +220,14 @@ class LuoRawSource:
         if progress:
             progress(len(ep))
         return ReferenceBatch(task, arrays, {"episode": ep, "step": step}).check(f"luo-raw:{self.root}")
+
+    def episode(self, task: str, episode: int, seed: int, stream: str = "reference") -> Episode:
+        """Every frame of episode ``episode`` (a routing trajectory, or a run of primitive selections)."""
+        if task == "high":
+            a = self.high_arrays
+            starts = np.concatenate([[0], np.cumsum(a["_episode_lengths"])])
+            rows = slice(int(starts[episode]), int(starts[episode + 1]))
+            arrays = {k: v[rows] for k, v in a.items() if not k.startswith("_")}
+            return Episode(task, episode, arrays=arrays, fps=DECISION_FPS, timing="one frame per selection")
+        arrays = self._traj(self.traj_files[episode])
+        return Episode(task, episode, arrays=arrays, fps=ROUTING_FPS, timing="the trajectory's control step")

@@ -28,6 +28,11 @@ from myrmb_data.tasks import IMAGE_SIZE
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 JPEG_MAGIC = b"\xff\xd8\xff"
+# Open X-Embodiment's dataset configurations give berkeley_cable_routing (Luo et al.'s routing
+# trajectories, in luo-raw and rlds alike) a control frequency of 10 Hz; the primitive selections are one
+# frame per decision.
+ROUTING_FPS = 10
+DECISION_FPS = 1
 POLICY_SHARE = 0.25
 VAL_SHARE = 0.1
 

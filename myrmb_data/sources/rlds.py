@@ -25,8 +25,8 @@ import numpy as np
 
 from myrmb_data.errors import MyRMBError
 from myrmb_data.fileio import require_folder
-from myrmb_data.sources.base import ReferenceBatch
-from myrmb_data.sources.real import FramePlan, decode_image
+from myrmb_data.sources.base import Episode, ReferenceBatch
+from myrmb_data.sources.real import ROUTING_FPS, FramePlan, decode_image
 from myrmb_data.sources.tfrecord import iter_records, parse_example
 
 SHARD = re.compile(r"^berkeley_cable_routing-(train|test)\.tfrecord-(\d{5})-of-(\d{5})$")
@@ -159,3 +159,21 @@ class RLDSSource:
         if progress:
             progress(n)
         return ReferenceBatch(task, arrays, {"episode": ep, "step": step}).check(f"rlds:{self.root}")
+
+    def episode(self, task: str, episode: int, seed: int, stream: str = "reference") -> Episode:
+        """Every step of RLDS episode ``episode`` (shard-name order, then record order)."""
+        if task != "low":
+            raise MyRMBError(f"rlds:{self.root}: berkeley_cable_routing has routing (low-level) data only")
+        shard, offset, n = self.episodes[episode]
+        data = next(d for o, d in iter_records(shard) if o == offset)
+        steps = self._parse(shard, offset, data)
+        arrays = {
+            "z": np.asarray(steps["z"][:n], np.float32),
+            "action": np.asarray(steps["action"][:n], np.float32),
+        }
+        for v in ("wrist45", "wrist225"):
+            where = f"{shard}: record at offset {offset}, {PREFIX}{VIEWS[v]}"
+            arrays[f"images/{v}"] = np.stack(
+                [decode_image(steps["images"][v][s], f"{where} step {s}") for s in range(n)]
+            )
+        return Episode(task, episode, arrays=arrays, fps=ROUTING_FPS, timing="the trajectory's control step")

@@ -80,11 +80,11 @@ def _high_sample(world: World, seed: int, stream: str, i: int, draw: bool) -> di
     return {**_high_frame(layout, decisions[step], r, draw), "episode": np.int32(i), "step": np.int32(step)}
 
 
-def _high_episode(world: World, seed: int, stream: str, i: int, draw: bool) -> tuple[list[dict], int]:
+def _high_episode(world: World, seed: int, stream: str, i: int, draw: bool) -> list[dict]:
     """Every decision of episode ``i``, each drawn from the stream as the sampled one is (so the sampled
-    frame is the build's reference, byte for byte), and which one the build sampled."""
-    r, layout, decisions, step = _high_stream(world, seed, stream, i)
-    return [_high_frame(layout, d, copy.deepcopy(r), draw) for d in decisions], step
+    frame is the build's reference, byte for byte)."""
+    r, layout, decisions, _ = _high_stream(world, seed, stream, i)
+    return [_high_frame(layout, d, copy.deepcopy(r), draw) for d in decisions]
 
 
 def _low_stream(seed: int, stream: str, i: int, world: World):
@@ -126,15 +126,14 @@ def _low_sample(world: World, seed: int, stream: str, i: int, draw: bool) -> dic
     return {**_low_frame(layout, k, grip, action, r, draw), "episode": np.int32(i), "step": np.int32(step)}
 
 
-def _low_episode(world: World, seed: int, stream: str, i: int, draw: bool) -> tuple[list[dict], int]:
-    """Every control step of episode ``i``'s Route rollout, drawn as the sampled one is, and which step the
-    build sampled."""
-    r, layout, k, steps, step = _low_stream(seed, stream, i, world)
+def _low_episode(world: World, seed: int, stream: str, i: int, draw: bool) -> list[dict]:
+    """Every control step of episode ``i``'s Route rollout, drawn as the sampled one is."""
+    r, layout, k, steps, _ = _low_stream(seed, stream, i, world)
     frames = []
     for s in steps:
         grip = sc.gripper_from_clip(layout, k, s.pose, held=True)
         frames.append(_low_frame(layout, k, grip, s.action, copy.deepcopy(r), draw))
-    return frames, step
+    return frames
 
 
 # sampler(world, seed, stream, i, draw) -> sample i's features (its views too if ``draw``), episode, step
@@ -165,10 +164,10 @@ register_sampler("low", _low_sample)
 
 @dataclass(frozen=True)
 class EpisodeRenderer:
-    """How the world renders a task's whole episodes: ``frames(world, seed, stream, i, draw)`` -> (every
-    frame's features, the index of the one the sampler takes), at ``fps`` frames a second."""
+    """How the world renders a task's whole episodes: ``frames(world, seed, stream, i, draw)`` -> every
+    frame's features, at ``fps`` frames a second."""
 
-    frames: Callable[[World, int, str, int, bool], tuple[list[dict], int]]
+    frames: Callable[[World, int, str, int, bool], list[dict]]
     fps: int
     timing: str
 
@@ -270,6 +269,6 @@ class SyntheticSource:
         if task not in _EPISODES:
             raise MyRMBError(f"the synthetic world cannot render whole episodes of task {task!r}")
         how = _EPISODES[task]
-        frames, sampled = how.frames(self.world, seed, stream, int(episode), True)
+        frames = how.frames(self.world, seed, stream, int(episode), True)
         arrays = {k: np.stack([fr[k] for fr in frames]) for k in frames[0]}
-        return Episode(task, int(episode), arrays=arrays, sampled=sampled, fps=how.fps, timing=how.timing)
+        return Episode(task, int(episode), arrays=arrays, fps=how.fps, timing=how.timing)
