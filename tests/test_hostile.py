@@ -7,6 +7,7 @@ a foreign tool or an attacker would edit it.
 
 import json
 import os
+import re
 import shutil
 import signal
 import stat
@@ -769,6 +770,9 @@ def _small_disk(tmp_path):
     return disk if res.returncode == 0 else None
 
 
+PROGRESS_LINE = re.compile(r"[^:]+: \d+/\d+ \(\d+ s\)")
+
+
 @pytest.mark.parametrize("fmt", ["iqa-folder", "hf", "lerobot"])
 def test_an_export_onto_a_full_disk_is_one_line_and_leaves_nothing(tiny_build, tmp_path, fmt):
     """Issue 51: ENOSPC (a 1 MB tmpfs where the machine lets root mount one) or EFBIG (a file-size
@@ -776,19 +780,25 @@ def test_an_export_onto_a_full_disk_is_one_line_and_leaves_nothing(tiny_build, t
     import resource
 
     disk = _small_disk(tmp_path)
+    few = ["--episodes", "1"] if fmt == "lerobot" else []  # whole demonstrations: 26 per reference
+
+    def error_lines(res):  # the progress lines of a stage that ran a while come before the error
+        res.stderr = "\n".join(ln for ln in res.stderr.splitlines() if not PROGRESS_LINE.fullmatch(ln))
+        return res
+
     try:
         if disk is not None:
-            res = myrmb("export", tiny_build[0], "--format", fmt, "--out", disk / "out")
-            refused(res, "cannot write the export (No space left on device)")
+            res = myrmb("export", tiny_build[0], "--format", fmt, "--out", disk / "out", *few)
+            refused(error_lines(res), "cannot write the export (No space left on device)")
             assert os.listdir(disk) == []
 
         def limit():
             signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
             resource.setrlimit(resource.RLIMIT_FSIZE, (64 << 10, 64 << 10))  # below the CSVs' size
 
-        cmd = [MYRMB, "export", str(tiny_build[0]), "--format", fmt, "--out", str(tmp_path / "out")]
+        cmd = [MYRMB, "export", str(tiny_build[0]), "--format", fmt, "--out", str(tmp_path / "out"), *few]
         res = subprocess.run(cmd, capture_output=True, text=True, preexec_fn=limit, timeout=300)
-        refused(res, "cannot write the export (File too large)")
+        refused(error_lines(res), "cannot write the export (File too large)")
         assert sorted(os.listdir(tmp_path)) == ["disk"]
     finally:
         if disk is not None:

@@ -131,3 +131,26 @@ def test_publish_refuses_before_it_writes_anything(tiny_build, tmp_path):
     refused(res, f"{digest}-low.csv.gz: already exists")
     assert sorted(p.name for p in folder.iterdir()) == [f"{digest}-low.csv.gz"]
     assert (folder / f"{digest}-low.csv.gz").read_bytes() == b"mine"
+
+
+def test_the_independent_panel_beside_the_baselines_agrees_as_the_docs_say():
+    """baselines/independent-panel.csv (three judges of seeds 3-5): every sample of the published default
+    build, q normalised from its own ED per task, and a per-sample agreement with the published labels of
+    0.879 (high) and 0.876 (low), the figures README.md and docs/panel.md give."""
+    from pathlib import Path
+
+    from scipy.stats import spearmanr
+
+    from myrmb_data.store import q_from_ed
+
+    repo = Path(__file__).resolve().parents[1]
+    panel = pd.read_csv(repo / "baselines" / "independent-panel.csv")
+    (record,) = (repo / "myrmb_data" / "published").glob("*.json")
+    for task, agreement in (("high", 0.879), ("low", 0.876)):
+        pub = pd.read_csv(record.with_name(f"{record.stem}-{task}.csv.gz"))
+        mine = panel[panel["task"] == task].set_index("sample_id")
+        assert len(mine) == len(pub) and set(mine.index) == set(pub["sample_id"])
+        assert np.allclose(q_from_ed(mine["ed"].to_numpy())[0], mine["q"], atol=1e-7)
+        distorted = ~pub["sample_id"].str.endswith("-none-0")
+        ed2 = mine.loc[pub["sample_id"][distorted], "ed"].to_numpy()
+        assert round(spearmanr(pub["ed"][distorted], ed2).statistic, 3) == agreement
