@@ -21,9 +21,8 @@ from myrmb_data.tasks import TASKS, task_spec
 
 # The precision of the judges' training and the label embeddings by default. fp32 gives the same dataset on
 # every CPU (with ``kernels.pin``); ``bf16`` (or ``auto``: bf16 where the CPU or GPU computes it in
-# hardware) is an opt-in for speed, recorded in the file: on a CPU with AMX it halved the labelling time
-# (418 + 229 s against 820 + 453 s) and moved no baseline's test SRCC or PLCC by more than 0.0006
-# (``benchmarks/label_precision.py``), but its judges and labels are another dataset's.
+# hardware) is an opt-in for speed, recorded in the file, whose judges and labels are another dataset's
+# (``benchmarks/label_precision.py`` measures what it moves).
 LABEL_PRECISION = "fp32"
 
 

@@ -8,12 +8,8 @@ from dataclasses import asdict, dataclass
 # The ResNet-18's base width of every model (``policy.resnet18_gn``): the paper's 64, whose pooled
 # feature has 8 x 64 = 512 channels.
 PAPER_WIDTH = 64
-# The default build's judges are ResNet-18s of half that width. Measured on a 2-core AVX2 CPU (fp32), a
-# default build from an empty cache took 60 min at width 64, 26 min at 32 and 12 min at 16. At 32 the
-# judges are as competent as at 64 (accuracy 0.984, every recall >= 0.98; MAE 0.085 against the median
-# action's 0.209) and a label means more per sample (low level: Spearman of ED with the rise of the action
-# error 0.475 against 0.380; high level: AUC for right-to-wrong 0.976 against 0.952). At 16 the low-level
-# judge is worse (MAE 0.101, Spearman 0.413).
+# The default build's judges are ResNet-18s of half that width: as competent as the full width, at less
+# than half its cost, and the narrowest whose low-level judge keeps its accuracy (docs/history.md).
 JUDGE_WIDTH = 32
 # Every model of the ``tiny`` presets (a smoke run: a few training steps, judges no better than chance)
 # is a width-16 ResNet-18, a 16th of the paper's width's convolution work, so a tiny build and the test

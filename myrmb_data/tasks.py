@@ -119,10 +119,8 @@ class TaskSpec:
 _Z = Feature("z", np.dtype(np.float32), (), "end-effector (fingertip) height, metres")
 
 # Judges: AdamW, batch 32, a one-cycle schedule with peak lr 1e-3, on clean samples rendered once, deeply
-# supervised (``policy.ViewReadouts``). Without the readouts and the MLP-input LayerNorm, 600 steps taught
-# the high level everything but Perturb (recall 0.00); with them, step 200 of 1,000 already had accuracy
-# 0.89 and Perturb recall 0.91. Fewer than 500 steps do not keep the judges competent: 300 gave accuracy
-# 0.822 (Perturb recall 0.26) against 0.979 (0.99) at 500, and a low-level MAE of 0.097 against 0.083.
+# supervised (``policy.ViewReadouts``, without which the high level never learnt Perturb); 500 steps, the
+# fewest that keep them competent (docs/history.md).
 _TINY_JUDGE = PolicyTraining(n_train=48, n_val=24, steps=4, batch=8, lr=1e-3, width=TINY_WIDTH)
 # The learned IQA model. The paper: 100 epochs; batch 128, lr 3e-4 high level; 256, 1e-3 low. ``cpu`` is
 # sized to train in under 20 minutes on a 2-core CPU with AMX (27 high / 40 low samples/s at batch 32,
@@ -132,9 +130,8 @@ _TINY_IQA = IQATraining(epochs=3, batch=8, lr=1e-3, samples_per_epoch=24, val_sa
 # Decision models of the confidence framework. The paper's numbers as above. ``cpu`` is sized so that
 # ``myrmb experiment decision --seeds 3`` (24 trainings) runs in about an hour on a 2-core CPU with models
 # that learn from their inputs: width-16 ResNet-18s, 3 epochs of 3,200 samples, batch 32 (300 steps);
-# validation on 256 and test on 1,200 fixed samples. With 60 steps at width 64 the low level learnt
-# nothing (every variant's MAE worse than the median action's); with these every run beat the input-blind
-# predictor (accuracy 0.76-0.87 against the majority's 0.465, MAE 0.102-0.126 against 0.189).
+# validation on 256 and test on 1,200 fixed samples (fewer steps at a larger width learnt nothing at the
+# low level: docs/history.md, experiments/README.md).
 _CPU_DECISION = DecisionTraining(
     epochs=3,
     batch=32,
