@@ -205,12 +205,12 @@ def _nested(value) -> np.ndarray:
     return np.array(json.loads(json.dumps(value, default=lambda a: a.tolist())), np.float64)
 
 
-def _lerobot_reads(root: Path) -> dict:
-    """What LeRobot's own code makes of an exported task folder (``tests/lerobot_reader.py``)."""
+def _lerobot_reads(*roots: Path) -> dict[str, dict]:
+    """What LeRobot's own code makes of exported task folders (``tests/lerobot_reader.py``), by folder."""
     assert (LEROBOT / "lerobot").is_dir(), f"{LEROBOT}: missing; ./setup.sh installs lerobot there"
     env = {**__import__("os").environ, "PYTHONPATH": str(LEROBOT)}
     done = subprocess.run(
-        [sys.executable, str(READER), str(root)], env=env, capture_output=True, text=True, timeout=600
+        [sys.executable, str(READER), *map(str, roots)], env=env, capture_output=True, text=True, timeout=600
     )
     assert done.returncode == 0, done.stderr[-3000:]
     return json.loads(done.stdout)
@@ -227,10 +227,11 @@ def test_lerobot_export_is_whole_demonstrations_that_lerobot_loads(tiny_build, t
     out = tmp_path / "tiny_lerobot"
     code, _, err = run_cli("export", path, "--format", "lerobot", "--out", out, "--episodes", "1")
     assert code == 0, err
+    read = _lerobot_reads(out / "high", out / "low")
     for task in ("high", "low"):
         root = out / task
         info = json.loads((root / "meta" / "info.json").read_text())
-        seen = _lerobot_reads(root)
+        seen = read[str(root)]
         rows = _rows(path, task)
         per_ref = int((rows["ref_id"] == rows["ref_id"].iloc[0]).sum())
         assert seen["episodes"] == 3 * per_ref  # the first reference of each split, clean and distorted

@@ -127,13 +127,24 @@ class World:
         return {name: _tree_digest(path) for name, path in self.files.items()}
 
 
+LARGE = 1 << 20  # a file this size or larger is compared by its inode's status, not its bytes
+
+
 def _tree_digest(path: Path) -> str:
+    """Files' bytes; a large file (the builds) by inode, size and change time instead, which every write
+    moves (st_ctime cannot be set back): hashing 130 MB twice per case was a third of the sweep's time."""
     h = hashlib.sha256()
     paths = sorted(path.rglob("*")) if path.is_dir() else [path]
     for p in paths:
         h.update(str(p.relative_to(path.parent)).encode())
         if p.is_file():
-            h.update(p.read_bytes())
+            st = p.stat()
+            large = st.st_size >= LARGE
+            h.update(
+                repr((st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)).encode()
+                if large
+                else p.read_bytes()
+            )
     return h.hexdigest()
 
 
