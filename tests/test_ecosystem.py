@@ -228,6 +228,7 @@ def test_lerobot_export_is_whole_demonstrations_that_lerobot_loads(tiny_build, t
     code, _, err = run_cli("export", path, "--format", "lerobot", "--out", out, "--episodes", "1")
     assert code == 0, err
     read = _lerobot_reads(out / "high", out / "low")
+    build = DatasetFile(path)
     for task in ("high", "low"):
         root = out / task
         info = json.loads((root / "meta" / "info.json").read_text())
@@ -279,7 +280,8 @@ def test_lerobot_export_is_whole_demonstrations_that_lerobot_loads(tiny_build, t
             img = cv2.imdecode(
                 np.frombuffer(labelled[f"observation.images.{view}"].iloc[0]["bytes"], np.uint8), 1
             )
-            assert np.array_equal(img[..., ::-1], _image(path, task, view, match["sample_id"].iloc[0]))
+            assert np.array_equal(img[..., ::-1], build.image(task, f"images/{view}", int(match.index[0])))
+    build.close()
     assert json.loads((out / "export.json").read_text())["source_content_digest"] == summary["content_digest"]
 
 

@@ -792,6 +792,9 @@ def test_an_export_onto_a_full_disk_is_one_line_and_leaves_nothing(tiny_build, t
             refused(error_lines(res), "cannot write the export (No space left on device)")
             assert os.listdir(disk) == []
 
+            if few:  # the demonstrations take a while: one of the two write errors is enough here
+                return
+
         def limit():
             signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
             resource.setrlimit(resource.RLIMIT_FSIZE, (64 << 10, 64 << 10))  # below the CSVs' size

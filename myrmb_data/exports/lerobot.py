@@ -2,17 +2,18 @@
 demonstrations seen through distorted cameras, the layout ``lerobot.datasets.lerobot_dataset.LeRobotDataset``
 reads.
 
-A build stores one sampled frame per source episode (its reference). The export renders every frame of
+A build stores sampled frames of its source's episodes (its references). The export reads every frame of
 each of those episodes again from the build's source and recorded configuration (``Episode``: the
-synthetic world renders them; the build's seed and world version), and writes each one 1 + 5 x 5 times:
+synthetic world renders them from the build's seed and world version; luo-raw and rlds read them from
+their files), and writes each one once per reference taken from it, 1 + 5 x 5 times:
 clean, and under each distortion type and level, with the build's distortion parameters. The frame the
 build sampled is distorted with the build's own random draws, and the export checks that it equals the
 stored sample, clean and distorted, byte for byte: a toolkit or world that renders differently is
 refused, never exported as the build's. That frame carries the build's labels (``quality.q``,
 ``quality.ed``, ``quality.labelled`` 1); the judges did not label the others (NaN, 0).
 
-- ``meta/info.json``: codebase version, the source's ``fps`` (the low level: the Route controller's
-  10 Hz; the high level: one frame per skill decision), frame and episode counts, the splits as episode
+- ``meta/info.json``: codebase version, the source's ``fps`` (the low level: 10 Hz, the control step;
+  the high level: one frame per skill decision), frame and episode counts, the splits as episode
   ranges (train, validation, test: the build's split of the reference), the data path and every feature;
 - ``meta/tasks.parquet``, ``meta/episodes/chunk-000/file-000.parquet`` (an episode's frame range and data
   file, and ``myrmb/*``: its split, reference, distortion, level and the labelled frame);
