@@ -250,7 +250,10 @@ def export_cmd(
     ),
     out: Path = typer.Option(..., "--out", help="folder to write"),
     episodes: int = typer.Option(
-        None, "--episodes", min=1, help="lerobot: the first N source episodes of each split (default: all)"
+        None,
+        "--episodes",
+        min=1,
+        help="lerobot: the first N references of each split, each a whole episode (default: all)",
     ),
     trust_pickle: bool = o.TrustOpt,
     force: bool = o.ForceOpt,

@@ -125,7 +125,7 @@ def export(
     stage=None,
 ) -> dict:
     """Export the dataset file ``path`` as ``fmt`` into the folder ``out``; returns rows (lerobot: frames)
-    per task/split. ``episodes`` (lerobot only) keeps the first that many source episodes of each split;
+    per task/split. ``episodes`` (lerobot only) keeps the first that many references of each split;
     ``trust_pickle`` lets the lerobot export read a source of pickles again (luo-raw).
     ``stage`` (``StageTimer.stage``) shows it as one progress bar over every row of the build exported."""
     if fmt not in WRITERS:

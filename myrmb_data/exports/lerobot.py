@@ -130,13 +130,14 @@ def _hf_features(feats: dict):
 
 
 def _variants(f: DatasetFile, task: str, episodes: int | None = None) -> dict[int, list[_Variant]]:
-    """The build's rows per reference (clean first, then the file's order), references by split then id;
-    the first ``episodes`` references of each split (all with None)."""
+    """The build's rows per reference (clean first, then the file's order), references by split, then
+    source episode (each episode is read once however many references it gave), then id; the first
+    ``episodes`` references of each split (all with None)."""
     idx = f.index(task)
     idx["row"] = np.arange(len(idx))
     idx["episode"], idx["step"] = f.column(task, "episode"), f.column(task, "step")
     idx["split_order"] = idx["split"].map({s: i for i, s in enumerate(SPLITS)})
-    idx = idx.sort_values(["split_order", "ref_id"], kind="stable")  # the file's variant order per reference
+    idx = idx.sort_values(["split_order", "episode", "ref_id"], kind="stable")  # the file's order per ref
     if episodes is not None:
         first = idx.groupby("split")["ref_id"].transform(lambda r: r.isin(np.unique(r)[:episodes]))
         idx = idx[first.to_numpy(bool)]
@@ -409,8 +410,10 @@ def _write_task(f: DatasetFile, task: str, out: Path, progress=None, **options) 
     feats = _features(task, build.types)
     files, rows = _DataFiles(out, feats), []
     first = 0
+    ep = None
     for variants in _variants(f, task, episodes).values():
-        ep = render(task, variants[0].episode, seed)
+        if ep is None or ep.episode != variants[0].episode:
+            ep = render(task, variants[0].episode, seed)
         for var in variants:
             ids = {"episode": len(rows), "first": first}
             frames = list(_episode_frames(build, ep, var, ids))
@@ -423,7 +426,7 @@ def _write_task(f: DatasetFile, task: str, out: Path, progress=None, **options) 
                 progress(1)
     files.flush()
     image_keys = {k for k, ft in feats.items() if ft["dtype"] == "image"}
-    _write_meta(f, task, out, rows, feats, build.stats.to_json(image_keys), ep.fps if rows else 1)
+    _write_meta(f, task, out, rows, feats, build.stats.to_json(image_keys), ep.fps if ep else 1)
     return {name: sum(r["length"] for r in rows if r["myrmb/split"] == name) for name in HF_SPLITS.values()}
 
 

@@ -165,7 +165,7 @@ class RLDSSource:
         if task != "low":
             raise MyRMBError(f"rlds:{self.root}: berkeley_cable_routing has routing (low-level) data only")
         shard, offset, n = self.episodes[episode]
-        data = next(d for o, d in iter_records(shard) if o == offset)
+        _, data = next(iter_records(shard, start=offset))
         steps = self._parse(shard, offset, data)
         arrays = {
             "z": np.asarray(steps["z"][:n], np.float32),

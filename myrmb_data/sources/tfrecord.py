@@ -34,12 +34,14 @@ def masked_crc(data: bytes) -> int:
     return (((crc >> 15) | (crc << 17)) + _MASK_DELTA) & 0xFFFFFFFF
 
 
-def iter_records(path: Path) -> Iterator[tuple[int, bytes]]:
-    """(byte offset, payload) of every record of ``path``, CRCs verified."""
+def iter_records(path: Path, start: int = 0) -> Iterator[tuple[int, bytes]]:
+    """(byte offset, payload) of every record of ``path`` from the one at byte ``start`` (an offset this
+    iterator gave), CRCs verified."""
     path = require_file(path, "TFRecord file")  # a FIFO named like a shard would block the reader
     with open(path, "rb") as fh:
         size = os.fstat(fh.fileno()).st_size
-        offset = 0
+        fh.seek(start)
+        offset = start
         while True:
             head = fh.read(12)
             if not head:

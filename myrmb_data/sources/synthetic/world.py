@@ -180,12 +180,6 @@ _EPISODES: dict[str, EpisodeRenderer] = {
 }
 
 
-def register_episodes(task: str, renderer: EpisodeRenderer) -> None:
-    """Let the synthetic world render whole episodes of ``task`` (for the LeRobot export)."""
-    task_spec(task)
-    _EPISODES[task] = renderer
-
-
 def _columns(task: str, n: int, draw: bool) -> dict[str, np.ndarray]:
     """Empty columns for ``n`` samples of ``task`` (its features, images only if ``draw``, provenance)."""
     cols = {
