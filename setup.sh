@@ -4,7 +4,7 @@
 set -euo pipefail
 cd "$(dirname "$0")"
 pip install -c constraints.txt -e '.[dev]'
-# the shipped judges (myrmb_data.frozen), which label the default build: a data package of their own
+# the shipped judges (myrmb_data.judges.frozen), which label the default build: a data package of their own
 pip install --no-deps ./judges
 # pyiqa for the tests of `--method pyiqa:NAME`, without its own requirements: they would put
 # opencv-python's cv2 over opencv-python-headless's (the content digest depends on OpenCV's arithmetic)

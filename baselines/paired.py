@@ -21,10 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
-from myrmb_data.errors import MyRMBError
+from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.seeding import rng
 from myrmb_data.iqa.evaluate import read_predictions, relabel, select_rows
-from myrmb_data.judge import spearman as srcc
-from myrmb_data.seeding import rng
+from myrmb_data.stats.competence import spearman as srcc
 from myrmb_data.store import DatasetFile
 
 

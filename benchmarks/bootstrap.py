@@ -12,8 +12,8 @@ import time
 import numpy as np
 from scipy import stats
 
-from myrmb_data import seeding
-from myrmb_data.criteria import bootstrap
+from myrmb_data.core import seeding
+from myrmb_data.iqa.criteria import bootstrap
 
 
 def per_draw(pred: np.ndarray, q: np.ndarray, groups: np.ndarray, n: int) -> None:

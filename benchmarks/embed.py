@@ -19,9 +19,9 @@ import torch
 from scipy import stats
 
 from myrmb_data.build import run_policy
-from myrmb_data.policy import Policy, PolicyConfig, images_to_input
-from myrmb_data.presets import JUDGE_WIDTH
+from myrmb_data.judges.policy import Policy, PolicyConfig, images_to_input
 from myrmb_data.sources import get_source
+from myrmb_data.tasks.presets import JUDGE_WIDTH
 
 
 def _plain_fp32(policy: Policy, arrays: dict, batch: int = 64, device: str = "cpu") -> None:
@@ -74,7 +74,7 @@ def main() -> None:
     print(f"embed {args.task} fp32 channels-last      {ours:7.1f} img/s  ratio {ours / peer:5.2f}")
     print(f"embed {args.task} bf16 channels-last      {bf16:7.1f} img/s  ratio {bf16 / peer:5.2f}")
     if args.dataset:
-        from myrmb_data.reference_policy import cache_dir, load_checkpoint
+        from myrmb_data.judges.reference import cache_dir, load_checkpoint
 
         with h5py.File(args.dataset) as f:
             sha = json.loads(f.attrs["policies"])[args.task]["sha256"]

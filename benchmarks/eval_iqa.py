@@ -106,7 +106,7 @@ def main() -> None:
 def lpips_benchmark(ref, dist, idx, device) -> None:
     import lpips
 
-    from myrmb_data.errors import MyRMBError
+    from myrmb_data.core.errors import MyRMBError
     from myrmb_data.iqa.deep import LPIPSScorer
 
     try:

@@ -19,8 +19,8 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from myrmb_data.policy import images_to_input
-from myrmb_data.reference_policy import load_checkpoint, to_torch
+from myrmb_data.judges.policy import images_to_input
+from myrmb_data.judges.reference import load_checkpoint, to_torch
 from myrmb_data.sources.synthetic.world import SyntheticSource
 from myrmb_data.tasks import SKILLS
 

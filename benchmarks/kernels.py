@@ -1,4 +1,4 @@
-"""What pinning the CPU kernels (``myrmb_data.kernels``) costs: rendering the synthetic world, the motion
+"""What pinning the CPU kernels (``myrmb_data.core.kernels``) costs: rendering the synthetic world, the motion
 blur, judge training and label embedding with the pinned AVX2 kernels ("ours") against the CPU's own
 (``MYRMB_KERNELS=native``, "peer"), in one run, each in a fresh process (the kernels are chosen when the
 libraries start). It also says whether the two give the same bits.
@@ -29,11 +29,11 @@ def child(steps: int, batch: int, label_rows: int, render_rows: int) -> dict:
     import myrmb_data  # noqa: F401  (pins the kernels, unless MYRMB_KERNELS=native)
     from myrmb_data import distortions as D
     from myrmb_data.build import run_policy
-    from myrmb_data.kernels import settings
-    from myrmb_data.policy import Policy, PolicyConfig, ViewReadouts, readout_loss
-    from myrmb_data.presets import JUDGE_WIDTH
+    from myrmb_data.core.kernels import settings
+    from myrmb_data.core.training import Optimisation, Trainer
+    from myrmb_data.judges.policy import Policy, PolicyConfig, ViewReadouts, readout_loss
     from myrmb_data.sources import get_source
-    from myrmb_data.training import Optimisation, Trainer
+    from myrmb_data.tasks.presets import JUDGE_WIDTH
 
     out = {"kernels": settings()}
     source = get_source("synthetic")
@@ -85,7 +85,7 @@ def child(steps: int, batch: int, label_rows: int, render_rows: int) -> dict:
 
 
 def run(mode: str, args) -> dict:
-    from myrmb_data.kernels import PINNED
+    from myrmb_data.core.kernels import PINNED
 
     env = {k: v for k, v in os.environ.items() if k not in PINNED}  # as a shell that set none of them
     env["MYRMB_KERNELS"] = mode

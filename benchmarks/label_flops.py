@@ -21,11 +21,11 @@ import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from myrmb_data import kernels
 from myrmb_data.build import run_policy
-from myrmb_data.policy import Policy, PolicyConfig
-from myrmb_data.presets import JUDGE_WIDTH
+from myrmb_data.core import kernels
+from myrmb_data.judges.policy import Policy, PolicyConfig
 from myrmb_data.tasks import task_spec
+from myrmb_data.tasks.presets import JUDGE_WIDTH
 
 
 def clock_ghz() -> float:

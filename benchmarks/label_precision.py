@@ -15,7 +15,7 @@ import sys
 
 import numpy as np
 
-from myrmb_data.criteria import criteria, minmax
+from myrmb_data.iqa.criteria import criteria, minmax
 from myrmb_data.iqa.evaluate import checkpoints_by_task, method_scores, select_rows
 from myrmb_data.iqa.registry import MethodOptions, get_method
 from myrmb_data.store import DatasetFile

@@ -19,12 +19,12 @@ import myrmb_data  # noqa: F401  (pins the kernels before torch starts)
 import numpy as np
 import pandas as pd
 
-from myrmb_data import kernels
 from myrmb_data.build import BuildConfig, assign_splits, label_chunk, resolve_panel
-from myrmb_data.presets import get_preset
-from myrmb_data.progress import StageTimer
+from myrmb_data.core import kernels
+from myrmb_data.core.progress import StageTimer
 from myrmb_data.sources import get_source
 from myrmb_data.store import JUDGE_PREFIX, published
+from myrmb_data.tasks.presets import get_preset
 
 
 def deviation(task: str, cfg: BuildConfig, record: dict, refs: int, chunk: int) -> float:

@@ -21,7 +21,7 @@ the Spearman on the samples moved by more than the clean error and on the rest);
 a judge of lower error that is also moved less gains nothing (the card's "The judge, and what a label
 means" gives the numbers of the default build). A judge with more data or steps than the default is
 trained with ``train_and_save(..., dataclasses.replace(get_preset("paper").policy("low"), n_train=...,
-steps=...), ...)`` from ``myrmb_data.reference_policy``.
+steps=...), ...)`` from ``myrmb_data.judges.reference``.
 """
 
 from __future__ import annotations
@@ -34,9 +34,9 @@ import numpy as np
 import torch
 
 from myrmb_data.build import run_policy
-from myrmb_data.judge import agreement_rows, auc, harmful, spearman
-from myrmb_data.policy import PolicyConfig, decide
-from myrmb_data.reference_policy import load_checkpoint
+from myrmb_data.judges.policy import PolicyConfig, decide
+from myrmb_data.judges.reference import load_checkpoint
+from myrmb_data.stats.competence import agreement_rows, auc, harmful, spearman
 from myrmb_data.store import DatasetFile
 from myrmb_data.tasks import task_spec
 

@@ -26,9 +26,10 @@ import torch
 from torch.func import functional_call, stack_module_state, vmap
 from training import fake_rows
 
-from myrmb_data import devices, policy
-from myrmb_data.policy import Policy, PolicyConfig, ViewReadouts, readout_loss
-from myrmb_data.reference_policy import JUDGE_THREADS, to_torch
+from myrmb_data.core import devices
+from myrmb_data.judges import policy
+from myrmb_data.judges.policy import Policy, PolicyConfig, ViewReadouts, readout_loss
+from myrmb_data.judges.reference import JUDGE_THREADS, to_torch
 
 
 def judges(task: str, width: int, k: int) -> list[ViewReadouts]:

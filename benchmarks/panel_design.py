@@ -22,11 +22,11 @@ from dataclasses import replace
 from pathlib import Path
 
 from myrmb_data.build import BuildConfig, build_dataset, judge_training
-from myrmb_data.judge import judge_report, spearman_brown
-from myrmb_data.presets import PRESETS, Preset
-from myrmb_data.reference_policy import cache_dir, cache_key
+from myrmb_data.judges.reference import cache_dir, cache_key
 from myrmb_data.sources import get_source
+from myrmb_data.stats.competence import judge_report, spearman_brown
 from myrmb_data.tasks import TASKS, BuildNumbers, task_spec
+from myrmb_data.tasks.presets import PRESETS, Preset
 
 
 def register(width: int, references: int) -> Preset:

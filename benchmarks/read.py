@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
-from myrmb_data.dataset import MyRMBDataset
+from myrmb_data.store.dataset import MyRMBDataset
 
 
 class NaiveDataset(Dataset):

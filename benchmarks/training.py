@@ -24,14 +24,14 @@ import torch
 from embed import _plain_fp32 as plain_fp32  # the same peer as benchmarks/embed.py
 from torch import nn
 
-from myrmb_data import devices
 from myrmb_data.build import run_policy
-from myrmb_data.devices import device_name, resolve_device, resolve_precision
+from myrmb_data.core import devices
+from myrmb_data.core.devices import device_name, resolve_device, resolve_precision
+from myrmb_data.core.training import Optimisation, Trainer
 from myrmb_data.iqa.learned import IQAConfig, build_model
-from myrmb_data.policy import GroupNorm, Policy, PolicyConfig, ViewReadouts, readout_loss
-from myrmb_data.presets import JUDGE_WIDTH, LABEL_PRECISION
+from myrmb_data.judges.policy import GroupNorm, Policy, PolicyConfig, ViewReadouts, readout_loss
 from myrmb_data.tasks import HISTORY_LEN, IMAGE_SIZE, SKILLS, task_spec
-from myrmb_data.training import Optimisation, Trainer
+from myrmb_data.tasks.presets import JUDGE_WIDTH, LABEL_PRECISION
 
 
 def fake_rows(task: str, n: int, seed: int = 0) -> dict[str, np.ndarray]:

@@ -19,7 +19,10 @@ import myrmb_data
 
 def modules() -> list[str]:
     owners = set(myrmb_data._EXPORTS.values()) | {module for module, _ in myrmb_data._RENAMED.values()}
-    return ["myrmb_data", *sorted(owners | {"myrmb_data.exports", "myrmb_data.albu", "myrmb_data.tasks"})]
+    return [
+        "myrmb_data",
+        *sorted(owners | {"myrmb_data.exports", "myrmb_data.distortions.albu", "myrmb_data.tasks"}),
+    ]
 
 
 def main(argv: list[str]) -> None:

@@ -12,9 +12,9 @@ from pathlib import Path
 import myrmb_data  # noqa: F401  (pins the kernels before torch starts)
 
 # isort: split
-from myrmb_data import checkpoints
-from myrmb_data.fileio import file_sha256
-from myrmb_data.reference_policy import CHECKPOINT_FORMAT, description_key, description_of
+from myrmb_data.core import checkpoints
+from myrmb_data.core.fileio import file_sha256
+from myrmb_data.judges.reference import CHECKPOINT_FORMAT, description_key, description_of
 
 HERE = Path(__file__).resolve().parent / "myrmb_judges"
 

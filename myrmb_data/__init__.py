@@ -19,8 +19,12 @@ The entry points a user needs, importable from the package (each loaded on first
 from __future__ import annotations
 
 import importlib
+import importlib.abc
+import importlib.util
+import sys
+import warnings
 
-from myrmb_data import kernels as _kernels
+from myrmb_data.core import kernels as _kernels
 
 __version__ = "0.3.0"
 
@@ -29,24 +33,72 @@ _kernels.pin()  # before torch starts: the same kernels, and so the same dataset
 _EXPORTS = {
     "create_dataset": "myrmb_data.build",
     "validate": "myrmb_data.store",
-    "MyRMBDataset": "myrmb_data.dataset",
-    "MyRMBDistortion": "myrmb_data.transforms",
-    "corrupt": "myrmb_data.transforms",
-    "get_corruption_names": "myrmb_data.transforms",
-    "AlbuDistortion": "myrmb_data.albu",
+    "MyRMBDataset": "myrmb_data.store.dataset",
+    "MyRMBDistortion": "myrmb_data.distortions.transforms",
+    "corrupt": "myrmb_data.distortions.transforms",
+    "get_corruption_names": "myrmb_data.distortions.transforms",
+    "AlbuDistortion": "myrmb_data.distortions.albu",
     "evaluate": "myrmb_data.iqa.evaluate",
     "export": "myrmb_data.exports",
     "register_distortion": "myrmb_data.distortions",
     "register_method": "myrmb_data.iqa.registry",
     "Method": "myrmb_data.iqa.base",
     "MethodOptions": "myrmb_data.iqa.base",
-    "MyRMBError": "myrmb_data.errors",
+    "MyRMBError": "myrmb_data.core.errors",
     "DatasetFile": "myrmb_data.store",
-    "judge_report": "myrmb_data.judge",
+    "judge_report": "myrmb_data.stats.competence",
 }
 _RENAMED = {"methods": ("myrmb_data.iqa.registry", "describe_methods")}
 
 __all__ = ["__version__", *_EXPORTS, *_RENAMED]
+
+
+# Modules of toolkit 0.3's flat layout, now in the stage packages (docs/packages.md): the old names still
+# import, with a DeprecationWarning, as the module itself (one module object, not a copy).
+_MOVED = {
+    **{m: f"core.{m}" for m in ("errors", "fileio", "seeding", "progress", "versions", "devices")},
+    **{m: f"core.{m}" for m in ("kernels", "signals", "workers", "images", "checkpoints", "training")},
+    **{m: f"tasks.{m}" for m in ("heads", "recipes", "presets")},
+    "preview": "sources.preview",
+    "transforms": "distortions.transforms",
+    "albu": "distortions.albu",
+    "policy": "judges.policy",
+    "reference_policy": "judges.reference",
+    "frozen": "judges.frozen",
+    **{m: f"build.{m}" for m in ("execution", "distributed", "shards")},
+    "references": "store.references",
+    "dataset": "store.dataset",
+    "compare": "store.compare",
+    "criteria": "iqa.criteria",
+    "judge": "stats.competence",
+    "panel_harm": "stats.panel_harm",
+    "store.stats": "stats",
+    "confidence": "learning.confidence",
+    "experiment": "learning.experiment",
+    "card": "exports.card",
+}
+
+
+class _MovedModules(importlib.abc.MetaPathFinder, importlib.abc.Loader):
+    """Finds ``myrmb_data.<old name>`` and loads it as the module at its new home."""
+
+    def find_spec(self, fullname, path=None, target=None):
+        old = fullname.removeprefix("myrmb_data.")
+        if fullname.startswith("myrmb_data.") and old in _MOVED:
+            return importlib.util.spec_from_loader(fullname, self)
+        return None
+
+    def create_module(self, spec):
+        return None
+
+    def exec_module(self, module) -> None:
+        new = "myrmb_data." + _MOVED[module.__name__.removeprefix("myrmb_data.")]
+        warnings.warn(f"{module.__name__} is now {new}", DeprecationWarning, stacklevel=2)
+        sys.modules[module.__name__] = importlib.import_module(new)  # what the import statement returns
+
+
+if not any(isinstance(f, _MovedModules) for f in sys.meta_path):
+    sys.meta_path.append(_MovedModules())
 
 
 def __getattr__(name: str):

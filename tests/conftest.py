@@ -14,7 +14,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 # would compile the package again, about 0.3 s of CPU each
 os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
 
-# first: importing myrmb_data pins the CPU kernels (myrmb_data.kernels) before numpy, cv2 and torch start
+# first: importing myrmb_data pins the CPU kernels (myrmb_data.core.kernels) before numpy, cv2 and torch start
 import myrmb_data  # noqa: E402, F401
 
 # isort: split
@@ -27,7 +27,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from myrmb_data.fileio import file_sha256
+from myrmb_data.core.fileio import file_sha256
 from myrmb_data.iqa import weights
 
 # Module and session fixtures are made once per xdist worker, unless made with ``made_once`` (below): the
@@ -116,7 +116,7 @@ def tiny_build(run_dir, policy_cache):
     """One `--preset tiny` dataset (10 + 10 references, 520 rows) that most build tests share: made
     once per run, by the first worker that needs it. Tests copy it before changing it."""
     from myrmb_data.build import BuildConfig, build_dataset
-    from myrmb_data.presets import get_preset
+    from myrmb_data.tasks.presets import get_preset
 
     out = run_dir / "tiny-build" / "tiny.h5"
 
@@ -150,7 +150,7 @@ def iqa_ckpts(run_dir, tiny_build) -> dict[str, Path]:
     """The tiny build's learned IQA model per task (``myrmb train-iqa --preset tiny``), made once per run."""
     from myrmb_data.iqa.learned import IQAConfig
     from myrmb_data.iqa.train import train_iqa
-    from myrmb_data.presets import get_iqa_preset
+    from myrmb_data.tasks.presets import get_iqa_preset
 
     folder = run_dir / "iqa-ckpts"
     folder.mkdir(exist_ok=True)
@@ -168,9 +168,9 @@ def iqa_ckpts(run_dir, tiny_build) -> dict[str, Path]:
 def train_tiny_judge():
     """``train(task, out, seed)``: a reference policy of the tiny preset trained in-process, as
     ``myrmb train-reference-policy --task TASK --preset tiny --seed SEED --out OUT`` trains it."""
-    from myrmb_data.presets import get_preset
-    from myrmb_data.reference_policy import train_and_save
+    from myrmb_data.judges.reference import train_and_save
     from myrmb_data.sources import get_source
+    from myrmb_data.tasks.presets import get_preset
 
     def train(task: str, out, seed: int) -> None:
         train_and_save(task, get_source("synthetic"), get_preset("tiny").policy(task), out, seed=seed)

@@ -10,12 +10,12 @@ from torch.utils.data import DataLoader
 
 from myrmb_data import build as B
 from myrmb_data.build import BuildConfig, assign_splits, build_dataset, run_policy
-from myrmb_data.dataset import MyRMBDataset
-from myrmb_data.errors import MyRMBError
-from myrmb_data.presets import get_preset
-from myrmb_data.reference_policy import load_checkpoint
+from myrmb_data.core.errors import MyRMBError
+from myrmb_data.judges.reference import load_checkpoint
 from myrmb_data.store import SCHEMA_VERSION, content_digest, decode, fields, validate
+from myrmb_data.store.dataset import MyRMBDataset
 from myrmb_data.tasks import TASKS
+from myrmb_data.tasks.presets import get_preset
 
 TINY = get_preset("tiny")
 
@@ -23,7 +23,7 @@ TINY = get_preset("tiny")
 def _policy(path, task):
     with h5py.File(path) as f:
         sha = json.loads(f.attrs["policies"])[task]["sha256"]
-    from myrmb_data.reference_policy import cache_dir
+    from myrmb_data.judges.reference import cache_dir
 
     for ckpt in cache_dir().glob(f"{task}-*.pt"):
         policy, _, digest = load_checkpoint(ckpt, task)
@@ -302,7 +302,7 @@ def test_given_checkpoints_are_used_and_wrong_ones_refused(tiny_build, tiny_judg
 
 
 def test_checkpoint_loads_without_pickle_and_records_what_it_saw(policy_cache):
-    from myrmb_data.reference_policy import cache_dir
+    from myrmb_data.judges.reference import cache_dir
 
     ckpt = next(cache_dir().glob("low-*.pt"))
     payload = torch.load(ckpt, weights_only=True)

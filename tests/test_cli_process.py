@@ -104,7 +104,7 @@ def test_methods_lists_every_method(exe):
 
 
 def test_card_keeps_a_given_card_in_step(exe, tmp_path):
-    from myrmb_data.card import CARD
+    from myrmb_data.exports.card import CARD
 
     card = tmp_path / "CARD.md"
     card.write_text(CARD.read_text())
@@ -124,9 +124,9 @@ def test_card_keeps_a_given_card_in_step(exe, tmp_path):
 
 def test_card_without_a_checkout_says_so(run_cli, tmp_path, monkeypatch):
     """A wheel installs the package without the repository's DATASET_CARD.md."""
-    import myrmb_data.card
+    import myrmb_data.exports.card
 
-    monkeypatch.setattr(myrmb_data.card, "CARD", tmp_path / "site-packages" / "DATASET_CARD.md")
+    monkeypatch.setattr(myrmb_data.exports.card, "CARD", tmp_path / "site-packages" / "DATASET_CARD.md")
     code, _, err = run_cli("card", "--check")
     assert code == 2 and err.count("\n") == 1
     assert "no DATASET_CARD.md beside this install's package" in err and "myrmb card PATH" in err
@@ -325,7 +325,7 @@ print(code, "torch" in sys.modules)
 def test_a_method_scored_with_opencv_does_not_start_torch(tiny_build):
     # torch takes seconds to import; PSNR (OpenCV) on the default device `auto` needs none of it unless
     # the machine has a GPU torch could use
-    from myrmb_data.devices import _gpu_nodes
+    from myrmb_data.core.devices import _gpu_nodes
 
     res = subprocess.run(
         [sys.executable, "-c", _STARTS_TORCH, str(tiny_build[0])], capture_output=True, text=True, timeout=120
@@ -361,8 +361,8 @@ def test_references_and_info_start_neither_torch_nor_scipy_stats(tiny_build, tmp
 
 _REFUSES_CUDA = """
 import sys
-from myrmb_data.devices import resolve_device
-from myrmb_data.errors import MyRMBError
+from myrmb_data.core.devices import resolve_device
+from myrmb_data.core.errors import MyRMBError
 for spec in ("cuda", "cuda:1", "tpu"):
     try:
         resolve_device(spec)
@@ -374,7 +374,7 @@ print(resolve_device(" CPU "), "torch" in sys.modules)
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="checks the refusal on a machine without CUDA")
 def test_a_device_this_machine_lacks_is_refused_without_starting_torch():
-    from myrmb_data.devices import _gpu_nodes
+    from myrmb_data.core.devices import _gpu_nodes
 
     res = subprocess.run([sys.executable, "-c", _REFUSES_CUDA], capture_output=True, text=True, timeout=120)
     lines = res.stdout.strip().splitlines()

@@ -8,7 +8,9 @@ import pytest
 import torch
 
 import myrmb_data
-from myrmb_data.confidence import (
+from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.versions import library_versions
+from myrmb_data.learning.confidence import (
     ConfidenceGenerator,
     DecisionConfig,
     IQAFeatures,
@@ -19,12 +21,10 @@ from myrmb_data.confidence import (
     train_decision,
     weighted_loss,
 )
-from myrmb_data.dataset import MyRMBDataset
-from myrmb_data.errors import MyRMBError
-from myrmb_data.experiment import quality_groups, run_experiment
-from myrmb_data.presets import get_decision_preset
+from myrmb_data.learning.experiment import quality_groups, run_experiment
 from myrmb_data.store import dataset_digest
-from myrmb_data.versions import library_versions
+from myrmb_data.store.dataset import MyRMBDataset
+from myrmb_data.tasks.presets import get_decision_preset
 
 
 def test_reinforce_loss_matches_a_hand_computed_example():

@@ -11,11 +11,11 @@ import pytest
 from installed import myrmb, ok, refused
 from scipy import stats
 
-from myrmb_data.criteria import minmax, normalise
-from myrmb_data.errors import MyRMBError
+from myrmb_data.core.errors import MyRMBError
+from myrmb_data.iqa.criteria import minmax, normalise
 from myrmb_data.iqa.evaluate import evaluate, per_sample_scores
 from myrmb_data.iqa.registry import get_method
-from myrmb_data.preview import history_text
+from myrmb_data.sources.preview import history_text
 from myrmb_data.store import DatasetFile
 
 
@@ -217,7 +217,7 @@ def test_a_subprocess_sees_the_pinned_kernels():
     code = "import myrmb_data, torch; print(torch.backends.cpu.get_cpu_capability())"
     import sys
 
-    from myrmb_data import kernels
+    from myrmb_data.core import kernels
 
     env = {k: v for k, v in os.environ.items() if k not in kernels.PINNED and k != kernels.MODE_VARIABLE}
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)

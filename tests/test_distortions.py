@@ -7,7 +7,7 @@ import pytest
 from skimage.metrics import peak_signal_noise_ratio
 
 from myrmb_data import distortions as D
-from myrmb_data.errors import MyRMBError
+from myrmb_data.core.errors import MyRMBError
 from myrmb_data.sources import get_source
 
 
@@ -154,9 +154,9 @@ def test_a_user_distortion_registers_like_the_built_ins(views):
         assert "inversion" not in D.DISTORTIONS and "inv6" not in D.DISTORTIONS
         # issue 52: a new type joins neither the paper preset, nor corrupt()'s common names, nor what a
         # file that predates recorded types is read as
-        from myrmb_data.presets import get_preset
+        from myrmb_data.distortions.transforms import get_corruption_names
         from myrmb_data.store.schema import DEFAULT_PARAMS, LEGACY_TYPES
-        from myrmb_data.transforms import get_corruption_names
+        from myrmb_data.tasks.presets import get_preset
 
         assert get_preset("paper").types == D.PAPER_TYPES == LEGACY_TYPES == tuple(get_corruption_names())
         assert "invert" in get_corruption_names("all") and "shift" not in DEFAULT_PARAMS
@@ -179,7 +179,7 @@ def test_bad_input_is_refused_clearly(views):
 
 
 def test_the_dataset_card_prints_the_table():
-    from myrmb_data.card import update
+    from myrmb_data.exports.card import update
 
     assert update(check=True), "run: myrmb card"
     card = (Path(__file__).parents[1] / "DATASET_CARD.md").read_text()

@@ -28,7 +28,7 @@ def test_train_iqa_under_torchrun_resumes_and_matches_one_process(tiny_build, tm
     path, _ = tiny_build
     from myrmb_data.iqa.learned import IQAConfig
     from myrmb_data.iqa.train import train_iqa
-    from myrmb_data.presets import get_iqa_preset
+    from myrmb_data.tasks.presets import get_iqa_preset
 
     tr = get_iqa_preset("tiny", "low")
     train_iqa(path, IQAConfig("low"), tr, tmp_path / "one.pt", preset="tiny")  # the whole run, one process
@@ -66,7 +66,7 @@ def test_train_iqa_under_torchrun_resumes_and_matches_one_process(tiny_build, tm
 def test_train_reference_policy_and_train_policy_under_torchrun(tiny_build, tmp_path, train_tiny_judge):
     path, _ = tiny_build
     torchrun = (sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2")
-    from myrmb_data.reference_policy import load_checkpoint
+    from myrmb_data.judges.reference import load_checkpoint
 
     ref = ["train-reference-policy", "--task", "low", "--preset", "tiny", "--device", "cpu", "--seed", "3"]
     train_tiny_judge("low", tmp_path / "one.pt", seed=3)
@@ -110,7 +110,7 @@ class _Tiny(torch.nn.Module):
 
 
 def _fit_tiny(rank: int = 0, size: int = 1, init: str = "", loader_workers: int = 0) -> dict:
-    from myrmb_data.training import Optimisation, Trainer
+    from myrmb_data.core.training import Optimisation, Trainer
 
     if size > 1:
         torch.distributed.init_process_group("gloo", init_method=init, rank=rank, world_size=size)
@@ -166,8 +166,8 @@ def test_dataloader_workers_give_the_same_training(tmp_path):
 
 
 def test_out_of_memory_is_one_line_naming_the_batch():
-    from myrmb_data.errors import MyRMBError
-    from myrmb_data.training import Optimisation, Trainer
+    from myrmb_data.core.errors import MyRMBError
+    from myrmb_data.core.training import Optimisation, Trainer
 
     def loss(out, b):
         raise torch.OutOfMemoryError("CUDA out of memory. Tried to allocate 2.00 GiB")
@@ -181,7 +181,7 @@ def test_out_of_memory_is_one_line_naming_the_batch():
 @pytest.mark.parametrize("total", [1, 2, 9, 10, 11, 20])
 def test_any_number_of_steps_trains_with_a_one_cycle_schedule(total):
     # 10 steps at pct_start 0.1 is a one-step warm-up, on which torch's OneCycleLR divides by zero
-    from myrmb_data.training import Optimisation, Trainer
+    from myrmb_data.core.training import Optimisation, Trainer
 
     trainer = Trainer(_Tiny(), Optimisation(1e-2, 1e-4, pct_start=0.1), total_steps=total)
     x, y = torch.randn(8 * total, 6), torch.randn(8 * total)

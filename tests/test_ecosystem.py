@@ -15,11 +15,11 @@ import torch
 
 import myrmb_data as mr
 from myrmb_data import distortions as D
-from myrmb_data.dataset import key_name
-from myrmb_data.errors import MyRMBError
+from myrmb_data.core.errors import MyRMBError
+from myrmb_data.distortions.transforms import MyRMBDistortion, corrupt, get_corruption_names
 from myrmb_data.store import DatasetFile
+from myrmb_data.store.dataset import key_name
 from myrmb_data.tasks import SKILLS, task_spec
-from myrmb_data.transforms import MyRMBDistortion, corrupt, get_corruption_names
 
 
 def _rows(path: Path, task: str) -> pd.DataFrame:
@@ -432,7 +432,7 @@ def test_an_unseeded_transform_draws_from_torchs_generator():
 def test_albumentations_pipeline_with_p_and_severity_range():
     import albumentations as A
 
-    from myrmb_data.albu import AlbuDistortion
+    from myrmb_data.distortions.albu import AlbuDistortion
 
     img = _picture()
     make = lambda: A.Compose([AlbuDistortion("agn", severity=(1, 5), p=1.0)], seed=3)  # noqa: E731
@@ -541,7 +541,7 @@ def test_the_api_reference_builds_from_the_docstrings(tmp_path):
 
 
 def test_pyiqa_install_hint_keeps_opencv_headless(tiny_build, run_cli, monkeypatch):
-    from myrmb_data.errors import install_hint
+    from myrmb_data.core.errors import install_hint
 
     assert "--no-deps" in install_hint("pyiqa") and install_hint("hf") == "pip install 'myrmb[hf]'"
     monkeypatch.setitem(sys.modules, "pyiqa", None)

@@ -7,10 +7,10 @@ import pytest
 import torch
 from scipy import ndimage, stats
 
-from myrmb_data.heads import Categorical
-from myrmb_data.presets import PolicyTraining
 from myrmb_data.sources.synthetic import world
 from myrmb_data.tasks import TASKS, BuildNumbers, Feature, TaskSpec, register_task
+from myrmb_data.tasks.heads import Categorical
+from myrmb_data.tasks.presets import PolicyTraining
 
 TOY = TaskSpec(
     "toy",
@@ -53,7 +53,7 @@ def toy_task():
 @pytest.mark.slow  # a tiny build of three tasks: about 35 s
 def test_a_registered_task_is_built_validated_labelled_and_evaluated(toy_task, tmp_path, monkeypatch, capfd):
     import myrmb_data as mr
-    from myrmb_data.judge import judge_report
+    from myrmb_data.stats.competence import judge_report
 
     monkeypatch.setenv("MYRMB_CACHE", str(tmp_path / "cache"))
     path = tmp_path / "toy.h5"
@@ -81,7 +81,7 @@ def test_a_registered_task_is_built_validated_labelled_and_evaluated(toy_task, t
 def test_a_task_without_a_sampler_or_with_a_bad_spec_is_refused(toy_task):
     from dataclasses import replace
 
-    from myrmb_data.errors import MyRMBError
+    from myrmb_data.core.errors import MyRMBError
     from myrmb_data.sources.synthetic.world import SyntheticSource
 
     with pytest.raises(MyRMBError, match="already registered"):
@@ -114,7 +114,7 @@ class EdgeScorer:
 
 @pytest.fixture
 def edge_method(tmp_path):
-    from myrmb_data.fileio import file_sha256
+    from myrmb_data.core.fileio import file_sha256
     from myrmb_data.iqa.base import Citation, Method, WeightFile
     from myrmb_data.iqa.registry import METHODS, register_method
     from myrmb_data.iqa.weights import WEIGHTS, locate

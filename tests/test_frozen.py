@@ -8,12 +8,12 @@ import pytest
 import torch
 from installed import myrmb, ok, refused
 
-from myrmb_data import checkpoints, devices, frozen
 from myrmb_data.build import BuildConfig, build_dataset, resolve_policy
-from myrmb_data.errors import MyRMBError
-from myrmb_data.presets import get_preset
-from myrmb_data.progress import StageTimer
-from myrmb_data.reference_policy import (
+from myrmb_data.core import checkpoints, devices
+from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.progress import StageTimer
+from myrmb_data.judges import frozen
+from myrmb_data.judges.reference import (
     CHECKPOINT_FORMAT,
     description_key,
     load_checkpoint,
@@ -21,6 +21,7 @@ from myrmb_data.reference_policy import (
 )
 from myrmb_data.sources import get_source
 from myrmb_data.store import DatasetFile
+from myrmb_data.tasks.presets import get_preset
 
 
 def test_a_frozen_judge_stores_its_large_tensors_in_fp16_and_loads_into_fp32(tiny_judges, tmp_path):

@@ -184,8 +184,8 @@ def test_malformed_attributes_and_strings_are_one_line(copy, tmp_path, edit, com
 
 
 def test_an_image_chunk_never_written_is_one_line(copy, tmp_path):
-    from myrmb_data.dataset import MyRMBDataset
-    from myrmb_data.errors import MyRMBError
+    from myrmb_data.core.errors import MyRMBError
+    from myrmb_data.store.dataset import MyRMBDataset
 
     with h5py.File(copy, "r+") as f:
         g = f["low"]
@@ -435,7 +435,7 @@ def test_board_names_that_could_pass_for_another_are_refused(tiny_build, psnr_hi
     hidden = next(c for c in name if not c.isalnum() and c not in ")(")
     refused(res, "field 'method'", "invisible or bidi control characters", f"U+{ord(hidden):04X}")
     assert not (tmp_path / "b").exists()
-    from myrmb_data.errors import MyRMBError
+    from myrmb_data.core.errors import MyRMBError
     from myrmb_data.leaderboard import parse_meta
 
     for field in ("authors", "architecture", "venue", "notes"):  # every text the board shows
@@ -602,7 +602,7 @@ _SIGNAL_WHILE_THE_POOL_IS_MADE = """
 import multiprocessing, os, signal, time
 from multiprocessing.pool import Pool
 from myrmb_data.cli import _on_signal
-from myrmb_data.workers import worker_pool
+from myrmb_data.core.workers import worker_pool
 signal.signal(signal.SIGINT, _on_signal)
 repopulate = Pool._repopulate_pool
 
@@ -635,7 +635,7 @@ def test_a_signal_while_a_worker_pool_is_made_leaves_no_worker_running():
 _SIGNAL_WHILE_AN_OUTPUT_IS_PROBED = """
 import os, signal, sys, tempfile, time
 from myrmb_data.cli import _on_signal
-from myrmb_data.fileio import check_writable
+from myrmb_data.core.fileio import check_writable
 signal.signal(signal.SIGINT, _on_signal)
 mkstemp = tempfile.mkstemp
 
@@ -686,7 +686,7 @@ def test_an_output_on_a_read_only_file_system_is_one_line(tiny_build):
 )
 def test_a_transform_refuses_a_level_it_cannot_apply(kwargs, error, needle):
     """Issue 51: a level or p that is not one names the argument, as a ValueError or TypeError."""
-    from myrmb_data.transforms import MyRMBDistortion
+    from myrmb_data.distortions.transforms import MyRMBDistortion
 
     with pytest.raises(error) as exc:
         MyRMBDistortion("gb", **kwargs)
@@ -705,7 +705,7 @@ def test_a_transform_refuses_a_level_it_cannot_apply(kwargs, error, needle):
 def test_a_transform_refuses_an_image_it_cannot_distort(image, error, needle):
     """Issue 51: an empty, non-finite or out-of-range image is refused before OpenCV sees it (it was a
     cv2.error, or an all-white image returned silently)."""
-    from myrmb_data.transforms import MyRMBDistortion, corrupt
+    from myrmb_data.distortions.transforms import MyRMBDistortion, corrupt
 
     for call in (MyRMBDistortion("gb", 2, seed=0), lambda im: corrupt(im, severity=2, corruption_name="gb")):
         with pytest.raises(error) as exc:
@@ -741,7 +741,7 @@ def test_an_export_replaces_only_an_earlier_export(tiny_build, tmp_path):
 
 def test_a_sample_id_that_is_not_its_rows_is_refused_before_it_names_a_file(tiny_build, tmp_path):
     """Issue 51: an id of ../../../ESCAPED (digests recomputed) wrote files outside --out."""
-    from myrmb_data.errors import MyRMBError
+    from myrmb_data.core.errors import MyRMBError
     from myrmb_data.exports import file_name
 
     bad = tmp_path / "bad.h5"

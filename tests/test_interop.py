@@ -16,9 +16,9 @@ import torch
 
 import myrmb_data
 from myrmb_data import distortions as D
-from myrmb_data.errors import MyRMBError
+from myrmb_data.core.errors import MyRMBError
+from myrmb_data.distortions.transforms import MyRMBDistortion, corrupt
 from myrmb_data.store import decode
-from myrmb_data.transforms import MyRMBDistortion, corrupt
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -218,7 +218,7 @@ def test_the_readme_quick_start_runs_as_written(policy_cache, tmp_path):
 def test_pyiqa_metrics_by_name_agree_with_pyiqa_itself(tiny_build, run_cli, metric):
     import pyiqa
 
-    from myrmb_data.criteria import criteria, minmax
+    from myrmb_data.iqa.criteria import criteria, minmax
     from myrmb_data.iqa.evaluate import per_sample_scores, select_rows
     from myrmb_data.store import KIND_DATASET, DatasetFile, open_file
 

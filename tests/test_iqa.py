@@ -11,11 +11,11 @@ from scipy import stats
 from skimage.metrics import peak_signal_noise_ratio, structural_similarity
 
 from myrmb_data import distortions as D
-from myrmb_data import seeding
-from myrmb_data.criteria import CRITERIA, bootstrap, criteria, fit_logistic4, minmax
-from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import file_sha256
+from myrmb_data.core import seeding
+from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.fileio import file_sha256
 from myrmb_data.iqa import classic, weights
+from myrmb_data.iqa.criteria import CRITERIA, bootstrap, criteria, fit_logistic4, minmax
 from myrmb_data.iqa.evaluate import evaluate, format_result, per_sample_scores
 from myrmb_data.sources import get_source
 

@@ -15,7 +15,7 @@ import pandas as pd
 import pytest
 from scipy import stats as sps
 
-from myrmb_data.judge import auc, judge_report, meaning
+from myrmb_data.stats.competence import auc, judge_report, meaning
 from myrmb_data.store import DatasetFile
 
 
@@ -162,8 +162,8 @@ def test_a_second_judge_labels_as_the_build_did(tiny_build, tiny_judges, tmp_pat
     """The build's own weights, saved as another checkpoint, re-label its rows to its own ED: the second
     judge runs at the build's precision (fp32 by default) and thread count, so agreement measures the
     judges, not the arithmetic."""
-    from myrmb_data.judge import agreement
-    from myrmb_data.reference_policy import load_checkpoint, save_checkpoint
+    from myrmb_data.judges.reference import load_checkpoint, save_checkpoint
+    from myrmb_data.stats.competence import agreement
 
     path, _ = tiny_build
     with h5py.File(path, "r") as f:

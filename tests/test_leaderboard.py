@@ -13,7 +13,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from myrmb_data import leaderboard as lb
-from myrmb_data.errors import MyRMBError
+from myrmb_data.core.errors import MyRMBError
 from myrmb_data.iqa.evaluate import per_sample_scores, read_predictions, select_rows
 from myrmb_data.store import KIND_DATASET, DatasetFile, decode, open_file
 

@@ -7,11 +7,11 @@ import pandas as pd
 import pytest
 import torch
 
-from myrmb_data import devices
-from myrmb_data.errors import MyRMBError
+from myrmb_data.core import devices
+from myrmb_data.core.errors import MyRMBError
 from myrmb_data.iqa.learned import IQAConfig, MultiViewIQA, load_iqa, predict_rows, read_iqa_checkpoint
 from myrmb_data.iqa.train import best_so_far, side_files, train_iqa
-from myrmb_data.presets import IQATraining, get_iqa_preset
+from myrmb_data.tasks.presets import IQATraining, get_iqa_preset
 
 
 def _batch(task: str, n: int = 2, seed: int = 0) -> dict:
@@ -231,7 +231,7 @@ def test_clipiqa_plus_fine_tunes_only_its_prompts(weight_home, tiny_build, tmp_p
     assert torch.equal(model.clip_iqa.clip.visual.conv1.weight, clip.visual.conv1.weight)  # CLIP frozen
     # a sample's score is the mean over its views of CLIP-IQA+ with the learned prompts
     ref = CLIPIQAPlus(prompts=state["ctx"]).eval()
-    from myrmb_data.dataset import MyRMBDataset
+    from myrmb_data.store.dataset import MyRMBDataset
 
     ds = MyRMBDataset(tiny_build[0], "low", split=None, keys=("images/wrist45", "images/wrist225"))
     item = ds[3]

@@ -9,10 +9,10 @@ import pytest
 from edits import edited
 
 from myrmb_data.build import BuildConfig, build_dataset
-from myrmb_data.errors import MyRMBError
-from myrmb_data.judge import judge_report, reliability, spearman_brown
-from myrmb_data.presets import get_preset
+from myrmb_data.core.errors import MyRMBError
+from myrmb_data.stats.competence import judge_report, reliability, spearman_brown
 from myrmb_data.store import JUDGE_PREFIX, DatasetFile, panel_ed, q_from_ed, validate
+from myrmb_data.tasks.presets import get_preset
 
 
 @pytest.fixture(scope="module")
@@ -147,7 +147,7 @@ def test_panel_sizes_and_checkpoint_counts_are_checked(tmp_path, policy_cache, r
 @pytest.mark.slow
 def test_a_sharded_panel_build_merges_to_the_single_build(panel_build, tmp_path):
     """Shards keep every judge's raw ED; the merge computes the panel over all rows, as one build does."""
-    from myrmb_data.shards import merge
+    from myrmb_data.build.shards import merge
 
     cfg = BuildConfig("synthetic", get_preset("tiny"), seed=0, judges=2)
     parts = [tmp_path / f"s{i}.h5" for i in (1, 2)]
@@ -165,9 +165,9 @@ def test_panel_harm_measures_the_label_against_every_judges_decisions(panel_buil
     from scipy.stats import mannwhitneyu, spearmanr
 
     from myrmb_data.build import run_policy
-    from myrmb_data.judge import meaning
-    from myrmb_data.panel_harm import _panel_criteria, panel_meaning
-    from myrmb_data.reference_policy import cache_dir, load_checkpoint
+    from myrmb_data.judges.reference import cache_dir, load_checkpoint
+    from myrmb_data.stats.competence import meaning
+    from myrmb_data.stats.panel_harm import _panel_criteria, panel_meaning
     from myrmb_data.tasks import task_spec
 
     path, _ = panel_build

@@ -2,7 +2,7 @@
 
 import torch
 
-from myrmb_data.policy import (
+from myrmb_data.judges.policy import (
     GroupNorm,
     Policy,
     PolicyConfig,
@@ -131,9 +131,9 @@ def test_the_judges_resnets_use_the_fast_groupnorm():
 
 
 def test_a_cached_judge_of_older_training_code_is_retrained_not_reused(monkeypatch):
-    from myrmb_data import reference_policy
-    from myrmb_data.presets import get_preset
+    from myrmb_data.judges import reference as reference_policy
     from myrmb_data.sources import get_source
+    from myrmb_data.tasks.presets import get_preset
 
     train = get_preset("tiny").policy("low")
     source = get_source("synthetic")
@@ -149,7 +149,7 @@ def test_a_narrow_resnet_is_torchvisions_resnet18_at_the_papers_width():
     # shapes, the same output for the same weights, and initialised from the same distributions.
     import torchvision
 
-    from myrmb_data.policy import NarrowResNet18, resnet18_gn
+    from myrmb_data.judges.policy import NarrowResNet18, resnet18_gn
 
     torch.manual_seed(0)
     ours, theirs = NarrowResNet18(64).eval(), resnet18_gn().eval()
@@ -173,7 +173,7 @@ def test_the_narrow_resnets_blocks_are_torchvisions_to_the_bit(monkeypatch):
     # be the one torchvision's block builds under the same seed, weight for weight
     from torchvision.models import resnet
 
-    from myrmb_data import policy
+    from myrmb_data.judges import policy
 
     torch.manual_seed(3)
     ours = policy.NarrowResNet18(16).eval()

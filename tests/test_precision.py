@@ -8,11 +8,12 @@ import numpy as np
 import pytest
 import torch
 
-from myrmb_data import devices, reference_policy, training
 from myrmb_data.build import BuildConfig
-from myrmb_data.errors import MyRMBError
-from myrmb_data.presets import LABEL_PRECISION, get_preset
+from myrmb_data.core import devices, training
+from myrmb_data.core.errors import MyRMBError
+from myrmb_data.judges import reference as reference_policy
 from myrmb_data.sources import get_source
+from myrmb_data.tasks.presets import LABEL_PRECISION, get_preset
 
 
 @pytest.fixture(params=[True, False], ids=["bf16-cpu", "avx2-cpu"])
@@ -70,7 +71,7 @@ def test_validation_passes_run_at_the_loops_precision(native):
     resolved, not the preset's wish: on an AVX2-only CPU emulated-bf16 validation ran 7.9x slower than
     fp32 and was about a third of `train-iqa --preset cpu`'s time."""
     from myrmb_data.iqa.train import val_loss
-    from myrmb_data.presets import get_iqa_preset
+    from myrmb_data.tasks.presets import get_iqa_preset
 
     model = LinearHead()
     trainer = training.Trainer(model, training.Optimisation(1e-3, 0.0, bf16=True), total_steps=4)

@@ -11,11 +11,11 @@ from edits import edited
 from installed import myrmb, ok, refused
 
 from myrmb_data.build import BuildConfig, assign_splits, label_chunk, resolve_panel
-from myrmb_data.errors import MyRMBError
-from myrmb_data.presets import get_preset
-from myrmb_data.progress import StageTimer
+from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.progress import StageTimer
 from myrmb_data.sources import get_source
 from myrmb_data.store import JUDGE_PREFIX, published
+from myrmb_data.tasks.presets import get_preset
 
 
 def _scale_ed(factor):
@@ -145,7 +145,7 @@ def test_the_independent_panel_beside_the_baselines_agrees_as_the_docs_say():
 
     repo = Path(__file__).resolve().parents[1]
     panel = pd.read_csv(repo / "baselines" / "independent-panel.csv")
-    (record,) = (repo / "myrmb_data" / "published").glob("*.json")
+    (record,) = (repo / "myrmb_data" / "store" / "published_builds").glob("*.json")
     for task, agreement in (("high", 0.879), ("low", 0.876)):
         pub = pd.read_csv(record.with_name(f"{record.stem}-{task}.csv.gz"))
         mine = panel[panel["task"] == task].set_index("sample_id")

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from myrmb_data.errors import MyRMBError
+from myrmb_data.core.errors import MyRMBError
 from myrmb_data.sources import get_source
 from myrmb_data.sources.luo import tool_frame_action
 from myrmb_data.sources.real import FramePlan

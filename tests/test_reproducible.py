@@ -11,13 +11,13 @@ import pytest
 import torch
 from installed import myrmb, ok, refused
 
-from myrmb_data import devices, kernels
 from myrmb_data.build import BuildConfig, judge_training
-from myrmb_data.compare import compare, label_agreement
-from myrmb_data.fileio import file_sha256
-from myrmb_data.presets import get_preset
-from myrmb_data.reference_policy import cache_key, training_on
+from myrmb_data.core import devices, kernels
+from myrmb_data.core.fileio import file_sha256
+from myrmb_data.judges.reference import cache_key, training_on
 from myrmb_data.sources import get_source
+from myrmb_data.store.compare import compare, label_agreement
+from myrmb_data.tasks.presets import get_preset
 
 
 def test_the_default_build_is_fp32_even_where_the_cpu_has_bf16(monkeypatch):

@@ -20,13 +20,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import TEMP_SUFFIX, atomic_target, file_sha256
-from myrmb_data.presets import get_preset
-from myrmb_data.shards import read_shard
+from myrmb_data.build.shards import read_shard
+from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.fileio import TEMP_SUFFIX, atomic_target, file_sha256
 from myrmb_data.sources.real import PNG_MAGIC, decode_image
 from myrmb_data.sources.tfrecord import iter_records, masked_crc, parse_example, write_record
 from myrmb_data.store import validate
+from myrmb_data.tasks.presets import get_preset
 
 MYRMB = shutil.which("myrmb")
 
@@ -530,8 +530,8 @@ def test_a_damaged_chunk_is_one_line_naming_field_and_rows(tiny_build, tmp_path)
 def test_a_damaged_chunk_read_by_a_dataloader_worker_is_still_one_line(tiny_build, tmp_path):
     import torch
 
-    from myrmb_data.dataset import MyRMBDataset
-    from myrmb_data.errors import user_message
+    from myrmb_data.core.errors import user_message
+    from myrmb_data.store.dataset import MyRMBDataset
 
     path = tmp_path / "rot.h5"
     _damaged_copy(tiny_build[0], path)
@@ -648,7 +648,7 @@ def test_a_full_published_checksum_is_checked_in_full(weight_home):
 def test_train_iqa_force_keeps_the_old_checkpoint_until_the_new_one_is_complete(tiny_build, tmp_path):
     from myrmb_data.iqa.learned import IQAConfig
     from myrmb_data.iqa.train import train_iqa
-    from myrmb_data.presets import get_iqa_preset
+    from myrmb_data.tasks.presets import get_iqa_preset
 
     out = tmp_path / "model.pt"
     out.write_bytes(b"the old checkpoint")
@@ -723,7 +723,7 @@ def test_a_folder_that_takes_no_files_is_one_line(tiny_build, tmp_path, run_cli)
 def test_a_checkpoint_written_twice_has_the_same_bytes(tmp_path):
     import torch
 
-    from myrmb_data import checkpoints
+    from myrmb_data.core import checkpoints
 
     info, tensors = {"format": "myrmb-test/1", "n": 3}, {"state_dict": {"w": torch.arange(6.0).reshape(2, 3)}}
     a = checkpoints.save(tmp_path / "a.pt", info, tensors)

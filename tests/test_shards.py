@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from myrmb_data.build import BuildConfig, shard_range
-from myrmb_data.errors import MyRMBError
-from myrmb_data.presets import get_preset
+from myrmb_data.core.errors import MyRMBError
 from myrmb_data.store import attrs_digest, content_digest
+from myrmb_data.tasks.presets import get_preset
 
 
 def test_shard_ranges_tile_whole_chunks():
@@ -100,7 +100,7 @@ def dask_client():
 def test_dask_build_survives_a_killed_worker_and_equals_the_single_build(
     tiny_build, dask_client, tmp_path, policy_cache
 ):
-    from myrmb_data.distributed import build_with_dask
+    from myrmb_data.build.distributed import build_with_dask
 
     cfg = BuildConfig("synthetic", get_preset("tiny"))
     pids = dask_client.run(os.getpid)

@@ -1,12 +1,15 @@
 """The redesign's promises about the code itself (issue 15), checked on the source so they stay true:
-one module reads the file layout, tasks' meanings live in ``tasks.py``, commands are thin, and calls
+one module reads the file layout, tasks' meanings live in the ``tasks`` package, commands are thin, and calls
 across modules name their arguments."""
 
 from __future__ import annotations
 
 import ast
+import re
 import typing
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1] / "myrmb_data"
 MODULES = sorted(ROOT.rglob("*.py"))
@@ -67,12 +70,12 @@ def task_branches(tree: ast.Module) -> list[str]:
 
 
 def test_task_meaning_lives_in_tasks_py():
-    """No task known by name outside tasks.py (see ``task_branches``), except where a source reads its
-    own files."""
+    """No task known by name outside the tasks package (see ``task_branches``), except where a source
+    reads its own files."""
     offenders = []
     for path in MODULES:
         rel = _rel(path)
-        if rel != "tasks.py" and not rel.startswith(TASK_BRANCHES_ALLOWED):
+        if not rel.startswith(("tasks/", *TASK_BRANCHES_ALLOWED)):
             offenders += [f"{rel}:{b}" for b in task_branches(_tree(path))]
     assert offenders == []
 
@@ -140,10 +143,13 @@ def test_commands_are_thin():
 
 
 def test_cli_choices_match_their_owners():
-    from myrmb_data import confidence, criteria, devices, execution, exports
+    from myrmb_data import exports
+    from myrmb_data.build import execution
     from myrmb_data.cli import options
-    from myrmb_data.iqa import learned
-    from myrmb_data.presets import DECISION_PRESETS, IQA_PRESETS
+    from myrmb_data.core import devices
+    from myrmb_data.iqa import criteria, learned
+    from myrmb_data.learning import confidence
+    from myrmb_data.tasks.presets import DECISION_PRESETS, IQA_PRESETS
 
     pairs = [
         (options.Precision, devices.PRECISIONS),
@@ -218,7 +224,7 @@ def test_the_checks_find_what_they_look_for():
     branch = ast.parse('def f(task):\n    return 1 if task == "high" else 2\n')
     assert task_branches(branch) == ['2 task == "high"'.replace('"', "'")]
     assert task_branches(ast.parse("def f(spec):\n    return spec.higher_is_better\n")) == []
-    call = "from myrmb_data.execution import run_build\nrun_build(a, b, c, d, e)\n"
+    call = "from myrmb_data.build.execution import run_build\nrun_build(a, b, c, d, e)\n"
     assert long_positional_calls(ast.parse(call)) == ["2 run_build (5)"]
     assert long_positional_calls(ast.parse(call.replace("d, e", "d, force=e"))) == []
     planted = {
@@ -247,3 +253,77 @@ def test_modules_and_functions_stay_small():
                 if n > 60:
                     long.append(f"{path.relative_to(ROOT.parent)}:{node.lineno} {node.name} ({n} lines)")
     assert not big and not long, big + long
+
+
+# The stages, foundations first: a package imports only those before it (docs/packages.md).
+PACKAGE_ORDER = (
+    "core",
+    "distortions",
+    "tasks",
+    "sources",
+    "store",
+    "judges",
+    "build",
+    "iqa",
+    "stats",
+    "learning",
+    "leaderboard",
+    "exports",
+    "cli",
+)
+
+
+def upward_imports(package: str, tree: ast.Module) -> list[str]:
+    """Imports in ``package`` of a package at or after it in ``PACKAGE_ORDER`` (other than itself)."""
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            targets = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+            targets = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+        else:
+            continue
+        for t in targets:
+            parts = t.split(".")
+            stage = parts[1] if parts[0] == "myrmb_data" and len(parts) > 1 else None
+            if stage in PACKAGE_ORDER and PACKAGE_ORDER.index(stage) > PACKAGE_ORDER.index(package):
+                found.append(f"{node.lineno} {t}")
+                break
+    return found
+
+
+def test_packages_import_only_those_above_them():
+    """The top level is the stages in ``PACKAGE_ORDER`` (and the public names' ``__init__``, the entry
+    point's ``__main__``), each importing only the packages before it; docs/packages.md lists them so."""
+    top = {p.name for p in ROOT.iterdir() if not p.name.startswith((".", "__pycache__"))}
+    assert top == {*PACKAGE_ORDER, "__init__.py", "__main__.py", "py.typed"}
+    offenders = []
+    for path in MODULES:
+        parts = path.relative_to(ROOT).parts
+        if len(parts) > 1:
+            offenders += [f"{_rel(path)}:{u}" for u in upward_imports(parts[0], _tree(path))]
+    assert offenders == []
+    documented = re.findall(r"^\| `([a-z]+)` \|", (ROOT.parent / "docs" / "packages.md").read_text(), re.M)
+    assert tuple(documented) == PACKAGE_ORDER
+    planted = ast.parse("def f():\n    from myrmb_data.build import run_policy\n")
+    assert upward_imports("judges", planted) == ["2 myrmb_data.build"]
+    assert upward_imports("iqa", planted) == []
+
+
+def test_the_flat_layouts_module_names_still_import_as_the_moved_modules():
+    """Code written against toolkit 0.3's flat layout keeps working: each old module name imports the
+    module at its new home (the same object), with a DeprecationWarning naming it."""
+    import importlib
+    import warnings
+
+    import myrmb_data
+
+    for old, new in myrmb_data._MOVED.items():
+        assert not (ROOT / f"{old.replace('.', '/')}.py").exists()
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            module = importlib.import_module(f"myrmb_data.{old}")
+        assert module is importlib.import_module(f"myrmb_data.{new}")
+        assert [str(w.message) for w in caught] == [f"myrmb_data.{old} is now myrmb_data.{new}"]
+    with pytest.raises(ModuleNotFoundError):
+        importlib.import_module("myrmb_data.no_such_module")

@@ -3,7 +3,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from myrmb_data.errors import MyRMBError
+from myrmb_data.core.errors import MyRMBError
 from myrmb_data.sources import get_source
 from myrmb_data.sources.report import majority_baseline_accuracy, skill_distribution, z_action_r2
 from myrmb_data.sources.synthetic import scene as sc

@@ -20,10 +20,10 @@ import signal
 import sys
 from types import FrameType
 
-from myrmb_data import signals
 from myrmb_data.cli import data, iqa, leaderboard, learning, weights  # noqa: F401  (they register commands)
 from myrmb_data.cli.app import app
-from myrmb_data.errors import MyRMBError, Terminated, user_message
+from myrmb_data.core import signals
+from myrmb_data.core.errors import MyRMBError, Terminated, user_message
 
 __all__ = ["app", "main", "run"]
 

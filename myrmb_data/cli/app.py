@@ -17,10 +17,25 @@ app.add_typer(experiment_app, name="experiment")
 app.add_typer(board_app, name="leaderboard")
 
 
+def version_report() -> str:
+    """The toolkit, the formats it writes, and the libraries its bytes and scores depend on."""
+    import platform
+
+    from myrmb_data import __version__
+    from myrmb_data.core.versions import library_versions
+    from myrmb_data.sources.synthetic.world import WORLD_VERSION
+    from myrmb_data.store import SCHEMA_VERSION
+
+    lines = [
+        f"myrmb {__version__} (dataset schema {SCHEMA_VERSION}, synthetic world {WORLD_VERSION})",
+        f"python {platform.python_version()}",
+    ]
+    lines += [f"{name} {v or 'not installed'}" for name, v in library_versions().items()]
+    return "\n".join(lines)
+
+
 def _version(value: bool) -> None:
     if value:
-        from myrmb_data.versions import version_report
-
         typer.echo(version_report())
         raise typer.Exit()
 

@@ -9,8 +9,8 @@ import typer
 
 from myrmb_data.cli import options as o
 from myrmb_data.cli.app import app
-from myrmb_data.errors import MyRMBError
-from myrmb_data.presets import LABEL_PRECISION
+from myrmb_data.core.errors import MyRMBError
+from myrmb_data.tasks.presets import LABEL_PRECISION
 
 
 @app.command()
@@ -25,9 +25,9 @@ def references(
     workers: int = o.WorkersOpt,
 ) -> None:
     """Write COUNT clean reference samples of TASK to an HDF5 file."""
-    from myrmb_data.progress import StageTimer
-    from myrmb_data.references import write_reference_file
+    from myrmb_data.core.progress import StageTimer
     from myrmb_data.sources import get_source
+    from myrmb_data.store.references import write_reference_file
 
     timer = StageTimer()
     src = get_source(source, trust_pickle)
@@ -49,8 +49,8 @@ def preview(
     force: bool = o.ForceOpt,
 ) -> None:
     """Draw a contact sheet of random reference samples with their labels."""
-    from myrmb_data.preview import preview_sheet
     from myrmb_data.sources import get_source
+    from myrmb_data.sources.preview import preview_sheet
 
     preview_sheet(get_source(source, trust_pickle), task, out, count=count, seed=seed, force=force)
     typer.echo(f"wrote {out}")
@@ -68,8 +68,8 @@ def show_distortions(
     force: bool = o.ForceOpt,
 ) -> None:
     """Draw every distortion type (rows) at every level (columns) on one reference view."""
-    from myrmb_data.preview import distortions_sheet
     from myrmb_data.sources import get_source
+    from myrmb_data.sources.preview import distortions_sheet
 
     src = get_source(source, trust_pickle)
     distortions_sheet(src, task, out, view=view, index=index, seed=seed, force=force)
@@ -85,7 +85,7 @@ def source_report(
     as_json: bool = o.JsonOpt,
 ) -> None:
     """How far the labels can be guessed without images: skill balance, majority baseline, z-only R^2."""
-    from myrmb_data.progress import StageTimer
+    from myrmb_data.core.progress import StageTimer
     from myrmb_data.sources import get_source
     from myrmb_data.sources.report import format_report
     from myrmb_data.sources.report import source_report as make_report
@@ -125,9 +125,9 @@ def build_dataset_cmd(
 ) -> None:
     """Build the MyRMB dataset: references, distortions, frozen-policy labels, into one HDF5 file."""
     from myrmb_data.build import BuildConfig
-    from myrmb_data.execution import Execution, run_build
-    from myrmb_data.presets import get_preset
-    from myrmb_data.progress import StageTimer
+    from myrmb_data.build.execution import Execution, run_build
+    from myrmb_data.core.progress import StageTimer
+    from myrmb_data.tasks.presets import get_preset
 
     policies = o.policies(policy, policy_high, policy_low)
     if judges is None and policies:  # checkpoints given: a panel of as many as given per task
@@ -161,8 +161,8 @@ def merge_cmd(
     force: bool = o.ForceOpt,
 ) -> None:
     """Merge the shards of a build into the dataset a single machine would have written."""
-    from myrmb_data.progress import StageTimer
-    from myrmb_data.shards import merge
+    from myrmb_data.build.shards import merge
+    from myrmb_data.core.progress import StageTimer
 
     timer = StageTimer()
     summary = merge(shards, out, force=force, timer=timer)
@@ -206,7 +206,7 @@ def validate(
 ) -> None:
     """Check schema, counts, ranges, NaN, split disjointness and the content digest, of a build or a
     shard; then say what vouches for the digest: --expect, the build manifest, or a published build."""
-    from myrmb_data.progress import StageTimer
+    from myrmb_data.core.progress import StageTimer
     from myrmb_data.store import validate as check
 
     rep = check(file, stage=StageTimer().stage, expect=expect)
@@ -230,8 +230,8 @@ def compare_cmd(
 ) -> None:
     """Compare two builds: same samples, byte-identical fields, and how close the labels are (largest
     absolute and relative ED and q difference, per-sample Spearman). Exit 1 when the contents differ."""
-    from myrmb_data.compare import compare, format_compare
-    from myrmb_data.progress import StageTimer
+    from myrmb_data.core.progress import StageTimer
+    from myrmb_data.store.compare import compare, format_compare
 
     rep = compare(a, b, stage=StageTimer().stage)
     typer.echo(json.dumps(rep, indent=2) if as_json else "\n".join(format_compare(rep)))
@@ -259,8 +259,8 @@ def export_cmd(
     force: bool = o.ForceOpt,
 ) -> None:
     """Export a build for Hugging Face `datasets`, pyiqa / KADID-10k image-folder loaders, or LeRobot."""
+    from myrmb_data.core.progress import StageTimer
     from myrmb_data.exports import export
-    from myrmb_data.progress import StageTimer
 
     timer = StageTimer()
     counts = export(
@@ -291,7 +291,7 @@ def card(
     check: bool = typer.Option(False, "--check", help="fail if the card is out of date"),
 ) -> None:
     """Rewrite the generated tables of DATASET_CARD.md from the code."""
-    from myrmb_data.card import checkout_card, update
+    from myrmb_data.exports.card import checkout_card, update
 
     path = path or checkout_card()
     current = update(path, check=check)
@@ -318,8 +318,8 @@ def judge_agreement(
     """Label reliability: a second, independently trained judge (or panel) re-labels a seeded subset of
     references; the Spearman of its label with the build's, per sample and per cell (like inter-rater
     agreement)."""
-    from myrmb_data.judge import agreement, format_agreement
-    from myrmb_data.progress import StageTimer
+    from myrmb_data.core.progress import StageTimer
+    from myrmb_data.stats.competence import agreement, format_agreement
 
     policies = o.policies(policy, policy_high, policy_low)
     if not policies:
@@ -345,8 +345,8 @@ def panel_harm(
 ) -> None:
     """Does a panel build's label track the harm to the panel's decisions? Every judge decides every row
     again; the label's criteria against the judges' mean harm, beside judge 0's (the decisions stored)."""
-    from myrmb_data.panel_harm import format_panel_meaning, panel_meaning
-    from myrmb_data.progress import StageTimer
+    from myrmb_data.core.progress import StageTimer
+    from myrmb_data.stats.panel_harm import format_panel_meaning, panel_meaning
 
     policies = o.policies(policy, [], [])
     rep = panel_meaning(file, policies, references=references, seed=seed, stage=StageTimer().stage)

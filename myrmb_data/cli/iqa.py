@@ -39,9 +39,9 @@ def eval_iqa(
     force: bool = o.ForceOpt,
 ) -> None:
     """Score an IQA method against MyRMB's quality labels: PLCC, SRCC, KRCC, RMSE, per type, intervals."""
+    from myrmb_data.core.progress import StageTimer
     from myrmb_data.iqa.evaluate import EvalRequest, format_result, run_eval, written_files
     from myrmb_data.iqa.registry import MethodOptions
-    from myrmb_data.progress import StageTimer
 
     req = EvalRequest(
         dataset=dataset,
@@ -90,7 +90,7 @@ def train_iqa_cmd(
     Under `torchrun --nproc-per-node N` the N processes share each batch (DDP)."""
     from myrmb_data.iqa.learned import IQAConfig
     from myrmb_data.iqa.train import side_files, train_iqa
-    from myrmb_data.presets import get_iqa_preset
+    from myrmb_data.tasks.presets import get_iqa_preset
 
     cfg = IQAConfig(task, model, multimodal)
     tr = get_iqa_preset(preset, cfg.task)
@@ -118,8 +118,8 @@ def predict_iqa_cmd(
     force: bool = o.ForceOpt,
 ) -> None:
     """Predict the quality of every sample of a split (a predictions file for eval-iqa and submit)."""
+    from myrmb_data.core.progress import StageTimer
     from myrmb_data.iqa.learned import write_predictions
-    from myrmb_data.progress import StageTimer
 
     n = write_predictions(
         checkpoint,

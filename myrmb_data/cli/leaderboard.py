@@ -9,7 +9,7 @@ import typer
 
 from myrmb_data.cli import options as o
 from myrmb_data.cli.app import app, board_app
-from myrmb_data.errors import MyRMBError
+from myrmb_data.core.errors import MyRMBError
 
 
 @app.command()

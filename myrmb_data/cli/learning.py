@@ -24,9 +24,9 @@ def train_reference_policy_cmd(
 ) -> None:
     """Train a frozen reference policy (Luo et al.'s architecture) on clean data.
     Under `torchrun --nproc-per-node N` the N processes share each batch (DDP)."""
-    from myrmb_data.presets import get_preset
-    from myrmb_data.reference_policy import train_and_save
+    from myrmb_data.judges.reference import train_and_save
     from myrmb_data.sources import get_source
+    from myrmb_data.tasks.presets import get_preset
 
     train = get_preset(preset).policy(task)
     with o.training_run(device) as (dev, timer, main):
@@ -48,7 +48,7 @@ def freeze_judge_cmd(
 ) -> None:
     """Store a trained reference policy as a shippable judge: its large weight tensors in fp16 (the
     stored weights are then the judge; labels are still computed in fp32)."""
-    from myrmb_data.frozen import freeze
+    from myrmb_data.judges.frozen import freeze
 
     sha, _ = freeze(checkpoint, out, force=force)
     typer.echo(f"wrote {out} (sha256 {sha})")
@@ -71,8 +71,8 @@ def train_policy_cmd(
 ) -> None:
     """Train a decision model with the confidence-based framework (or its baseline variants).
     Under `torchrun --nproc-per-node N` the N processes share each batch (DDP)."""
-    from myrmb_data.confidence import DecisionConfig, train_policy
-    from myrmb_data.presets import get_decision_preset
+    from myrmb_data.learning.confidence import DecisionConfig, train_policy
+    from myrmb_data.tasks.presets import get_decision_preset
 
     cfg = DecisionConfig(task, variant, quality_embedding)
     tr = get_decision_preset(preset, cfg.task)
@@ -98,9 +98,9 @@ def experiment_decision(
 ) -> None:
     """Train every variant with the same seeds; write the decision tables and the quality-group figure.
     A killed experiment continues with --resume (only its unfinished runs are trained)."""
-    from myrmb_data.experiment import run_experiment, runs_plan
+    from myrmb_data.core.progress import StageTimer
     from myrmb_data.iqa.evaluate import checkpoints_by_task
-    from myrmb_data.progress import StageTimer
+    from myrmb_data.learning.experiment import run_experiment, runs_plan
 
     by_task = checkpoints_by_task(iqa)
     timer = StageTimer()

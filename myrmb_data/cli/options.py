@@ -16,14 +16,14 @@ from typing import Literal
 
 import typer
 
-from myrmb_data.devices import DEVICE_HELP, resolve_device
-from myrmb_data.errors import MyRMBError
+from myrmb_data.core.devices import DEVICE_HELP, resolve_device
+from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.fileio import require_file, require_folder
 from myrmb_data.exports import FORMATS
-from myrmb_data.fileio import require_file, require_folder
 from myrmb_data.iqa.registry import METHODS
-from myrmb_data.presets import IQA_PRESETS, PRESETS
 from myrmb_data.store import COMPRESSIONS, SPLITS
 from myrmb_data.tasks import TASKS
+from myrmb_data.tasks.presets import IQA_PRESETS, PRESETS
 
 Task = Literal[tuple(TASKS)]  # type: ignore[valid-type]
 TaskOrBoth = Literal[(*TASKS, "both")]  # type: ignore[valid-type]
@@ -154,8 +154,8 @@ def split_or_all(split: str) -> str | None:
 def training_run(device: str) -> Iterator[tuple[str, object, bool]]:
     """(device, stage timer, is rank 0) of a training command on its resolved ``--device``, inside
     torchrun's process group when launched by it; only rank 0 shows progress."""
-    from myrmb_data.progress import StageTimer
-    from myrmb_data.training import is_main, process_group
+    from myrmb_data.core.progress import StageTimer
+    from myrmb_data.core.training import is_main, process_group
 
     with process_group(device) as dev:
         main = is_main()

@@ -14,8 +14,8 @@ from myrmb_data.cli.app import weights_app
 def weights_status(weights_dir: Path = o.WeightsDirOpt) -> None:
     """Per method: the files it needs, their canonical names and checksums, and where they are looked for;
     then the shipped judges that label the default build."""
-    from myrmb_data import frozen
     from myrmb_data.iqa.registry import describe_methods, method_line
+    from myrmb_data.judges import frozen
 
     for m in describe_methods(weights_dir):
         typer.echo(method_line(m))

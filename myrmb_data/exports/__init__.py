@@ -30,9 +30,9 @@ import cv2
 import numpy as np
 
 from myrmb_data import __version__
-from myrmb_data.errors import MyRMBError, require_extra
-from myrmb_data.fileio import atomic_folder, read_json
-from myrmb_data.progress import no_stage
+from myrmb_data.core.errors import MyRMBError, require_extra
+from myrmb_data.core.fileio import atomic_folder, read_json
+from myrmb_data.core.progress import no_stage
 from myrmb_data.store import DatasetFile
 
 # format -> (module that writes it, the optional package it needs as (module, extra) or None)

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from myrmb_data.errors import MyRMBError
+from myrmb_data.core.errors import MyRMBError
 from myrmb_data.exports import BLOCK, file_name, png_bytes
 from myrmb_data.store import INDEX_COLUMNS, JUDGE_PREFIX, SPLITS, DatasetFile, q_from_ed
 from myrmb_data.tasks import TASKS, task_spec

@@ -15,14 +15,14 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from myrmb_data import __version__
-from myrmb_data.card import CITATION, LICENSE, fields_markdown
-from myrmb_data.dataset import REFERENCE_PREFIX, key_name
+from myrmb_data.core.errors import MyRMBError
 from myrmb_data.distortions import MAX_LEVEL, table_markdown
-from myrmb_data.errors import MyRMBError
 from myrmb_data.exports import BLOCK, png_bytes
-from myrmb_data.heads import Categorical
+from myrmb_data.exports.card import CITATION, LICENSE, fields_markdown
 from myrmb_data.store import DISTORTION_NONE, SPLITS, DatasetFile, fields
+from myrmb_data.store.dataset import REFERENCE_PREFIX, key_name
 from myrmb_data.tasks import SKILLS, TASKS, task_spec
+from myrmb_data.tasks.heads import Categorical
 
 SHARD_ROWS = 2000  # rows per Parquet file (about 400 MB of PNG views and references for the high level)
 HF_SPLITS = {"train": "train", "val": "validation", "test": "test"}  # file split -> the Hub's name

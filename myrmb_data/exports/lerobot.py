@@ -39,13 +39,13 @@ import numpy as np
 import pandas as pd
 
 from myrmb_data import distortions as D
-from myrmb_data.errors import MyRMBError
+from myrmb_data.core.errors import MyRMBError
 from myrmb_data.exports import png_bytes
 from myrmb_data.exports.hf import HF_SPLITS, LEVEL_NAMES
-from myrmb_data.heads import Categorical
 from myrmb_data.sources import Episode, episodes_of, get_source
 from myrmb_data.store import DISTORTION_NONE, SPLITS, DatasetFile
 from myrmb_data.tasks import IMAGE_SIZE, TASKS, task_spec
+from myrmb_data.tasks.heads import Categorical
 
 CODEBASE_VERSION = "v3.0"
 CHUNKS_SIZE = 1000

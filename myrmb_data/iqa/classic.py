@@ -9,7 +9,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from myrmb_data.images import check_images
+from myrmb_data.core.images import check_images
 
 SSIM_WINDOW, SSIM_SIGMA, SSIM_K1, SSIM_K2 = 11, 1.5, 0.01, 0.03
 _GAUSS = cv2.getGaussianKernel(SSIM_WINDOW, SSIM_SIGMA).astype(np.float32)

@@ -24,8 +24,8 @@ import torch
 import torchvision
 from torch.nn import functional as F
 
-from myrmb_data.errors import require_extra
-from myrmb_data.images import to_unit
+from myrmb_data.core.errors import require_extra
+from myrmb_data.core.images import to_unit
 from myrmb_data.iqa.base import PIQ_FR
 from myrmb_data.iqa.weights import locate
 

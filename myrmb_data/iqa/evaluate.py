@@ -9,7 +9,7 @@
    References are left out by default; with ``include_references`` a reference scores against
    itself, and an infinite PSNR (identical images) is set to the largest finite PSNR evaluated, so that
    references tie with the best distorted sample instead of stretching the scale.
-3. Criteria (``myrmb_data.criteria``) against the stored ``q``, per task, per distortion type, with 95%
+3. Criteria (``myrmb_data.iqa.criteria``) against the stored ``q``, per task, per distortion type, with 95%
    bootstrap intervals resampled over references.
 """
 
@@ -29,12 +29,12 @@ import numpy as np
 import pandas as pd
 
 from myrmb_data import __version__
-from myrmb_data.criteria import FITS, NORMALISATIONS, bootstrap, criteria, normalise
-from myrmb_data.errors import MyRMBError, require_extra
-from myrmb_data.fileio import atomic_target, check_csv, check_writable, require_file
+from myrmb_data.core.errors import MyRMBError, require_extra
+from myrmb_data.core.fileio import atomic_target, check_csv, check_writable, require_file
+from myrmb_data.core.progress import no_stage
+from myrmb_data.iqa.criteria import FITS, NORMALISATIONS, bootstrap, criteria, normalise
 from myrmb_data.iqa.registry import MethodOptions, get_method
 from myrmb_data.iqa.weights import locate
-from myrmb_data.progress import no_stage
 from myrmb_data.store import DatasetFile
 from myrmb_data.tasks import TASKS, task_spec
 

@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from myrmb_data.errors import MyRMBError, require_extra
-from myrmb_data.images import to_unit
+from myrmb_data.core.errors import MyRMBError, require_extra
+from myrmb_data.core.images import to_unit
 
 PREFIX = "pyiqa:"
 BATCH = 32

@@ -23,15 +23,16 @@ import numpy as np
 import torch
 from torch import nn
 
-from myrmb_data import __version__, checkpoints
-from myrmb_data.dataset import key_name
-from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import file_sha256
-from myrmb_data.policy import HIDDEN, HIST_EMB, Z_DIM, MultiViewEncoder, check_width, mlp
-from myrmb_data.presets import PAPER_WIDTH
+from myrmb_data import __version__
+from myrmb_data.core import checkpoints
+from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.fileio import file_sha256
+from myrmb_data.core.training import to_device
+from myrmb_data.judges.policy import HIDDEN, HIST_EMB, Z_DIM, MultiViewEncoder, check_width, mlp
 from myrmb_data.store import SCHEMA_VERSION
+from myrmb_data.store.dataset import key_name
 from myrmb_data.tasks import HISTORY_LEN, SKILLS, task_spec
-from myrmb_data.training import to_device
+from myrmb_data.tasks.presets import PAPER_WIDTH
 
 IQA_FORMAT = "myrmb-iqa/1"
 MODELS = ("mviqa", "clipiqa+")
@@ -220,7 +221,7 @@ def predict_rows(
     Every batch the model sees has exactly ``batch`` rows (the last one padded with copies of its last
     row): convolution kernels are chosen by the batch size and round differently (by up to 1e-6 here),
     so a row's prediction would otherwise depend on which other rows were asked for with it."""
-    from myrmb_data.dataset import MyRMBDataset
+    from myrmb_data.store.dataset import MyRMBDataset
 
     ds = MyRMBDataset(dataset, cfg.task, split=None, keys=cfg.input_keys)
     model.eval()
@@ -271,8 +272,8 @@ def write_predictions(
     """``myrmb predict-iqa``: a ``sample_id,score`` CSV of the model's q^ on a split; returns the rows."""
     import pandas as pd
 
-    from myrmb_data.fileio import atomic_target, check_writable
-    from myrmb_data.progress import no_stage
+    from myrmb_data.core.fileio import atomic_target, check_writable
+    from myrmb_data.core.progress import no_stage
     from myrmb_data.store import DatasetFile
 
     check_writable(out, force, [dataset, checkpoint])

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from myrmb_data.errors import MyRMBError, install_hint
+from myrmb_data.core.errors import MyRMBError, install_hint
 from myrmb_data.iqa.base import PIQ_FR, Citation, Method, MethodOptions
 from myrmb_data.iqa.weights import register_weight_file
 

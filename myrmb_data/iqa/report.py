@@ -6,9 +6,9 @@ from pathlib import Path
 
 import pandas as pd
 
-from myrmb_data.criteria import CRITERIA
-from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import atomic_target, check_writable, read_json, same_file
+from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.fileio import atomic_target, check_writable, read_json, same_file
+from myrmb_data.iqa.criteria import CRITERIA
 from myrmb_data.tasks import TASKS
 
 # What a result was scored against: one table compares methods on the same build, split and labels.

@@ -13,8 +13,8 @@ import cv2
 import numpy as np
 import torch
 
-from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import atomic_target, check_folder
+from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.fileio import atomic_target, check_folder
 from myrmb_data.iqa.learned import IQAConfig, load_iqa
 from myrmb_data.store import DatasetFile
 

@@ -23,10 +23,11 @@ import numpy as np
 import pandas as pd
 import torch
 
-from myrmb_data import checkpoints
-from myrmb_data.dataset import MyRMBDataset
-from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import atomic_target, check_writable
+from myrmb_data.core import checkpoints
+from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.fileio import atomic_target, check_writable
+from myrmb_data.core.seeding import shuffled
+from myrmb_data.core.training import Optimisation, Trainer, is_main
 from myrmb_data.iqa.learned import (
     IQAConfig,
     build_model,
@@ -37,10 +38,9 @@ from myrmb_data.iqa.learned import (
     to_batch,
     trainable_state,
 )
-from myrmb_data.presets import IQATraining
-from myrmb_data.seeding import shuffled
 from myrmb_data.store import dataset_digest
-from myrmb_data.training import Optimisation, Trainer, is_main
+from myrmb_data.store.dataset import MyRMBDataset
+from myrmb_data.tasks.presets import IQATraining
 
 RESUME_FORMAT = "myrmb-iqa-resume/1"
 

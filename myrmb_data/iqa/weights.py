@@ -19,8 +19,15 @@ import os
 import shutil
 from pathlib import Path
 
-from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import atomic_target, check_folder, file_sha256, make_folder, read_json, require_file
+from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.fileio import (
+    atomic_target,
+    check_folder,
+    file_sha256,
+    make_folder,
+    read_json,
+    require_file,
+)
 from myrmb_data.iqa.base import WeightFile
 
 WEIGHTS: dict[str, WeightFile] = {

@@ -17,10 +17,9 @@ import pandas as pd
 from pydantic import ValidationError
 
 from myrmb_data import __version__
-from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import atomic_target, check_csv, file_sha256, make_folder, read_json, require_file
+from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.fileio import atomic_target, check_csv, file_sha256, make_folder, read_json, require_file
 from myrmb_data.iqa.evaluate import MAX_PREDICTIONS_BYTES, evaluate
-from myrmb_data.judge import reliability
 from myrmb_data.leaderboard.pages import board_json, read_board_json, render_html, render_markdown
 from myrmb_data.leaderboard.records import (
     BOARD_SPLIT,
@@ -33,6 +32,7 @@ from myrmb_data.leaderboard.records import (
     parse_meta,
     slugify,
 )
+from myrmb_data.stats.competence import reliability
 from myrmb_data.store import DatasetFile, dataset_digest
 from myrmb_data.tasks import TASKS, task_spec
 

@@ -8,9 +8,9 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
-from myrmb_data.criteria import CRITERIA, LOWER_IS_BETTER, RANKED_BY
-from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import read_json
+from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.fileio import read_json
+from myrmb_data.iqa.criteria import CRITERIA, LOWER_IS_BETTER, RANKED_BY
 from myrmb_data.leaderboard.records import (
     _ENTRY_KEYS,
     BOARD_FORMAT,

@@ -11,9 +11,9 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from myrmb_data.criteria import CRITERIA, RANKED_BY
-from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import require_file
+from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.fileio import require_file
+from myrmb_data.iqa.criteria import CRITERIA, RANKED_BY
 from myrmb_data.tasks import TASKS
 
 BOARD_SPLIT = "test"

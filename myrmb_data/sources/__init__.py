@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from myrmb_data.errors import MyRMBError
+from myrmb_data.core.errors import MyRMBError
 from myrmb_data.sources.base import Episode, ReferenceBatch, ReferenceSource, episodes_of
 from myrmb_data.tasks import TASKS
 

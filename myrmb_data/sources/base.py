@@ -8,7 +8,7 @@ from typing import Protocol
 
 import numpy as np
 
-from myrmb_data.errors import MyRMBError
+from myrmb_data.core.errors import MyRMBError
 from myrmb_data.tasks import TaskSpec, task_spec
 
 # Where each reference came from, stored beside it: the episode and the step inside it.

@@ -32,8 +32,8 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import require_file, require_folder
+from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.fileio import require_file, require_folder
 from myrmb_data.sources.base import Episode, ReferenceBatch
 from myrmb_data.sources.real import DECISION_FPS, ROUTING_FPS, FramePlan, check_array, check_images
 from myrmb_data.tasks import HISTORY_LEN, SKILLS

@@ -22,8 +22,8 @@ from collections.abc import Sequence
 import cv2
 import numpy as np
 
-from myrmb_data.errors import MyRMBError
-from myrmb_data.seeding import rng
+from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.seeding import rng
 from myrmb_data.tasks import IMAGE_SIZE
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

@@ -110,7 +110,7 @@ def format_report(rep: dict) -> list[str]:
 def source_report(source, count: int, seed: int, stage=None) -> dict:
     """The report over ``count`` samples per task of a source (images not rendered where it can skip
     them); ``stage`` (``progress.StageTimer.stage``) shows each task's sampling."""
-    from myrmb_data.progress import no_stage
+    from myrmb_data.core.progress import no_stage
 
     kw = {"render_images": False} if source.name == "synthetic" else {}
     arrays = {}

@@ -23,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import require_folder
+from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.fileio import require_folder
 from myrmb_data.sources.base import Episode, ReferenceBatch
 from myrmb_data.sources.real import ROUTING_FPS, FramePlan, decode_image
 from myrmb_data.sources.tfrecord import iter_records, parse_example

@@ -19,8 +19,8 @@ from pathlib import Path
 import crc32c
 import numpy as np
 
-from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import require_file
+from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.fileio import require_file
 
 _MASK_DELTA = 0xA282EAD8
 

@@ -12,7 +12,11 @@ Four modules, each using only those above it:
   Dataset and DATASET_CARD.md read), derived from the task and distortion registries;
 - ``integrity``: opening a file safely, its typed attributes, its digests and ``validate``;
 - ``reader``: ``DatasetFile``, the one door every other module reads a build through;
-- ``writer``: references files and ``DatasetWriter``.
+- ``writer``: references files and ``DatasetWriter``;
+- ``published``: the published builds' labels, which ``validate --expect`` checks a rebuild against.
+
+Above them: ``references`` (``myrmb references``: a source's clean samples written to a references file),
+``dataset`` (``MyRMBDataset``, the PyTorch Dataset) and ``compare`` (``myrmb compare``).
 """
 
 from myrmb_data.store.integrity import (  # noqa: F401

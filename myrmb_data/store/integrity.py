@@ -15,9 +15,9 @@ from typing import TYPE_CHECKING
 import h5py
 import numpy as np
 
+from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.fileio import require_file
 from myrmb_data.distortions import MAX_LEVEL
-from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import require_file
 from myrmb_data.store.schema import (
     DEFAULT_PARAMS,
     DISTORTION_NONE,
@@ -295,7 +295,7 @@ def trusted_digest(path: Path, digest: str, expect: str | None = None) -> str | 
         return f"the expected digest {want[:16]}..."
     manifest = Path(f"{path}.build.json")
     if manifest.is_file():
-        from myrmb_data.fileio import read_json
+        from myrmb_data.core.fileio import read_json
 
         recorded = read_json(manifest, "build manifest")
         recorded = recorded.get("content_digest") if isinstance(recorded, dict) else None

@@ -19,14 +19,14 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import atomic_target, check_folder, file_sha256, read_json
+from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.fileio import atomic_target, check_folder, file_sha256, read_json
 from myrmb_data.store import integrity
 from myrmb_data.store.integrity import file_judges, file_params
 from myrmb_data.store.schema import KIND_DATASET, fields
 from myrmb_data.tasks import TASKS
 
-PUBLISHED_DIR = Path(__file__).resolve().parent.parent / "published"
+PUBLISHED_DIR = Path(__file__).resolve().parent / "published_builds"
 FOLDER_VARIABLE = "MYRMB_PUBLISHED"  # a folder of more published records (one's own builds')
 RECORD_FORMAT = "myrmb-published-build/1"
 # A label may differ from the published one by this share of its field's largest value in the task (q:

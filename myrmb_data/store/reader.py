@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 import h5py
 import numpy as np
 
-from myrmb_data.errors import MyRMBError
+from myrmb_data.core.errors import MyRMBError
 from myrmb_data.sources.base import PROVENANCE, ReferenceBatch
 from myrmb_data.store.integrity import (
     attr,

@@ -10,9 +10,9 @@ import h5py
 import numpy as np
 
 from myrmb_data import __version__
-from myrmb_data.errors import MyRMBError
-from myrmb_data.fileio import atomic_target
-from myrmb_data.progress import no_stage
+from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.fileio import atomic_target
+from myrmb_data.core.progress import no_stage
 from myrmb_data.sources.base import PROVENANCE, ReferenceBatch
 from myrmb_data.store.integrity import attrs_digest, content_digest
 from myrmb_data.store.schema import (

@@ -12,7 +12,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from myrmb_data.seeding import rng as make_rng
+from myrmb_data.core.seeding import rng as make_rng
 from myrmb_data.sources.synthetic.geometry import NEAR, Camera, box_faces, clip_polygon_near
 
 SUPERSAMPLE = 2

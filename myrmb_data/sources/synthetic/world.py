@@ -9,14 +9,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from myrmb_data.errors import MyRMBError
-from myrmb_data.seeding import rng as make_rng
+from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.seeding import rng as make_rng
+from myrmb_data.core.workers import worker_pool
 from myrmb_data.sources.base import Episode, ReferenceBatch
 from myrmb_data.sources.synthetic import scene as sc
 from myrmb_data.sources.synthetic.expert import DT, N_CLIPS, TaskState, route_rollout, run_episode
 from myrmb_data.sources.synthetic.render import render
 from myrmb_data.tasks import IMAGE_SIZE, task_spec
-from myrmb_data.workers import worker_pool
 
 CHUNK = 32  # samples per worker task
 
