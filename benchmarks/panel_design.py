@@ -25,18 +25,17 @@ from myrmb_data.build import BuildConfig, build_dataset, judge_training
 from myrmb_data.judges.reference import cache_dir, cache_key
 from myrmb_data.sources import get_source
 from myrmb_data.stats.competence import judge_report, spearman_brown
-from myrmb_data.tasks import TASKS, BuildNumbers, task_spec
-from myrmb_data.tasks.presets import PRESETS, Preset
+from myrmb_data.tasks import TASKS
+from myrmb_data.tasks.presets import PRESETS, Preset, register_preset
 
 
 def register(width: int, references: int) -> Preset:
     """A preset ``panel-wW``: the paper preset's judge training at ``width``, ``references`` per task."""
     name = f"panel-w{width}"
-    for task in TASKS:
-        spec = task_spec(task)
-        paper = spec.build_numbers("paper").policy
-        spec.build[name] = BuildNumbers(references, replace(paper, width=width))
-    PRESETS[name] = Preset(name)
+    if name not in PRESETS:
+        rows = PRESETS["paper"].tasks.items()
+        tasks = {t: replace(r, references=references, judge=replace(r.judge, width=width)) for t, r in rows}
+        register_preset(Preset(name, tasks=tasks))
     return PRESETS[name]
 
 

@@ -58,7 +58,8 @@ __all__ = ["__version__", *_EXPORTS, *_RENAMED]
 _MOVED = {
     **{m: f"core.{m}" for m in ("errors", "fileio", "seeding", "progress", "versions", "devices")},
     **{m: f"core.{m}" for m in ("kernels", "signals", "workers", "images", "checkpoints", "training")},
-    **{m: f"tasks.{m}" for m in ("heads", "recipes", "presets")},
+    **{m: f"tasks.{m}" for m in ("heads", "presets")},
+    "recipes": "tasks.presets",
     "preview": "sources.preview",
     "transforms": "distortions.transforms",
     "albu": "distortions.albu",

@@ -8,9 +8,9 @@ import torch
 from scipy import ndimage, stats
 
 from myrmb_data.sources.synthetic import world
-from myrmb_data.tasks import TASKS, BuildNumbers, Feature, TaskSpec, register_task
+from myrmb_data.tasks import TASKS, Feature, TaskSpec, register_task, unregister_task
 from myrmb_data.tasks.heads import Categorical
-from myrmb_data.tasks.presets import PolicyTraining
+from myrmb_data.tasks.presets import PRESETS, PolicyTraining, TaskNumbers
 
 TOY = TaskSpec(
     "toy",
@@ -23,8 +23,12 @@ TOY = TaskSpec(
     label="side",
     head=Categorical(("left", "right"), "side"),
     fusion="mean",
-    build={"tiny": BuildNumbers(8, PolicyTraining(n_train=32, n_val=16, steps=3, batch=8, lr=1e-3, width=8))},
 )
+TOY_NUMBERS = {
+    "tiny": TaskNumbers(
+        references=8, judge=PolicyTraining(n_train=32, n_val=16, steps=3, batch=8, lr=1e-3, width=8)
+    )
+}
 
 
 def _toy_sample(w, seed: int, stream: str, i: int, draw: bool) -> dict[str, np.ndarray]:
@@ -43,10 +47,10 @@ def _toy_sample(w, seed: int, stream: str, i: int, draw: bool) -> dict[str, np.n
 
 @pytest.fixture
 def toy_task():
-    register_task(TOY)
+    register_task(TOY, numbers=TOY_NUMBERS)
     world.register_sampler("toy", _toy_sample)
     yield TOY
-    del TASKS["toy"]
+    unregister_task("toy")
     world.unregister_sampler("toy")
 
 
@@ -88,6 +92,11 @@ def test_a_task_without_a_sampler_or_with_a_bad_spec_is_refused(toy_task):
         register_task(TOY)
     with pytest.raises(MyRMBError, match="label 'nope' is not one of its features"):
         register_task(replace(TOY, name="toy2", label="nope"))
+    with pytest.raises(MyRMBError, match="task 'toy3': unknown presets huge; valid: paper, cpu, tiny"):
+        register_task(replace(TOY, name="toy3"), numbers={"huge": TOY_NUMBERS["tiny"]})
+    assert "toy3" not in TASKS and PRESETS["tiny"].tasks["toy"] == TOY_NUMBERS["tiny"]
+    with pytest.raises(MyRMBError, match="unknown build preset 'paper' for task toy; valid presets: tiny"):
+        PRESETS["paper"].count("toy")
     world.unregister_sampler("toy")
     with pytest.raises(MyRMBError, match="no sampler for task 'toy'"):
         SyntheticSource().references("toy", [0], seed=0)

@@ -149,7 +149,7 @@ def test_cli_choices_match_their_owners():
     from myrmb_data.core import devices
     from myrmb_data.iqa import criteria, learned
     from myrmb_data.learning import confidence
-    from myrmb_data.tasks.presets import DECISION_PRESETS, IQA_PRESETS
+    from myrmb_data.tasks.presets import BUILD_PRESETS, DECISION_PRESETS, IQA_PRESETS
 
     pairs = [
         (options.Precision, devices.PRECISIONS),
@@ -158,6 +158,7 @@ def test_cli_choices_match_their_owners():
         (options.IQAModel, learned.MODELS),
         (options.Variant, confidence.VARIANTS),
         (options.ExportFormat, exports.FORMATS),
+        (options.BuildPreset, BUILD_PRESETS),
         (options.TrainPreset, tuple(IQA_PRESETS)),
         (options.TrainPreset, tuple(DECISION_PRESETS)),
     ]

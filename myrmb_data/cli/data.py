@@ -99,7 +99,7 @@ def build_dataset_cmd(
     out: Path = typer.Option(Path("myrmb.h5"), "--out", help="HDF5 file to write"),
     source: str = o.SourceOpt,
     trust_pickle: bool = o.TrustOpt,
-    preset: o.BuildPreset = typer.Option("paper", "--preset", help="paper: 56,992 samples; tiny: 520"),
+    preset: o.BuildPreset = typer.Option("paper", "--preset", help=o.BUILD_PRESET_HELP),
     seed: int = o.SeedOpt,
     policy: list[str] = o.PolicyOpt,
     policy_high: list[Path] = o.PolicyHighOpt,

@@ -23,13 +23,14 @@ from myrmb_data.exports import FORMATS
 from myrmb_data.iqa.registry import METHODS
 from myrmb_data.store import COMPRESSIONS, SPLITS
 from myrmb_data.tasks import TASKS
-from myrmb_data.tasks.presets import IQA_PRESETS, PRESETS
+from myrmb_data.tasks.presets import BUILD_PRESETS, IQA_PRESETS, PRESETS, samples
 
 Task = Literal[tuple(TASKS)]  # type: ignore[valid-type]
 TaskOrBoth = Literal[(*TASKS, "both")]  # type: ignore[valid-type]
 Split = Literal[(*SPLITS, "all")]  # type: ignore[valid-type]
-BuildPreset = Literal[tuple(PRESETS)]  # type: ignore[valid-type]
-TrainPreset = Literal[tuple(IQA_PRESETS)]  # type: ignore[valid-type]
+BuildPreset = Literal[BUILD_PRESETS]  # type: ignore[valid-type]
+TrainPreset = Literal[IQA_PRESETS]  # type: ignore[valid-type]
+BUILD_PRESET_HELP = "; ".join(f"{p}: {samples(PRESETS[p]):,} samples" for p in BUILD_PRESETS)
 Compression = Literal[tuple(COMPRESSIONS)]  # type: ignore[valid-type]
 ExportFormat = Literal[FORMATS]  # type: ignore[valid-type]
 Precision = Literal["auto", "fp32", "bf16"]  # devices.PRECISIONS

@@ -34,7 +34,7 @@ from torch import nn
 
 from myrmb_data.tasks import FUSIONS, HISTORY_LEN, SKILLS, task_spec
 from myrmb_data.tasks.heads import Head
-from myrmb_data.tasks.recipes import PAPER_WIDTH
+from myrmb_data.tasks.presets import PAPER_WIDTH
 
 Z_DIM = 64
 HIST_EMB = 4
