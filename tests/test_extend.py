@@ -138,8 +138,8 @@ def edge_method(tmp_path):
     method = Method(
         "toy-edges",
         "fr",
-        True,
-        lambda o: EdgeScorer(locate("toy_edges", o.weights_dir)),
+        higher_is_better=True,
+        make=lambda o: EdgeScorer(locate("toy_edges", o.weights_dir)),
         weights=lambda o: ("toy_edges",),
         weight_files=(weight,),
         description="edge-map difference (toy)",

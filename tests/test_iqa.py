@@ -358,3 +358,27 @@ def test_bad_eval_arguments(tiny_build, run_cli):
     assert code == 2 and "valid: none, logistic4" in err
     code, _, err = run_cli("eval-iqa", "--method", "ssim", "--dataset", path, "--split", "dev")
     assert code == 2 and "'dev' is not one of 'train', 'val', 'test', 'all'" in err
+
+
+def test_each_builtin_method_is_one_declaration_of_all_its_facts():
+    """A built-in's citation, direction and weight files (with checksums) are in its one ``Method``
+    declaration: the weight files a method asks for are its own, every known file is some method's, and
+    the direction is a named field (a bare positional one is refused)."""
+    import dataclasses
+
+    from myrmb_data.iqa.base import Method, MethodOptions
+    from myrmb_data.iqa.builtins import BUILTINS, LPIPS_NETS
+    from myrmb_data.iqa.weights import WEIGHTS
+
+    declared = {w.key: w for m in BUILTINS for w in m.weight_files}
+    assert declared == WEIGHTS
+    for m in BUILTINS:
+        assert m.cite is not None and m.cite.title
+        own = {w.key for w in m.weight_files}
+        nets = LPIPS_NETS if m.name == "lpips" else {"alex": None}
+        for net in nets:
+            assert set(m.weights(MethodOptions(net=net))) <= own, m.name
+    assert all(w.sha256 is None or len(w.sha256) in (8, 64) for w in WEIGHTS.values())
+    with pytest.raises(TypeError):
+        Method("x", "fr", True, lambda o: None)
+    assert "higher_is_better" in {f.name for f in dataclasses.fields(Method) if f.kw_only}

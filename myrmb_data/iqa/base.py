@@ -5,7 +5,7 @@ registry, so the registry can import them (when a method is made) without a cycl
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import KW_ONLY, dataclass
 from pathlib import Path
 from typing import Protocol
 
@@ -63,9 +63,12 @@ class WeightFile:
 
 @dataclass(frozen=True)
 class Method:
+    """An IQA method: one declaration of everything the toolkit knows about it (``iqa.builtins``)."""
+
     name: str
     kind: str  # "fr" or "nr"
-    higher_is_better: bool
+    _: KW_ONLY
+    higher_is_better: bool  # which way its raw score runs
     make: Callable[[MethodOptions], FRScorer | NRScorer | SampleScorer]
     weights: Callable[[MethodOptions], tuple[str, ...]] = lambda opts: ()
     description: str = ""
@@ -81,14 +84,3 @@ class Method:
     cite: Citation | None = None
     # weight files the method brings that the toolkit does not already know (``weights``' keys name them)
     weight_files: tuple[WeightFile, ...] = ()
-
-
-# piq's weight-free full-reference metrics (extra baselines): name -> (piq function, higher is better,
-# scores in [0, 1]: FSIM and HaarPSI are similarities bounded by 1; VIF exceeds 1 on contrast gains and
-# GMSD is a deviation, lower is better)
-PIQ_FR = {
-    "gmsd": ("gmsd", False, False),
-    "vif": ("vif_p", True, False),
-    "fsim": ("fsim", True, True),
-    "haarpsi": ("haarpsi", True, True),
-}

@@ -71,3 +71,13 @@ def ssim(ref: np.ndarray, dist: np.ndarray) -> np.ndarray:
         den = (mx * mx + my * my + c1) * (sxx + syy + c2)
         out[i] = float(np.mean((num / den)[r:-r, r:-r], dtype=np.float64))
     return out
+
+
+class PairScorer:
+    """A full-reference method over a function of this module (``psnr``, ``ssim``), by name."""
+
+    def __init__(self, fn: str) -> None:
+        self.fn = {"psnr": psnr, "ssim": ssim}[fn]
+
+    def score_group(self, ref: np.ndarray, dist: np.ndarray) -> np.ndarray:
+        return self.fn(ref, dist)

@@ -26,14 +26,9 @@ from torch.nn import functional as F
 
 from myrmb_data.core.errors import require_extra
 from myrmb_data.core.images import to_unit
-from myrmb_data.iqa.base import PIQ_FR
+from myrmb_data.iqa.builtins import LPIPS_NETS
 from myrmb_data.iqa.weights import locate
 
-LPIPS_BACKBONES = {
-    "alex": ("alexnet", torchvision.models.alexnet),
-    "vgg": ("vgg16", torchvision.models.vgg16),
-    "squeeze": ("squeezenet1_1", torchvision.models.squeezenet1_1),
-}
 BATCH = 64
 
 
@@ -45,8 +40,7 @@ def lpips_model(net: str = "alex", weights_dir: Path | None = None):
     """The lpips package's LPIPS v0.1 with the backbone's weights loaded from the verified file."""
     import lpips
 
-    key, _ = LPIPS_BACKBONES[net]
-    state = load_torchvision_state(key, weights_dir)
+    state = load_torchvision_state(LPIPS_NETS[net].key, weights_dir)
     model = lpips.LPIPS(net=net, pretrained=True, pnet_rand=True, verbose=False)
     # lpips cuts torchvision's `features` into slices that keep the layers' original indices as names.
     feats = {k[len("features.") :]: v for k, v in state.items() if k.startswith("features.")}
@@ -223,10 +217,12 @@ class CLIPIQAScorer:
 
 # Weight-free full-reference metrics of piq that work at 128 px: name -> (piq function, higher is better).
 class PiqScorer:
-    def __init__(self, name: str, device: str = "cpu") -> None:
+    """One of piq's weight-free full-reference metrics, by its function's name (``piq.gmsd``)."""
+
+    def __init__(self, fn: str, device: str = "cpu") -> None:
         import piq
 
-        self.fn = getattr(piq, PIQ_FR[name][0])
+        self.fn = getattr(piq, fn)
         self.device = device
 
     @torch.inference_mode()

@@ -97,8 +97,8 @@ def make_method(name: str):
     return Method(
         name,
         "fr" if conf.get("metric_mode") == "FR" else "nr",
-        not conf.get("lower_better", False),
-        lambda o: PyiqaScorer(metric, o.device),
+        higher_is_better=not conf.get("lower_better", False),
+        make=lambda o: PyiqaScorer(metric, o.device),
         description=f"pyiqa.create_metric({metric!r})",
         requires=("pyiqa", "pyiqa"),
     )

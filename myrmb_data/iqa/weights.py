@@ -30,62 +30,8 @@ from myrmb_data.core.fileio import (
 )
 from myrmb_data.iqa.base import WeightFile
 
-WEIGHTS: dict[str, WeightFile] = {
-    w.key: w
-    for w in (
-        WeightFile(
-            key="alexnet",
-            filename="alexnet-owt-7be5be79.pth",
-            cache="torch_hub",
-            url="https://download.pytorch.org/models/alexnet-owt-7be5be79.pth",
-            sha256="7be5be79",
-            description="torchvision AlexNet, ImageNet (LPIPS alex backbone)",
-        ),
-        WeightFile(
-            key="vgg16",
-            filename="vgg16-397923af.pth",
-            cache="torch_hub",
-            url="https://download.pytorch.org/models/vgg16-397923af.pth",
-            sha256="397923af8e79cdbb6a7127f12361acd7a2f83e06b05044ddf496e83de57a5bf0",
-            description="torchvision VGG16, ImageNet (LPIPS vgg and DISTS backbone)",
-        ),
-        WeightFile(
-            key="squeezenet1_1",
-            filename="squeezenet1_1-b8a52dc0.pth",
-            cache="torch_hub",
-            url="https://download.pytorch.org/models/squeezenet1_1-b8a52dc0.pth",
-            sha256="b8a52dc0",
-            description="torchvision SqueezeNet 1.1, ImageNet (LPIPS squeeze backbone)",
-        ),
-        WeightFile(
-            key="dists",
-            filename="dists_weights.pt",
-            cache="torch_hub",
-            url="https://github.com/photosynthesis-team/piq/releases/download/v0.4.1/dists_weights.pt",
-            sha256=None,
-            description="DISTS alpha/beta layer weights, as piq releases them",
-            tensors=(("alpha", (1, 1475, 1, 1)), ("beta", (1, 1475, 1, 1))),  # 1475: VGG16's channels + RGB
-        ),
-        WeightFile(
-            key="clip_rn50",
-            filename="RN50.pt",
-            cache="clip",
-            url="https://openaipublic.azureedge.net/clip/models/"
-            "afeb0e10f9e5a86da6080e35cf09123aca3b358a0c3e3b6c78a7b63bc04b6762/RN50.pt",
-            sha256="afeb0e10f9e5a86da6080e35cf09123aca3b358a0c3e3b6c78a7b63bc04b6762",
-            description="OpenAI CLIP ResNet-50 (CLIP-IQA+ backbone)",
-        ),
-        WeightFile(
-            key="clipiqa_plus_prompts",
-            filename="CLIP-IQA+_learned_prompts-603f3273.pth",
-            cache="pyiqa",
-            url="https://github.com/chaofengc/IQA-PyTorch/releases/download/v0.1-weights/"
-            "CLIP-IQA+_learned_prompts-603f3273.pth",
-            sha256="603f3273",
-            description="CLIP-IQA+ learned prompt context, as pyiqa releases it",
-        ),
-    )
-}
+# Every weight file a registered method loads (the built-ins' are declared with them, ``iqa.builtins``).
+WEIGHTS: dict[str, WeightFile] = {}
 
 
 def register_weight_file(w: WeightFile) -> WeightFile:
