@@ -133,16 +133,22 @@ def tiny_build(run_dir, policy_cache):
 
 @pytest.fixture(scope="session")
 def tiny_judges(tiny_build, policy_cache) -> dict[str, Path]:
-    """The cached checkpoint of each judge that labelled the tiny build (the cache also holds the
-    judges that other tests' seeds and sources trained)."""
+    """The cached checkpoint of each judge that labelled the tiny build: the file its configuration is
+    cached under (the cache also holds the judges that other tests' seeds and sources trained, some with
+    the same bytes under another configuration's name)."""
+    from myrmb_data.judges.reference import cache_key
+    from myrmb_data.sources import get_source
     from myrmb_data.store import DatasetFile
+    from myrmb_data.tasks.presets import get_preset
 
     with DatasetFile(tiny_build[0]) as f:
         used = {task: p["sha256"] for task, p in f.attrs["policies"].items()}
-    return {
-        task: next(p for p in policy_cache.glob(f"policies/{task}-*.pt") if file_sha256(p) == sha)
-        for task, sha in used.items()
-    }
+    out = {}
+    for task, sha in used.items():
+        key = cache_key(task, get_source("synthetic"), 0, get_preset("tiny").policy(task))
+        out[task] = policy_cache / "policies" / f"{task}-{key}.pt"
+        assert file_sha256(out[task]) == sha, task
+    return out
 
 
 @pytest.fixture(scope="session")

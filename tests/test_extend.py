@@ -8,7 +8,7 @@ import torch
 from scipy import ndimage, stats
 
 from myrmb_data.sources.synthetic import world
-from myrmb_data.tasks import TASKS, Feature, TaskSpec, register_task, unregister_task
+from myrmb_data.tasks import TASKS, Dense, Feature, TaskSpec, register_task, unregister_task
 from myrmb_data.tasks.heads import Categorical
 from myrmb_data.tasks.presets import PRESETS, PolicyTraining, TaskNumbers
 
@@ -16,7 +16,9 @@ TOY = TaskSpec(
     "toy",
     ("wrist45",),
     (
-        Feature("z", np.dtype(np.float32), (), "end-effector (fingertip) height, metres"),
+        Feature("z", np.dtype(np.float32), (), "end-effector (fingertip) height, metres", Dense(64)),
+        # an input of the toy task's own, which its policy reads (a task owns its inputs)
+        Feature("gap", np.dtype(np.float32), (2,), "a toy input: z doubled and the step mod 7", Dense(8)),
         Feature("side", np.dtype(np.int8), (), "which way the expert moves the gripper: 0 left, 1 right"),
     ),
     "toy: which way the gripper goes, from one wrist camera",
@@ -36,6 +38,7 @@ def _toy_sample(w, seed: int, stream: str, i: int, draw: bool) -> dict[str, np.n
     low = world._low_sample(w, seed, f"toy-{stream}", i, draw)
     out = {
         "z": low["z"],
+        "gap": np.array([2 * low["z"], low["step"] % 7], np.float32),
         "side": np.int8(low["action"][1] > 0),
         "episode": low["episode"],
         "step": low["step"],
@@ -72,14 +75,50 @@ def test_a_registered_task_is_built_validated_labelled_and_evaluated(toy_task, t
         side, ed = f.column("toy", "side"), f.column("toy", "ed")
         pred, correct = f.column("toy", "policy_side"), f.column("toy", "policy_correct")
         assert "images/wrist225" not in f.fields("toy")  # one view
+        gap, steps = f.column("toy", "gap"), f.column("toy", "step")
     assert set(np.unique(side)) <= {0, 1} and np.array_equal(correct, pred == side)
     refs = idx["level"].to_numpy() == 0
     assert (ed[refs] == 0).all() and (ed[~refs] > 0).all()  # labelled by the toy judge's embeddings
     report = judge_report(path)["toy"]["competence"]
     assert report["noun"] == "side" and set(report["recall"]) == {"left", "right"}
+    assert gap.shape == (8 * 26, 2) and np.array_equal(gap[:, 1], steps % 7)  # stored as sampled
     res = mr.evaluate(path, "toy", method="psnr", split=None, n_boot=0)
     assert res["task"] == "toy" and res["n"] == int((~refs).sum())
     assert -1 <= res["criteria"]["srcc"] <= 1
+    out = mr.export(path, "hf", tmp_path / "hf")
+    assert (tmp_path / "hf" / "toy").is_dir(), out
+
+
+def test_a_tasks_own_input_is_read_by_its_policy(toy_task):
+    """The toy task's ``gap`` reaches the policy's MLP through its declared encoding: it is one of the
+    policy's inputs, has its own layer, and moving it moves the decision embedding."""
+    from myrmb_data.judges.policy import Policy, PolicyConfig
+
+    torch.manual_seed(0)
+    policy = Policy(PolicyConfig.for_task("toy", width=8)).eval()
+    assert policy.input_keys == ("images/wrist45", "z", "gap")
+    assert policy.input_gap.weight.shape == (8, 2) and policy.norm.normalized_shape == (8 * 8 + 64 + 8,)
+    batch = {
+        "images/wrist45": torch.randint(0, 256, (2, 128, 128, 3), dtype=torch.uint8),
+        "z": torch.tensor([0.1, 0.1]),
+        "gap": torch.tensor([[0.2, 1.0], [0.2, 1.0]]),
+    }
+    moved = {**batch, "gap": torch.tensor([[0.2, 1.0], [0.2, 5.0]])}
+    with torch.no_grad():
+        a, b = policy.embed(batch), policy.embed(moved)
+    assert torch.equal(a[0], b[0]) and not torch.equal(a[1], b[1])
+
+
+def test_an_input_without_an_encoding_is_refused():
+    from dataclasses import replace
+
+    from myrmb_data.core.errors import MyRMBError
+
+    unread = replace(TOY.features[1], encoding=None)
+    spec = replace(TOY, name="toy4", features=(TOY.features[0], unread, TOY.features[2]))
+    with pytest.raises(MyRMBError, match="task 'toy4': its inputs gap have no encoding"):
+        register_task(spec)
+    assert "toy4" not in TASKS
 
 
 def test_a_task_without_a_sampler_or_with_a_bad_spec_is_refused(toy_task):

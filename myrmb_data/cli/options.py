@@ -39,7 +39,9 @@ Executor = Literal["local", "dask"]  # execution.EXECUTORS
 IQAModel = Literal["mviqa", "clipiqa+"]  # iqa.learned.MODELS
 Variant = Literal["baseline", "quality", "confidence"]  # confidence.VARIANTS
 
-TaskOpt = typer.Option("high", "--task", help="high (skill selection) or low (routing)")
+TaskOpt = typer.Option(
+    next(iter(TASKS)), "--task", help=" or ".join(f"{t} ({spec.description})" for t, spec in TASKS.items())
+)
 JudgesOpt = typer.Option(
     None,
     "--judges",

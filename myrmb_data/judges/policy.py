@@ -27,16 +27,17 @@ What the head outputs, its loss, its decision and the decision's score are the t
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import torch
 from torch import nn
 
-from myrmb_data.tasks import FUSIONS, HISTORY_LEN, SKILLS, task_spec
+from myrmb_data.tasks import FUSIONS, Dense, Feature, Tokens, task_spec
 from myrmb_data.tasks.heads import Head
 from myrmb_data.tasks.presets import PAPER_WIDTH
 
-Z_DIM = 64
+Z_DIM = 64  # the learned IQA model's own z and history encoders (``iqa.learned``)
 HIST_EMB = 4
 HIDDEN = (256, 256)
 # Images are uint8 RGB; the encoders see (x / 255 - 0.5) / 0.25.
@@ -67,9 +68,15 @@ class PolicyConfig:
         return cls(task, spec.views, spec.fusion, "history" in spec.input_names, width)
 
     @property
+    def inputs(self) -> tuple[Feature, ...]:
+        """The non-image inputs a policy of this config reads: its task's (``TaskSpec.inputs``), the
+        skill history only where ``history`` (a recorded choice of the judges' configs)."""
+        return tuple(f for f in task_spec(self.task).inputs if f.name != "history" or self.history)
+
+    @property
     def input_keys(self) -> tuple[str, ...]:
-        """The batch fields a policy of this config reads: its views, z and (high level) the history."""
-        return tuple(f"images/{v}" for v in self.views) + ("z",) + (("history",) if self.history else ())
+        """The batch fields a policy of this config reads: its views, then its non-image inputs."""
+        return tuple(f"images/{v}" for v in self.views) + tuple(f.name for f in self.inputs)
 
     @property
     def decision_head(self) -> Head:
@@ -234,6 +241,24 @@ class MultiViewEncoder(nn.Module):
         return self.fuse(self.per_view(images))
 
 
+# The modules of Luo et al.'s inputs keep the names the shipped judges' state dicts use.
+_MODULE_NAMES = {"z": "z_fc", "history": "hist_emb"}
+
+
+def input_module_name(f: Feature) -> str:
+    return _MODULE_NAMES.get(f.name, f"input_{f.name}")
+
+
+def input_encoder(f: Feature) -> tuple[nn.Module, int]:
+    """The layer that reads input ``f`` (``Feature.encoding``), and the width of what it gives."""
+    values = int(math.prod(f.shape))
+    if isinstance(f.encoding, Dense):
+        return nn.Linear(values, f.encoding.dim), f.encoding.dim
+    if isinstance(f.encoding, Tokens):
+        return nn.Embedding(f.encoding.vocabulary, f.encoding.dim), f.encoding.dim * values
+    raise ValueError(f"input {f.name!r} has no encoding")
+
+
 class Policy(nn.Module):
     """A reference policy; ``forward`` returns (head output, 256-d decision embedding)."""
 
@@ -242,11 +267,11 @@ class Policy(nn.Module):
         self.cfg = cfg
         self.extra_dim = extra_dim  # an extra embedding concatenated before the MLP (the IQA model's)
         self.encoder = MultiViewEncoder(cfg.views, cfg.fusion, cfg.width)
-        self.z_fc = nn.Linear(1, Z_DIM)
-        width = self.encoder.out_dim + Z_DIM + extra_dim
-        if cfg.history:
-            self.hist_emb = nn.Embedding(len(SKILLS) + 1, HIST_EMB)  # history token k + 1 is skill k
-            width += HIST_EMB * HISTORY_LEN
+        width = self.encoder.out_dim + extra_dim
+        for f in cfg.inputs:  # in the task's order, which is also the order of initialisation
+            module, dim = input_encoder(f)
+            self.add_module(input_module_name(f), module)
+            width += dim
         self.norm = nn.LayerNorm(width)  # see the module docstring
         self.mlp = mlp(width)
         self.head = nn.Linear(HIDDEN[-1], cfg.decision_head.out_dim)
@@ -256,12 +281,18 @@ class Policy(nn.Module):
         return self.cfg.input_keys
 
     def views_and_features(self, batch: dict[str, torch.Tensor]) -> tuple[list[torch.Tensor], torch.Tensor]:
-        """Each view's image feature, and the MLP's input: fused view features, z embedding and (high
-        level) history embedding."""
+        """Each view's image feature, and the MLP's input: the fused view features, then each non-image
+        input read by its encoder (z, and at the high level the skill history)."""
         views = self.encoder.per_view({v: batch[f"images/{v}"] for v in self.cfg.views})
-        parts = [self.encoder.fuse(views), self.z_fc(batch["z"].float().unsqueeze(1))]
-        if self.cfg.history:
-            parts.append(self.hist_emb(batch["history"].long()).flatten(1))
+        parts = [self.encoder.fuse(views)]
+        for f in self.cfg.inputs:
+            x, module = batch[f.name], getattr(self, input_module_name(f))
+            n = len(x)
+            parts.append(
+                module(x.float().reshape(n, -1))
+                if isinstance(f.encoding, Dense)
+                else module(x.long()).reshape(n, -1)
+            )
         if self.extra_dim:
             parts.append(batch["extra"].float())
         return views, torch.cat(parts, dim=1)

@@ -27,11 +27,29 @@ FUSIONS = ("mean", "concat")  # how a policy combines its views' features (``jud
 
 
 @dataclass(frozen=True)
+class Dense:
+    """A policy reads a float input through one linear layer to ``dim`` features."""
+
+    dim: int
+
+
+@dataclass(frozen=True)
+class Tokens:
+    """A policy reads an integer input as tokens 0 .. ``vocabulary`` - 1, each embedded in ``dim``
+    features, concatenated."""
+
+    vocabulary: int
+    dim: int
+
+
+@dataclass(frozen=True)
 class Feature:
     name: str
     dtype: np.dtype
     shape: tuple[int, ...]  # per sample
     description: str
+    # how a policy reads it, for every non-image feature but the label (``judges.policy.Policy``)
+    encoding: Dense | Tokens | None = None
 
 
 @dataclass(frozen=True)
@@ -74,9 +92,14 @@ class TaskSpec:
         return f"{self.metric_label.split()[-1]} {'drop' if self.higher_is_better else 'rise'}"
 
     @property
+    def inputs(self) -> tuple[Feature, ...]:
+        """The non-image inputs of the task's policy: every feature but the label, each with its
+        ``encoding``."""
+        return tuple(f for f in self.features if f.name != self.label)
+
+    @property
     def input_names(self) -> tuple[str, ...]:
-        """The non-image inputs of the task's policy: every feature but the label."""
-        return tuple(f.name for f in self.features if f.name != self.label)
+        return tuple(f.name for f in self.inputs)
 
     def harm(self, reference, value):
         """How much worse ``value`` is than ``reference`` in the metric (positive = worse)."""
@@ -87,7 +110,8 @@ class TaskSpec:
         return tuple(self.image_feature(v) for v in self.views) + self.features
 
 
-_Z = Feature("z", np.dtype(np.float32), (), "end-effector (fingertip) height, metres")
+# Luo et al.: z -> Dense(64)
+_Z = Feature("z", np.dtype(np.float32), (), "end-effector (fingertip) height, metres", Dense(64))
 
 TASKS: dict[str, TaskSpec] = {}
 
@@ -102,6 +126,12 @@ def register_task(spec: TaskSpec, numbers: dict[str, TaskNumbers] | None = None)
         raise MyRMBError(f"task {spec.name!r}: a task needs an identifier for a name and at least one view")
     if spec.label not in {f.name for f in spec.features}:
         raise MyRMBError(f"task {spec.name!r}: its label {spec.label!r} is not one of its features")
+    unread = [f.name for f in spec.inputs if not isinstance(f.encoding, (Dense, Tokens))]
+    if unread:
+        raise MyRMBError(
+            f"task {spec.name!r}: its inputs {', '.join(unread)} have no encoding (Dense or Tokens): "
+            "a policy would not read them"
+        )
     if spec.fusion not in FUSIONS:
         raise MyRMBError(f"task {spec.name!r}: fusion must be {' or '.join(FUSIONS)}, got {spec.fusion!r}")
     add_task_numbers(spec.name, numbers or {})
@@ -127,6 +157,7 @@ register_task(
                 np.dtype(np.int8),
                 (HISTORY_LEN,),
                 "last six executed skills, oldest first: 0 padding, k+1 skill k",
+                Tokens(len(SKILLS) + 1, 4),  # Luo et al.: Embedding(5, 4), flattened to 24
             ),
             Feature(
                 "skill", np.dtype(np.int8), (), "expert's skill: 0 Route, 1 Pickup, 2 Perturb, 3 Go Next"
