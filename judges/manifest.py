@@ -1,5 +1,6 @@
-"""Write myrmb_judges/MANIFEST.json from the frozen judge files beside it, and print the ``frozen.PANEL``
-entries that pin them (judges/make.sh runs it last).
+"""Write myrmb_judges/MANIFEST.json from the frozen judge files beside it, and print each task's
+``shipped`` entries of the paper preset that pin them (``myrmb_data/tasks/presets.py``; judges/make.sh
+runs it last).
 
     python judges/manifest.py
 """
@@ -39,10 +40,11 @@ def main() -> None:
             }
         )
     (HERE / "MANIFEST.json").write_text(json.dumps({"panel": "1", "judges": judges}, indent=1) + "\n")
-    for j in judges:
-        print(f'    FrozenJudge("{j["task"]}", {j["seed"]}, "{j["key"]}",')
-        print(f'                "{j["sha256"]}",')
-        print(f'                "{j["fp32_sha256"]}"),')
+    for task in dict.fromkeys(j["task"] for j in judges):
+        print(f'    "{task}": (')
+        for j in (j for j in judges if j["task"] == task):
+            print(f'        ShippedJudge({j["seed"]}, "{j["key"]}", "{j["sha256"]}", "{j["fp32_sha256"]}"),')
+        print("    ),")
 
 
 if __name__ == "__main__":

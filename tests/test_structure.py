@@ -15,9 +15,11 @@ ROOT = Path(__file__).resolve().parents[1] / "myrmb_data"
 MODULES = sorted(ROOT.rglob("*.py"))
 # Seed keys are variadic by design: rng(seed, "iqa-epoch", task, epoch).
 VARIADIC_KEYS = {"rng", "make_rng", "shuffled"}
-# Sources read files whose layout differs per task (Luo et al.'s pickles, RLDS episodes, the synthetic
-# world's samplers): that knowledge is theirs.
-TASK_BRANCHES_ALLOWED = ("sources/",)
+# A task's name may be written only where its meaning lives: the tasks package, and its own source code
+# (the readers of files whose layout is the task's: the synthetic world's samplers, Luo et al.'s release,
+# the RLDS copy). The command line's two per-task flags of old (--policy-high, --policy-low) name theirs.
+TASK_NAMES_ALLOWED = ("tasks/", "sources/synthetic/world.py", "sources/luo.py", "sources/rlds.py")
+LEGACY_FLAGS = {"cli/options.py": 2}
 
 
 def _tree(path: Path) -> ast.Module:
@@ -69,14 +71,24 @@ def task_branches(tree: ast.Module) -> list[str]:
     return found
 
 
+def task_name_literals(tree: ast.Module) -> list[str]:
+    """Every string constant in a module that is a built-in task's name."""
+    return [f"{n.lineno}" for n in ast.walk(tree) if _is_task_name(n)]
+
+
 def test_task_meaning_lives_in_tasks_py():
-    """No task known by name outside the tasks package (see ``task_branches``), except where a source
-    reads its own files."""
+    """No task known by name outside the tasks package and the tasks' own sources: neither a branch on
+    one (``task_branches``) nor any other literal of its name."""
     offenders = []
     for path in MODULES:
         rel = _rel(path)
-        if not rel.startswith(("tasks/", *TASK_BRANCHES_ALLOWED)):
-            offenders += [f"{rel}:{b}" for b in task_branches(_tree(path))]
+        if rel.startswith(TASK_NAMES_ALLOWED):
+            continue
+        tree = _tree(path)
+        offenders += [f"{rel}:{b}" for b in task_branches(tree)]
+        literals = task_name_literals(tree)
+        if len(literals) > LEGACY_FLAGS.get(rel, 0):
+            offenders += [f"{rel}:{n}" for n in literals]
     assert offenders == []
 
 
@@ -225,6 +237,7 @@ def test_the_checks_find_what_they_look_for():
     branch = ast.parse('def f(task):\n    return 1 if task == "high" else 2\n')
     assert task_branches(branch) == ['2 task == "high"'.replace('"', "'")]
     assert task_branches(ast.parse("def f(spec):\n    return spec.higher_is_better\n")) == []
+    assert task_name_literals(ast.parse('f(task="low")\n"high level"\n')) == ["1"]
     call = "from myrmb_data.build.execution import run_build\nrun_build(a, b, c, d, e)\n"
     assert long_positional_calls(ast.parse(call)) == ["2 run_build (5)"]
     assert long_positional_calls(ast.parse(call.replace("d, e", "d, force=e"))) == []

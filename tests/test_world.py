@@ -5,7 +5,7 @@ import pytest
 
 from myrmb_data.core.errors import MyRMBError
 from myrmb_data.sources import get_source
-from myrmb_data.sources.report import majority_baseline_accuracy, skill_distribution, z_action_r2
+from myrmb_data.sources.report import class_shares, majority_baseline_accuracy, z_action_r2
 from myrmb_data.sources.synthetic import scene as sc
 from myrmb_data.sources.synthetic.expert import (
     DT,
@@ -224,7 +224,7 @@ def test_failures_are_visible_in_the_images():
 
 
 def test_skill_balance(high_labels):
-    dist = skill_distribution(high_labels["skill"])
+    dist = class_shares(high_labels["skill"])
     assert min(dist.values()) >= 0.10, dist
 
 

@@ -21,6 +21,7 @@ from myrmb_data.core import checkpoints
 from myrmb_data.core.errors import MyRMBError
 from myrmb_data.core.fileio import check_writable, file_sha256, require_file
 from myrmb_data.judges.reference import CHECKPOINT_FORMAT, description_key, training_description
+from myrmb_data.tasks.presets import PRESETS
 
 PACKAGE = "myrmb_judges"  # the import name; the distribution is myrmb-judges
 FOLDER_VARIABLE = "MYRMB_JUDGES"  # a folder that holds the files instead of the installed package
@@ -45,53 +46,11 @@ class FrozenJudge:
         return f"{self.task}-{self.seed}.pt"
 
 
-# The panel of version 1: three width-32 judges per task of the default build (synthetic world, paper
-# preset, seed 0: seeds 0, 1, 2), each trained by ``myrmb train-reference-policy --seed S`` on 2 threads
-# with the kernels pinned to AVX2 (``judges/make.sh``), on a 2-core AMD EPYC (AVX2, no AVX-512), 2026-12-23.
-# Judge 0 of each task is the single judge of toolkit 0.2's default build (its fp32 SHA-256 is that one).
-PANEL: tuple[FrozenJudge, ...] = (
-    FrozenJudge(
-        "high",
-        0,
-        "e25511cb023577b6",
-        "b45b7e7f3a4e8ac62af5a3fef0dd6469d142fa12e7d33d95b762644db7673815",
-        "2eabb1c912e82365d0f78007893c6a773f498f30ec941a725741de422f2897aa",
-    ),
-    FrozenJudge(
-        "high",
-        1,
-        "61e2c3d2018d6dc3",
-        "47928f209d81fe90041028420acc3c386f878935c678a0819fa86ed14ee03a70",
-        "2d62076718f5988dd13db517841c39dadb0db3a02534a9f5e66b58235327e030",
-    ),
-    FrozenJudge(
-        "high",
-        2,
-        "1b3e51656e576576",
-        "a2bdd200836ab75205e9b1107f286bb3625b37af22f897bf557953e1fb261f76",
-        "23d321890bf62ac0d23c3b8a63fb9565f20530bcc633da5e77352d8cd1ef4ee8",
-    ),
-    FrozenJudge(
-        "low",
-        0,
-        "efe77df95578e5de",
-        "1eed66b49612e5d6456460232883a0a8c526696c7436757cd0b8c584be9446dd",
-        "e5e6c7d518f1cb6596b24a23963712b13071f354c5c6c9d456408685251a43a8",
-    ),
-    FrozenJudge(
-        "low",
-        1,
-        "09a1b61d35c5536d",
-        "3a3359ca39cd3317b2b51e2b023348bafa0ba728c0810dd062f5ca98609ef878",
-        "50ce1c761c9dc1252a9022051268347b6643a3b57e1e148036a06dd1c554c2b7",
-    ),
-    FrozenJudge(
-        "low",
-        2,
-        "3a38afa9e680a3af",
-        "d2405420ea955b74cd030b0d6f92732f26ff3b49eb3187833900d553b4529ea3",
-        "2a0dc2c0b0ef4a8c2ffda848015e9c2b1a91781d266a722a7abff5f59d71521e",
-    ),
+# The shipped panel: the paper preset's judges (``tasks.presets``, each task's ``shipped``), version 1.
+PANEL: tuple[FrozenJudge, ...] = tuple(
+    FrozenJudge(task, j.seed, j.key, j.sha256, j.fp32_sha256)
+    for task, row in PRESETS["paper"].tasks.items()
+    for j in row.shipped
 )
 
 

@@ -10,16 +10,18 @@ from collections import Counter, defaultdict
 
 import numpy as np
 
-from myrmb_data.tasks import ACTION_NAMES, SKILLS
+from myrmb_data.tasks import ACTION_NAMES, SKILLS, TASKS, Dense, Tokens, task_spec
+from myrmb_data.tasks.heads import Categorical
 
 
 def _quantile_bins(z_fit: np.ndarray, n_bins: int) -> np.ndarray:
     return np.unique(np.quantile(z_fit, np.linspace(0, 1, n_bins + 1)[1:-1]))
 
 
-def skill_distribution(skill: np.ndarray) -> dict[str, float]:
-    counts = np.bincount(skill.astype(int), minlength=len(SKILLS))
-    return {name: float(c / max(1, len(skill))) for name, c in zip(SKILLS, counts)}
+def class_shares(labels: np.ndarray, classes: tuple[str, ...] = SKILLS) -> dict[str, float]:
+    """The share of each class among ``labels`` (class ids)."""
+    counts = np.bincount(labels.astype(int), minlength=len(classes))
+    return {name: float(c / max(1, len(labels))) for name, c in zip(classes, counts)}
 
 
 def majority_baseline_accuracy(
@@ -54,13 +56,15 @@ def majority_baseline_accuracy(
     return hits / max(1, len(skill) - half)
 
 
-def z_action_r2(z: np.ndarray, action: np.ndarray, n_bins: int = 20) -> dict[str, float]:
+def z_action_r2(
+    z: np.ndarray, action: np.ndarray, n_bins: int = 20, names: tuple[str, ...] = ACTION_NAMES
+) -> dict[str, float]:
     """Held-out R^2 of each action component predicted from z alone (mean per z quantile bin)."""
     half = len(z) // 2
     bins = _quantile_bins(z[:half], n_bins)
     zb = np.digitize(z, bins)
     out = {}
-    for j, name in enumerate(ACTION_NAMES):
+    for j, name in enumerate(names):
         y_fit = action[:half, j]
         means = np.array(
             [
@@ -74,47 +78,75 @@ def z_action_r2(z: np.ndarray, action: np.ndarray, n_bins: int = 20) -> dict[str
     return out
 
 
-def report(high: dict[str, np.ndarray] | None, low: dict[str, np.ndarray] | None) -> dict:
+def _categorical(spec, a: dict[str, np.ndarray]) -> dict:
+    """The label's class shares, and the held-out accuracy of the majority class per key of the
+    non-image inputs (the first token input's suffixes, the first float input's bins; the skill
+    history and z at the high level)."""
+    tokens = [f.name for f in spec.inputs if isinstance(f.encoding, Tokens)]
+    floats = [f.name for f in spec.inputs if isinstance(f.encoding, Dense) and f.shape == ()]
+    label = a[spec.label]
+    n = len(label)
+    history = a[tokens[0]] if tokens else np.zeros((n, 1), np.int8)
+    z = a[floats[0]] if floats else np.zeros(n, np.float32)
+    return {
+        "n": int(n),
+        f"{spec.label}_distribution": class_shares(label, spec.head.classes),
+        "majority_baseline_accuracy": majority_baseline_accuracy(history, z, label),
+    }
+
+
+def _action(spec, a: dict[str, np.ndarray]) -> dict:
+    """Per scalar float input, the held-out R^2 of each action component predicted from it alone."""
+    out: dict = {"n": int(len(a[spec.label]))}
+    for f in spec.inputs:
+        if isinstance(f.encoding, Dense) and f.shape == ():
+            out[f"{f.name}_r2"] = z_action_r2(a[f.name], a[spec.label], names=spec.head.names)
+    return out
+
+
+def report(arrays: dict[str, dict[str, np.ndarray]]) -> dict:
+    """The non-visual baselines of each task's samples (``arrays``: task -> its references' fields)."""
     out: dict = {}
-    if high is not None:
-        out["high"] = {
-            "n": int(len(high["skill"])),
-            "skill_distribution": skill_distribution(high["skill"]),
-            "majority_baseline_accuracy": majority_baseline_accuracy(
-                high["history"], high["z"], high["skill"]
-            ),
-        }
-    if low is not None:
-        out["low"] = {"n": int(len(low["z"])), "z_r2": z_action_r2(low["z"], low["action"])}
+    for task, a in arrays.items():
+        spec = task_spec(task)
+        out[task] = (_categorical if isinstance(spec.head, Categorical) else _action)(spec, a)
     return out
 
 
 def format_report(rep: dict) -> list[str]:
     """The report as the lines ``myrmb source-report`` prints."""
     lines = []
-    if "high" in rep:
-        h = rep["high"]
-        lines.append(f"high-level, {h['n']} samples")
-        lines += [f"  {name:<8} {100 * share:5.1f} %" for name, share in h["skill_distribution"].items()]
-        lines.append(
-            "  majority skill per (history, binned z), held-out accuracy: "
-            f"{100 * h['majority_baseline_accuracy']:.1f} %"
-        )
-    if "low" in rep:
-        lo = rep["low"]
-        lines.append(f"low-level, {lo['n']} samples: held-out R^2 of each action component from z alone")
-        lines += [f"  {name:<3} {r2:+.3f}" for name, r2 in lo["z_r2"].items()]
+    for task, r in rep.items():
+        spec = task_spec(task)
+        lines.append(f"{task}: {spec.description}, {r['n']} samples")
+        if isinstance(spec.head, Categorical):
+            shares = r[f"{spec.label}_distribution"]
+            lines += [f"  {name:<8} {100 * share:5.1f} %" for name, share in shares.items()]
+            inputs = ", ".join(spec.input_names)
+            lines.append(
+                f"  majority {spec.label} per ({inputs}), held-out accuracy: "
+                f"{100 * r['majority_baseline_accuracy']:.1f} %"
+            )
+        for key, r2 in r.items():
+            if key.endswith("_r2"):
+                lines.append(f"  held-out R^2 of each {spec.label} component from {key[:-3]} alone")
+                lines += [f"  {name:<3} {v:+.3f}" for name, v in r2.items()]
     return lines
 
 
+def source_tasks(source) -> tuple[str, ...]:
+    """The tasks a source gives: those it names (``tasks``: a real source may give one), else all."""
+    return tuple(getattr(source, "tasks", None) or TASKS)
+
+
 def source_report(source, count: int, seed: int, stage=None) -> dict:
-    """The report over ``count`` samples per task of a source (images not rendered where it can skip
-    them); ``stage`` (``progress.StageTimer.stage``) shows each task's sampling."""
+    """The report over ``count`` samples of each task the source gives (images not rendered where it
+    can skip them); ``stage`` (``progress.StageTimer.stage``) shows each task's sampling."""
     from myrmb_data.core.progress import no_stage
 
     kw = {"render_images": False} if source.name == "synthetic" else {}
     arrays = {}
-    for task in ("high", "low"):
+    for task in source_tasks(source):
         with (stage or no_stage)(f"sample {task}", count) as step:
             arrays[task] = source.references(task, range(count), seed, progress=step, **kw).arrays
-    return report(arrays["high"], arrays["low"])
+    return report(arrays)

@@ -72,6 +72,7 @@ def episode_steps(feats: dict, origin: str) -> dict[str, np.ndarray | list]:
 
 class RLDSSource:
     name = "rlds"
+    tasks = ("low",)  # the RLDS copy holds the routing trajectories only
 
     def __init__(self, arg: str | None, trust_pickle: bool = False) -> None:
         if not arg:
