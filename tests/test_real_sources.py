@@ -296,3 +296,20 @@ def test_rlds_damage_is_one_line_naming_shard_and_offset(tmp_path, run_cli):
         MyRMBError, match="record at offset 0, steps/observation/wrist45_image step .*neither PNG nor JPEG"
     ):
         get_source(f"rlds:{gif}").references("low", range(3), 0)
+
+
+def test_a_real_source_refuses_a_task_it_does_not_give(tmp_path):
+    """Luo et al.'s release gives the high and low tasks, the RLDS copy the low one; any other task
+    is one line, not read as another task's files."""
+    from myrmb_data.sources.luo import LuoRawSource
+    from myrmb_data.sources.report import source_tasks
+    from myrmb_data.sources.rlds import RLDSSource
+
+    (tmp_path / "luo").mkdir()
+    (tmp_path / "rlds").mkdir()
+    luo = LuoRawSource(str(tmp_path / "luo"), trust_pickle=True)
+    assert source_tasks(luo) == ("high", "low") and source_tasks(RLDSSource(str(tmp_path / "rlds"))) == (
+        "low",
+    )
+    with pytest.raises(MyRMBError, match="source luo-raw gives the tasks high, low, not 'toy'"):
+        luo.references("toy", [0], seed=0)

@@ -11,6 +11,7 @@ from pathlib import Path
 
 from myrmb_data.core.errors import MyRMBError
 from myrmb_data.core.fileio import atomic_target, require_file
+from myrmb_data.tasks import TASKS
 
 CARD = Path(__file__).resolve().parents[2] / "DATASET_CARD.md"
 LICENSE = "mit"  # the toolkit's and the synthetic world's data; Luo et al.'s data keeps its own terms
@@ -32,8 +33,9 @@ def fields_markdown() -> str:
     """Every dataset field with its dtype and per-row shape, from the store's schema table."""
     from myrmb_data.store import FIELDS, SCHEMA_VERSION, stored_path
 
+    groups = ", ".join(f"`{t}`" for t in TASKS)
     rows = [
-        f"Schema version {SCHEMA_VERSION}. Each task group (`high`, `low`) holds N rows.",
+        f"Schema version {SCHEMA_VERSION}. Each task group ({groups}) holds N rows.",
         "",
         "| field | tasks | dtype | shape per row | meaning |",
         "| --- | --- | --- | --- | --- |",

@@ -109,6 +109,7 @@ def parse_options(arg: str) -> tuple[Path, tuple[int, ...]]:
 
 class LuoRawSource:
     name = "luo-raw"
+    tasks = ("high", "low")  # the primitive-selection files and the routing trajectories
 
     def __init__(self, arg: str | None, trust_pickle: bool = False) -> None:
         if not arg:
@@ -189,6 +190,8 @@ class LuoRawSource:
     # --- the source interface ---
 
     def _plan(self, task: str, seed: int) -> FramePlan:
+        if task not in self.tasks:
+            raise MyRMBError(f"source luo-raw gives the tasks {', '.join(self.tasks)}, not {task!r}")
         if (task, seed) not in self._plans:
             lengths = self.high_arrays["_episode_lengths"] if task == "high" else self.traj_lengths
             self._plans[(task, seed)] = FramePlan(lengths, seed, task, f"luo-raw:{self.root}")
@@ -223,6 +226,7 @@ class LuoRawSource:
 
     def episode(self, task: str, episode: int, seed: int, stream: str = "reference") -> Episode:
         """Every frame of episode ``episode`` (a routing trajectory, or a run of primitive selections)."""
+        self._plan(task, seed)  # a task this source gives
         if task == "high":
             a = self.high_arrays
             starts = np.concatenate([[0], np.cumsum(a["_episode_lengths"])])
