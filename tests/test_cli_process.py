@@ -379,8 +379,9 @@ def test_a_device_this_machine_lacks_is_refused_without_starting_torch():
     res = subprocess.run([sys.executable, "-c", _REFUSES_CUDA], capture_output=True, text=True, timeout=120)
     lines = res.stdout.strip().splitlines()
     assert len(lines) == 4, res.stdout + res.stderr
-    assert lines[0].startswith("--device cuda: this machine has no CUDA GPU")
-    assert lines[1].startswith("--device cuda:1: this machine has no CUDA GPU")
+    # the library speaks of the setting and its value; the command line names the flag (test_hostile)
+    assert lines[0].startswith("device=cuda: this machine has no CUDA GPU")
+    assert lines[1].startswith("device=cuda:1: this machine has no CUDA GPU")
     assert lines[2] == "unknown device 'tpu'; valid: auto (cuda when present), cpu, cuda or cuda:N"
     assert lines[3] == f"cpu {_gpu_nodes()}"  # torch started only where a GPU device node exists
 
@@ -406,3 +407,24 @@ def test_a_missing_input_is_refused_before_torch_starts(tmp_path):
         "myrmb: error: myrmb.h5: no such file",
         "myrmb: error: x.h5: no such file",
     ]
+
+
+def test_the_command_line_names_the_flag_the_library_names_the_setting(tmp_path):
+    """One message, two readers: the library's error names the parameter and its value, the installed
+    ``myrmb`` names the flag the user typed."""
+    from myrmb_data.build.execution import parse_shard
+    from myrmb_data.core.errors import MyRMBError
+
+    with pytest.raises(MyRMBError) as caught:
+        parse_shard("5/4")
+    assert str(caught.value) == "shard=5/4: need 1 <= I <= N"
+    res = subprocess.run(
+        ["myrmb", "build-dataset", "--preset", "tiny", "--shard", "5/4", "--out", str(tmp_path / "x.h5")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert res.returncode == 2 and res.stderr.strip().splitlines() == [
+        "myrmb: error: --shard 5/4: need 1 <= I <= N"
+    ]
+    assert not (tmp_path / "x.h5").exists()

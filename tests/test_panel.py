@@ -129,7 +129,7 @@ def test_judge_agreement_takes_an_independent_panel(tiny_build, run_cli, tmp_pat
 
 def test_panel_sizes_and_checkpoint_counts_are_checked(tmp_path, policy_cache, run_cli, tiny_build):
     for k in (0, 17):
-        with pytest.raises(MyRMBError, match="--judges must be 1..16"):
+        with pytest.raises(MyRMBError, match="judges must be 1..16"):
             BuildConfig("synthetic", get_preset("tiny"), judges=k)
     code, _, err = run_cli(
         "build-dataset", "--preset", "tiny", "--judges", "2", "--policy-low", tiny_build[0], "--out",

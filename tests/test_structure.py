@@ -341,3 +341,31 @@ def test_the_flat_layouts_module_names_still_import_as_the_moved_modules():
         assert [str(w.message) for w in caught] == [f"myrmb_data.{old} is now myrmb_data.{new}"]
     with pytest.raises(ModuleNotFoundError):
         importlib.import_module("myrmb_data.no_such_module")
+
+
+def flags_in_errors(tree: ast.Module) -> list[str]:
+    """Error messages (``MyRMBError(...)``, ``require_extra``'s) that spell a command-line flag."""
+    flag = re.compile(r"(?<![\w-])--[a-z]")
+    found = []
+    for node in ast.walk(tree):
+        if not isinstance(node, ast.Call):
+            continue
+        f = node.func
+        name = f.id if isinstance(f, ast.Name) else f.attr if isinstance(f, ast.Attribute) else ""
+        if name.startswith("MyRMB") and name.endswith("Error") or name == "require_extra":
+            parts = [n.value for a in node.args for n in ast.walk(a) if isinstance(n, ast.Constant)]
+            if any(isinstance(p, str) and flag.search(p) and "`" not in p for p in parts):
+                found.append(f"{node.lineno}")
+    return found
+
+
+def test_library_errors_name_settings_not_flags():
+    """Outside the command line, an error names a setting with ``errors.setting`` (a parameter to a
+    Python caller, its flag on the command line), never a flag by hand (a quoted command excepted)."""
+    offenders = []
+    for path in MODULES:
+        if not _rel(path).startswith("cli/"):
+            offenders += [f"{_rel(path)}:{n}" for n in flags_in_errors(_tree(path))]
+    assert offenders == []
+    assert flags_in_errors(ast.parse('raise MyRMBError(f"--shard {x}: bad")')) == ["1"]
+    assert flags_in_errors(ast.parse("raise MyRMBError(f\"{setting('shard', x)}: bad\")")) == []

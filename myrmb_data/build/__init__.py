@@ -25,7 +25,7 @@ from myrmb_data import __version__
 from myrmb_data import distortions as D
 from myrmb_data.core import kernels
 from myrmb_data.core.devices import device_name, label_kernels, resolve_precision, torch_threads
-from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.errors import MyRMBError, setting
 from myrmb_data.core.fileio import atomic_target, check_writable, make_folder, require_file
 from myrmb_data.core.progress import StageTimer
 from myrmb_data.core.seeding import rng as make_rng
@@ -92,9 +92,11 @@ class BuildConfig:
         if self.compression not in COMPRESSIONS:
             raise MyRMBError(f"unknown compression {self.compression!r}; valid: {', '.join(COMPRESSIONS)}")
         if not 1 <= self.label_threads <= MAX_LABEL_THREADS:  # torch.set_num_threads(10**5) segfaults
-            raise MyRMBError(f"--label-threads must be 1..{MAX_LABEL_THREADS}, got {self.label_threads}")
+            raise MyRMBError(
+                f"{setting('label_threads')} must be 1..{MAX_LABEL_THREADS}, got {self.label_threads}"
+            )
         if not 1 <= self.judges <= MAX_JUDGES:
-            raise MyRMBError(f"--judges must be 1..{MAX_JUDGES}, got {self.judges}")
+            raise MyRMBError(f"{setting('judges')} must be 1..{MAX_JUDGES}, got {self.judges}")
 
     @property
     def per_reference(self) -> int:

@@ -23,7 +23,7 @@ from pathlib import Path
 
 from myrmb_data.build import BuildConfig, build_attrs, build_dataset, resolve_panel
 from myrmb_data.build.shards import config_of, merge, shard_matches
-from myrmb_data.core.errors import MyRMBError, require_extra
+from myrmb_data.core.errors import MyRMBError, require_extra, setting
 from myrmb_data.core.fileio import TEMP_SUFFIX, atomic_target, check_writable, make_folder
 from myrmb_data.core.progress import StageTimer
 from myrmb_data.sources import get_source
@@ -52,7 +52,7 @@ def build_shard(out: str, cfg: BuildConfig, policies: dict[str, list[str]], inde
 
 
 def _client(workers: int, scheduler: str | None):
-    distributed = require_extra("dask.distributed", "dask", "--executor dask")
+    distributed = require_extra("dask.distributed", "dask", f"{setting('executor', 'dask')}")
     Client, LocalCluster = distributed.Client, distributed.LocalCluster
 
     if scheduler:
@@ -85,14 +85,14 @@ def build_with_dask(
     retries: int = 3,
 ) -> dict:
     """Build ``out`` from ``shards`` Dask tasks (default: 2 per worker) and merge them."""
-    as_completed = require_extra("dask.distributed", "dask", "--executor dask").as_completed
+    as_completed = require_extra("dask.distributed", "dask", f"{setting('executor', 'dask')}").as_completed
 
     out = Path(out)
     check_writable(out, force)
     timer = timer or StageTimer()
     shards = 2 * workers if shards is None else shards
     if shards < 1:
-        raise MyRMBError(f"--shards must be >= 1, got {shards}")
+        raise MyRMBError(f"{setting('shards')} must be >= 1, got {shards}")
     folder = Path(shard_dir) if shard_dir else out.with_name(out.name + ".shards")
     make_folder(folder)
     _check_shard_folder(folder)

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from myrmb_data.build import BuildConfig, build_dataset
-from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.errors import MyRMBError, setting
 from myrmb_data.core.progress import StageTimer
 
 EXECUTORS = ("local", "dask")
@@ -19,9 +19,9 @@ def parse_shard(text: str) -> tuple[int, int]:
     try:
         i, n = (int(x) for x in text.split("/"))
     except ValueError:
-        raise MyRMBError(f"--shard must be I/N (e.g. 1/4), got {text!r}") from None
+        raise MyRMBError(f"{setting('shard')} must be I/N (e.g. 1/4), got {text!r}") from None
     if n < 1 or not 1 <= i <= n:
-        raise MyRMBError(f"--shard {text}: need 1 <= I <= N")
+        raise MyRMBError(f"{setting('shard', text)}: need 1 <= I <= N")
     return i, n
 
 
@@ -40,7 +40,9 @@ class Execution:
         if self.executor not in EXECUTORS:
             raise MyRMBError(f"unknown executor {self.executor!r}; valid: {', '.join(EXECUTORS)}")
         if self.executor == "dask" and self.shard is not None:
-            raise MyRMBError("--shard builds one shard by hand; --executor dask builds them all")
+            raise MyRMBError(
+                f"{setting('shard')} builds one shard by hand; {setting('executor', 'dask')} builds them all"
+            )
 
 
 def run_build(

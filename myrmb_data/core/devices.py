@@ -7,7 +7,7 @@ import os
 import re
 import sys
 
-from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.errors import MyRMBError, setting
 
 DEVICE_HELP = "auto (cuda when present), cpu, cuda or cuda:N"
 PRECISIONS = ("auto", "fp32", "bf16")
@@ -30,16 +30,18 @@ def resolve_device(spec: str) -> str:
     if "torch" not in sys.modules and not _gpu_nodes():
         if spec == "auto":
             return "cpu"
-        raise MyRMBError(f"--device {spec}: this machine has no CUDA GPU (no GPU device in /dev)")
+        raise MyRMBError(f"{setting('device', spec)}: this machine has no CUDA GPU (no GPU device in /dev)")
     import torch
 
     if spec == "auto":
         return "cuda" if torch.cuda.is_available() else "cpu"
     if not torch.cuda.is_available():
-        raise MyRMBError(f"--device {spec}: this machine has no CUDA GPU (torch {torch.__version__})")
+        raise MyRMBError(
+            f"{setting('device', spec)}: this machine has no CUDA GPU (torch {torch.__version__})"
+        )
     index = int(m.group(1) or 0)
     if index >= torch.cuda.device_count():
-        raise MyRMBError(f"--device {spec}: only {torch.cuda.device_count()} CUDA device(s) here")
+        raise MyRMBError(f"{setting('device', spec)}: only {torch.cuda.device_count()} CUDA device(s) here")
     return f"cuda:{index}"
 
 

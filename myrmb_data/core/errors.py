@@ -3,15 +3,46 @@
 from __future__ import annotations
 
 import importlib
+import re
 from types import ModuleType
+
+_SETTING = re.compile(r"\x00(\w+)\x01(.*?)\x00")
+
+
+def setting(name: str, value: object = None) -> str:
+    """A setting named in an error's message, as the reader calls it: the parameter ``name`` (and
+    ``name=value``) to a Python caller, the flag ``--name`` (and ``--name value``) on the command line
+    (``user_message``). ``value=True`` names a switch (``force=True``, ``--force``)."""
+    return f"\x00{name}\x01{'' if value is None else value}\x00"
+
+
+def render(text: str, flags: bool = False) -> str:
+    """``text`` with its settings (``setting``) written as parameters, or as flags."""
+
+    def one(m: re.Match) -> str:
+        name, value = m.group(1), m.group(2)
+        if flags:
+            flag = "--" + name.replace("_", "-")
+            return flag if value in ("", "True") else f"{flag} {value}"
+        return name if value == "" else f"{name}={value}"
+
+    return _SETTING.sub(one, text)
 
 
 class MyRMBError(Exception):
     """A bad argument, a bad or missing file, missing weights: something the user can fix.
 
     The CLI prints the message as one line on stderr and exits with status 2. Any other
-    exception is a bug and keeps its traceback.
+    exception is a bug and keeps its traceback. The message speaks of values and files; a setting it
+    names (``setting``) reads as a parameter from Python and as its flag on the command line.
     """
+
+    def __str__(self) -> str:
+        return render(super().__str__())
+
+    def __format__(self, spec: str) -> str:
+        # f"{exc}; ..." builds a new message from this one: its settings stay settings
+        return super().__str__() if not spec else format(str(self), spec)
 
 
 class MyRMBValueError(MyRMBError, ValueError):
@@ -27,7 +58,7 @@ def user_message(exc: MyRMBError) -> str:
     """The one line the user reads. A MyRMBError raised in a DataLoader worker comes back re-raised
     with the worker's traceback in its text ("Caught MyRMBError in DataLoader worker process 0 ...");
     its last line is the original message."""
-    text = str(exc)
+    text = render(str(exc.args[0]) if len(exc.args) == 1 else str(exc), flags=True)
     if text.startswith("Caught MyRMBError") and "Original Traceback" in text:
         last = text.strip().splitlines()[-1]
         head = f"{MyRMBError.__module__}.{MyRMBError.__qualname__}: "

@@ -22,7 +22,7 @@ import tempfile
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
-from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.errors import MyRMBError, setting
 from myrmb_data.core.signals import held
 
 TEMP_SUFFIX = ".partial"  # every temporary file ends so (and .gitignore knows it)
@@ -139,7 +139,7 @@ def check_writable(
         found, wanted = ("a folder", "file") if target.is_dir() else ("a file", "folder")
         raise MyRMBError(f"{target}: is {found}; this command writes a {wanted} there")
     if target.exists() and not force:
-        raise MyRMBError(f"{target}: already exists (pass --force to overwrite)")
+        raise MyRMBError(f"{target}: already exists (pass {setting('force', True)} to overwrite)")
     parent = target.parent if str(target.parent) else Path(".")
     if not parent.is_dir():
         raise MyRMBError(f"{target}: folder {parent} does not exist")
@@ -253,7 +253,7 @@ def _publish(tmp: Path, target: Path, force: bool) -> None:
     except FileExistsError:
         raise MyRMBError(
             f"{target}: appeared while this command was writing it (another writer?); "
-            "left as it is (pass --force to overwrite)"
+            f"left as it is (pass {setting('force', True)} to overwrite)"
         ) from None
 
 

@@ -29,7 +29,7 @@ import torch
 from torch import nn
 
 from myrmb_data.core import checkpoints, devices, kernels
-from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.errors import MyRMBError, setting
 
 Batch = dict[str, torch.Tensor]
 
@@ -129,7 +129,8 @@ def out_of_memory_hint(batch: int) -> Iterator[None]:
         yield
     except torch.OutOfMemoryError:
         raise MyRMBError(
-            f"out of device memory at batch size {batch}; lower the batch (a smaller --batch or preset)"
+            f"out of device memory at batch size {batch}; lower the batch (a smaller {setting('batch')} or "
+            "preset)"
         ) from None
 
 
@@ -320,7 +321,8 @@ class Trainer:
                 stored = {k: stored.get(k) for k in value}
             if stored != value:
                 raise MyRMBError(
-                    f"{path}: the interrupted run had a different {key}; pass --force to start over"
+                    f"{path}: the interrupted run had a different {key}; pass {setting('force', True)} to "
+                    "start over"
                 )
 
         def load() -> None:

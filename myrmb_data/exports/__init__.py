@@ -30,7 +30,7 @@ import cv2
 import numpy as np
 
 from myrmb_data import __version__
-from myrmb_data.core.errors import MyRMBError, require_extra
+from myrmb_data.core.errors import MyRMBError, require_extra, setting
 from myrmb_data.core.fileio import atomic_folder, read_json
 from myrmb_data.core.progress import no_stage
 from myrmb_data.store import DatasetFile
@@ -85,14 +85,16 @@ def _check_replaceable(out: Path) -> None:
     entries = info.get("entries") if isinstance(info, dict) else None
     if not isinstance(entries, list):
         raise MyRMBError(
-            f"{out}: not an export of this toolkit (no {RECORD} listing its files); --force replaces only "
+            f"{out}: not an export of this toolkit (no {RECORD} listing its files); "
+            f"{setting('force', True)} replaces only "
             "an earlier export, never a folder of other files"
         )
     others = sorted(set(os.listdir(out)) - set(map(str, entries)))
     if others:
         raise MyRMBError(
             f"{out}: holds {others[0]!r}{f' and {len(others) - 1} more' if len(others) > 1 else ''}, which "
-            "its export did not write; --force would delete it (move it, or export elsewhere)"
+            f"its export did not write; {setting('force', True)} would delete it (move it, or export "
+            "elsewhere)"
         )
 
 
@@ -132,7 +134,7 @@ def export(
         raise MyRMBError(f"unknown export format {fmt!r}; valid: {', '.join(FORMATS)}")
     module, extra = WRITERS[fmt]
     if extra is not None:
-        require_extra(*extra, f"export --format {fmt}")
+        require_extra(*extra, f"export {setting('format', fmt)}")
     if episodes is not None and fmt != "lerobot":
         raise MyRMBError(f"a limit on episodes applies to the lerobot format only, not {fmt}")
     options = {"episodes": episodes, "trust_pickle": trust_pickle} if fmt == "lerobot" else {}

@@ -29,7 +29,7 @@ import numpy as np
 import pandas as pd
 
 from myrmb_data import __version__
-from myrmb_data.core.errors import MyRMBError, require_extra
+from myrmb_data.core.errors import MyRMBError, require_extra, setting
 from myrmb_data.core.fileio import atomic_target, check_csv, check_writable, require_file
 from myrmb_data.core.progress import no_stage
 from myrmb_data.iqa.criteria import FITS, NORMALISATIONS, bootstrap, criteria, normalise
@@ -246,7 +246,7 @@ def score_report(
 
 def _check_choices(method, predictions, fit: str, view_pool: str, normalisation: str) -> None:
     if (method is None) == (predictions is None):
-        raise MyRMBError("give exactly one of --method and --predictions")
+        raise MyRMBError(f"give exactly one of {setting('method')} and {setting('predictions')}")
     if fit not in FITS:
         raise MyRMBError(f"unknown fit {fit!r}; valid: {', '.join(FITS)}")
     if view_pool not in VIEW_POOLS:
@@ -392,7 +392,9 @@ def tasks_to_score(
         missing = [t for t in tasks if t not in checkpoints]
         if missing or not tasks:
             wanted = missing[0] if missing else " or ".join(TASKS)
-            raise MyRMBError(f"--method {method} needs --checkpoint of a {wanted}-level IQA model")
+            raise MyRMBError(
+                f"{setting('method', method)} needs {setting('checkpoint')} of a {wanted}-level IQA model"
+            )
     return [(t, checkpoints.get(t)) for t in tasks]
 
 

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from myrmb_data.core.errors import MyRMBError, require_extra
+from myrmb_data.core.errors import MyRMBError, require_extra, setting
 from myrmb_data.core.images import to_unit
 
 PREFIX = "pyiqa:"
@@ -71,7 +71,7 @@ def no_downloads() -> Iterator[None]:
 
 
 def _pyiqa():
-    return require_extra("pyiqa", "pyiqa", "--method pyiqa:NAME")
+    return require_extra("pyiqa", "pyiqa", f"{setting('method', 'pyiqa:NAME')}")
 
 
 def configs() -> dict[str, dict]:

@@ -25,7 +25,7 @@ from torch import nn
 
 from myrmb_data import __version__
 from myrmb_data.core import checkpoints
-from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.errors import MyRMBError, setting
 from myrmb_data.core.fileio import file_sha256
 from myrmb_data.core.training import to_device
 from myrmb_data.judges.policy import HIDDEN, HIST_EMB, Z_DIM, MultiViewEncoder, check_width, mlp
@@ -50,7 +50,7 @@ class IQAConfig:
         if self.model not in MODELS:
             raise MyRMBError(f"unknown IQA model {self.model!r}; valid models: {', '.join(MODELS)}")
         if self.model == "clipiqa+" and self.multimodal:
-            raise MyRMBError("--multimodal applies to the mviqa model only, not clipiqa+")
+            raise MyRMBError(f"{setting('multimodal', True)} applies to the mviqa model only, not clipiqa+")
         check_width(self.width)
 
     @property
@@ -248,7 +248,10 @@ class LearnedScorer:
 
     def __init__(self, checkpoint: Path | None, weights_dir: Path | None = None, device: str = "cpu") -> None:
         if checkpoint is None:
-            raise MyRMBError("--method learned needs --checkpoint CKPT (from `myrmb train-iqa`)")
+            raise MyRMBError(
+                f"{setting('method', 'learned')} needs {setting('checkpoint', 'CKPT')} "
+                "(from `myrmb train-iqa`)"
+            )
         self.checkpoint, self.weights_dir, self.device = Path(checkpoint), weights_dir, device
 
     def score_samples(self, dataset: Path, task: str, rows: np.ndarray, progress=None) -> np.ndarray:

@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 import torch
 
-from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.errors import MyRMBError, setting
 from myrmb_data.core.fileio import atomic_target, check_folder
 from myrmb_data.iqa.learned import IQAConfig, load_iqa
 from myrmb_data.store import DatasetFile
@@ -61,7 +61,7 @@ def gradient_maps(
 
     Existing files of the same names are refused without ``force``, before any work."""
     if not 1 <= level <= 5:
-        raise MyRMBError(f"--level must be 1..5, got {level}")
+        raise MyRMBError(f"{setting('level')} must be 1..5, got {level}")
     model, info, _ = load_iqa(checkpoint, weights_dir=weights_dir)
     model = model.to(device)
     cfg = IQAConfig(**info["config"])

@@ -24,7 +24,7 @@ import pandas as pd
 import torch
 
 from myrmb_data.core import checkpoints
-from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.errors import MyRMBError, setting
 from myrmb_data.core.fileio import atomic_target, check_writable
 from myrmb_data.core.seeding import shuffled
 from myrmb_data.core.training import Optimisation, Trainer, is_main
@@ -83,12 +83,14 @@ def _check_outputs(out: Path, dataset: Path, *, resume: bool, force: bool) -> No
     state_path, csv_path = side_files(out)
     if resume and not state_path.is_file():
         raise MyRMBError(
-            f"{out}: no resume state beside it ({state_path.name}); nothing to resume: drop --resume"
+            f"{out}: no resume state beside it ({state_path.name}); nothing to resume: drop "
+            f"{setting('resume', True)}"
         )
     if not resume and state_path.exists() and not force:
         raise MyRMBError(
-            f"{state_path}: an interrupted run left its resume state; pass --resume to continue it "
-            "or --force to start over"
+            f"{state_path}: an interrupted run left its resume state; pass {setting('resume', True)} to "
+            "continue it "
+            f"or {setting('force', True)} to start over"
         )
     check_writable(out, force, inputs=[dataset])
     if not resume:

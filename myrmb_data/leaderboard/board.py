@@ -17,7 +17,7 @@ import pandas as pd
 from pydantic import ValidationError
 
 from myrmb_data import __version__
-from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.errors import MyRMBError, setting
 from myrmb_data.core.fileio import atomic_target, check_csv, file_sha256, make_folder, read_json, require_file
 from myrmb_data.iqa.evaluate import MAX_PREDICTIONS_BYTES, evaluate
 from myrmb_data.leaderboard.pages import board_json, read_board_json, render_html, render_markdown
@@ -139,12 +139,14 @@ def _check_board(board: Path, slug: str, meta: SubmissionMeta, replace: bool) ->
             continue
         if not replace:
             raise MyRMBError(
-                f"{rec['_path']}: a submission with this method name and task exists (pass --replace)"
+                f"{rec['_path']}: a submission with this method name and task exists (pass "
+                f"{setting('replace', True)})"
             )
         if rec["meta"]["method"] != meta.method:
             raise MyRMBError(
                 f"{rec['_path']}: the name {slug!r} belongs to method {rec['meta']['method']!r}; "
-                "--replace replaces only a submission of the same method; choose another name"
+                f"{setting('replace', True)} replaces only a submission of the same method; "
+                "choose another name"
             )
 
 
@@ -248,7 +250,7 @@ def _one_build(board: Path, recs: list[dict]) -> None:
         found = "; ".join(f"{d[:16]}...: {len(n)} ({_few(n)})" for d, n in sorted(by_build.items()))
         raise MyRMBError(
             f"{board}: the entries were scored on {len(by_build)} builds ({found}); a board holds one "
-            "build: `myrmb leaderboard rebase --dataset BUILD` rescores every entry on one"
+            f"build: `myrmb leaderboard rebase --dataset BUILD` rescores every entry on one"
         )
 
 

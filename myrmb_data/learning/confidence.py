@@ -34,7 +34,7 @@ from torch import nn
 
 from myrmb_data import __version__
 from myrmb_data.core import checkpoints
-from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.errors import MyRMBError, setting
 from myrmb_data.core.fileio import check_writable
 from myrmb_data.core.seeding import rng, shuffled
 from myrmb_data.core.training import Optimisation, Trainer, average_gradients, is_main
@@ -293,10 +293,11 @@ def train_decision(
     log=None,
 ) -> dict:
     """Train one decision model; returns its test metrics, history and best state."""
+    with_embedding = f" with {setting('quality_embedding', True)}" if cfg.quality_embedding else ""
     if cfg.needs_iqa and iqa is None:
         raise MyRMBError(
-            f"variant {cfg.variant!r}{' with --quality-embedding' if cfg.quality_embedding else ''} "
-            "needs an IQA checkpoint (--iqa CKPT from `myrmb train-iqa`)"
+            f"variant {cfg.variant!r}{with_embedding} "
+            f"needs an IQA checkpoint ({setting('iqa', 'CKPT')} from `myrmb train-iqa`)"
         )
     pcfg = PolicyConfig.for_task(cfg.task, tr.width)
     torch.manual_seed(seed)

@@ -28,7 +28,7 @@ import numpy as np
 import pandas as pd
 
 from myrmb_data import __version__
-from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.errors import MyRMBError, setting
 from myrmb_data.core.fileio import atomic_target, check_folder, read_json
 from myrmb_data.core.versions import library_versions
 from myrmb_data.learning.confidence import (
@@ -74,7 +74,7 @@ def _finished_runs(out: Path, setup: dict, resume: bool, force: bool) -> dict[st
     try:
         saved = read_json(path, "progress file of an interrupted experiment")
     except MyRMBError as exc:
-        raise MyRMBError(f"{exc}; pass --force to start over") from None
+        raise MyRMBError(f"{exc}; pass {setting('force', True)} to start over") from None
     try:
         runs = {r["id"]: r for r in saved["runs"]}
         if not isinstance(saved["setup"], dict) or not all(
@@ -86,7 +86,7 @@ def _finished_runs(out: Path, setup: dict, resume: bool, force: bool) -> dict[st
             raise ValueError("not the layout this toolkit writes")
     except (ValueError, KeyError, TypeError) as exc:
         raise MyRMBError(
-            f"{path}: not a readable progress file ({exc}); pass --force to start over"
+            f"{path}: not a readable progress file ({exc}); pass {setting('force', True)} to start over"
         ) from None
     if not resume:
         if force:
@@ -94,13 +94,13 @@ def _finished_runs(out: Path, setup: dict, resume: bool, force: bool) -> dict[st
         of = f" of {saved['total']}" if "total" in saved else ""  # the interrupted experiment's plan
         raise MyRMBError(
             f"{out}: holds an interrupted experiment ({len(runs)}{of} runs finished); "
-            "pass --resume to continue it or --force to start over"
+            f"pass {setting('resume', True)} to continue it or {setting('force', True)} to start over"
         )
     if saved["setup"] != setup:
         diff = sorted(k for k in setup if saved["setup"].get(k) != setup[k])
         raise MyRMBError(
             f"{path}: the interrupted experiment was run with another {', '.join(diff)}; "
-            "resume it with its own, or pass --force to start over"
+            f"resume it with its own, or pass {setting('force', True)} to start over"
         )
     return runs
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.errors import MyRMBError, setting
 from myrmb_data.sources.base import Episode, ReferenceBatch, ReferenceSource, episodes_of
 from myrmb_data.tasks import TASKS
 
@@ -58,7 +58,7 @@ class PerTaskSource:
         progress=None,
     ) -> ReferenceBatch:
         if task not in self.sources:
-            raise MyRMBError(f"--source gives no source for the {task}-level task")
+            raise MyRMBError(f"{setting('source')} gives no source for the {task}-level task")
         return self.sources[task].references(task, indices, seed, stream, workers, progress)
 
     def episode(self, task: str, episode: int, seed: int, stream: str = "reference") -> Episode:
@@ -74,7 +74,7 @@ def get_source(spec: str = "synthetic", trust_pickle: bool = False) -> Reference
         for item in spec.split(","):
             task, _, sub = item.partition("=")
             if task not in TASKS or not sub:
-                raise MyRMBError(f"--source {spec!r}: per-task form is high=SPEC,low=SPEC")
+                raise MyRMBError(f"{setting('source', repr(spec))}: per-task form is high=SPEC,low=SPEC")
             parts[task] = get_source(sub, trust_pickle)
         return PerTaskSource(parts)
     name, _, arg = spec.partition(":")

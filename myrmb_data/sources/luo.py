@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.errors import MyRMBError, setting
 from myrmb_data.core.fileio import require_file, require_folder
 from myrmb_data.sources.base import Episode, ReferenceBatch
 from myrmb_data.sources.real import DECISION_FPS, ROUTING_FPS, FramePlan, check_array, check_images
@@ -113,7 +113,7 @@ class LuoRawSource:
 
     def __init__(self, arg: str | None, trust_pickle: bool = False) -> None:
         if not arg:
-            raise MyRMBError("source 'luo-raw' needs a folder: --source luo-raw:PATH")
+            raise MyRMBError(f"source 'luo-raw' needs a folder: {setting('source', 'luo-raw:PATH')}")
         self.root, self.skill_map = parse_options(arg)
         require_folder(self.root, "luo-raw")
         self.trust_pickle = trust_pickle

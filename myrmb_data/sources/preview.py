@@ -7,7 +7,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.errors import MyRMBError, setting
 from myrmb_data.core.fileio import atomic_target, check_writable
 from myrmb_data.sources.base import ReferenceBatch
 from myrmb_data.tasks import SKILLS, task_spec
@@ -144,7 +144,7 @@ def distortions_sheet(
     if view not in spec.views:
         raise MyRMBError(f"task {task!r} has no view {view!r}; its views: {', '.join(spec.views)}")
     if index < 0:
-        raise MyRMBError(f"--index must be >= 0, got {index}")
+        raise MyRMBError(f"{setting('index')} must be >= 0, got {index}")
     check_writable(out, force)
     batch = source.references(spec.name, [index], seed)
     image = batch.arrays[f"images/{view}"][0]

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.errors import MyRMBError, setting
 from myrmb_data.core.fileio import require_folder
 from myrmb_data.sources.base import Episode, ReferenceBatch
 from myrmb_data.sources.real import ROUTING_FPS, FramePlan, decode_image
@@ -76,7 +76,7 @@ class RLDSSource:
 
     def __init__(self, arg: str | None, trust_pickle: bool = False) -> None:
         if not arg:
-            raise MyRMBError("source 'rlds' needs a folder: --source rlds:PATH")
+            raise MyRMBError(f"source 'rlds' needs a folder: {setting('source', 'rlds:PATH')}")
         self.root = Path(arg)
         require_folder(self.root, "rlds")
         self._plans: dict[int, FramePlan] = {}
@@ -128,7 +128,7 @@ class RLDSSource:
         if task != "low":
             raise MyRMBError(
                 f"rlds:{self.root}: berkeley_cable_routing has routing (low-level) data only; give the "
-                "high-level task another source, e.g. --source high=luo-raw:PATH,low=rlds:PATH"
+                f"high-level task another source, e.g. {setting('source', 'high=luo-raw:PATH,low=rlds:PATH')}"
             )
         if seed not in self._plans:
             self._plans[seed] = FramePlan([e[2] for e in self.episodes], seed, task, f"rlds:{self.root}")

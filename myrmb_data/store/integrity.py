@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import h5py
 import numpy as np
 
-from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.errors import MyRMBError, setting
 from myrmb_data.core.fileio import require_file
 from myrmb_data.distortions import MAX_LEVEL
 from myrmb_data.store.schema import (
@@ -280,7 +280,9 @@ def expected_digest(expect: str) -> str:
     """``--expect`` as a digest prefix: lower-case hex, at least 16 digits."""
     want = expect.strip().lower()
     if len(want) < 16 or any(c not in "0123456789abcdef" for c in want):
-        raise MyRMBError(f"--expect {expect!r}: give the content digest, at least its first 16 hex digits")
+        raise MyRMBError(
+            f"{setting('expect', repr(expect))}: give the content digest, at least its first 16 hex digits"
+        )
     return want
 
 

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from myrmb_data.core.devices import physical_memory
-from myrmb_data.core.errors import MyRMBError
+from myrmb_data.core.errors import MyRMBError, setting
 from myrmb_data.core.fileio import check_writable
 from myrmb_data.core.progress import StageTimer
 from myrmb_data.sources.base import ReferenceSource
@@ -37,7 +37,8 @@ def write_reference_file(
     have = physical_memory()
     if have is not None and need > have:
         raise MyRMBError(
-            f"--count {count}: {count:,} {task}-level references take {need / 2**30:,.1f} GiB in memory, "
+            f"{setting('count', count)}: {count:,} {task}-level references take {need / 2**30:,.1f} GiB in "
+            "memory, "
             f"more than this machine's {have / 2**30:.1f} GiB; ask for fewer"
         )
     check_writable(out, force)
