@@ -355,7 +355,11 @@ def test_bad_eval_arguments(tiny_build, run_cli):
     code, _, err = run_cli("eval-iqa", "--method", "brisque", "--dataset", path)
     assert code == 2 and "valid methods: psnr, ssim, lpips, dists, clipiqa+" in err
     code, _, err = run_cli("eval-iqa", "--method", "ssim", "--dataset", path, "--fit", "cubic")
-    assert code == 2 and "valid: none, logistic4" in err
+    assert code == 2 and "'cubic' is not one of 'none', 'logistic4'" in err  # the choices from FITS
+    import myrmb_data as mr
+
+    with pytest.raises(mr.MyRMBError, match="valid: none, logistic4"):
+        mr.evaluate(path, "high", method="ssim", fit="cubic")
     code, _, err = run_cli("eval-iqa", "--method", "ssim", "--dataset", path, "--split", "dev")
     assert code == 2 and "'dev' is not one of 'train', 'val', 'test', 'all'" in err
 

@@ -20,6 +20,8 @@ from myrmb_data.core.devices import DEVICE_HELP, resolve_device
 from myrmb_data.core.errors import MyRMBError
 from myrmb_data.core.fileio import require_file, require_folder
 from myrmb_data.exports import FORMATS
+from myrmb_data.iqa.base import FITS, NORMALISATIONS, VIEW_POOLS
+from myrmb_data.iqa.builtins import LPIPS_NETS
 from myrmb_data.iqa.registry import METHODS
 from myrmb_data.store import COMPRESSIONS, SPLITS
 from myrmb_data.tasks import TASKS
@@ -34,7 +36,10 @@ BUILD_PRESET_HELP = "; ".join(f"{p}: {samples(PRESETS[p]):,} samples" for p in B
 Compression = Literal[tuple(COMPRESSIONS)]  # type: ignore[valid-type]
 ExportFormat = Literal[FORMATS]  # type: ignore[valid-type]
 Precision = Literal["auto", "fp32", "bf16"]  # devices.PRECISIONS
-Normalisation = Literal["paper", "minmax"]  # criteria.NORMALISATIONS
+Normalisation = Literal[NORMALISATIONS]  # type: ignore[valid-type]
+ViewPool = Literal[VIEW_POOLS]  # type: ignore[valid-type]
+Fit = Literal[FITS]  # type: ignore[valid-type]
+Net = Literal[tuple(LPIPS_NETS)]  # type: ignore[valid-type]
 Executor = Literal["local", "dask"]  # execution.EXECUTORS
 IQAModel = Literal["mviqa", "clipiqa+"]  # iqa.learned.MODELS
 Variant = Literal["baseline", "quality", "confidence"]  # confidence.VARIANTS
@@ -99,9 +104,9 @@ SplitOpt = typer.Option("test", "--split", help="the split to score")
 IncludeRefsOpt = typer.Option(False, "--include-references", help="score the references too")
 BoardOpt = typer.Option(Path("leaderboard"), "--board", help="the leaderboard folder")
 # eval-iqa's scoring choices
-NetOpt = typer.Option("alex", "--net", help="LPIPS backbone: alex, vgg or squeeze")
-ViewPoolOpt = typer.Option("mean", "--view-pool", help="pool the views' scores: mean or min")
-FitOpt = typer.Option("none", "--fit", help="none or logistic4 (before PLCC and RMSE)")
+NetOpt = typer.Option("alex", "--net", help="LPIPS backbone")
+ViewPoolOpt = typer.Option("mean", "--view-pool", help="pool the views' scores")
+FitOpt = typer.Option("none", "--fit", help="the fit before PLCC and RMSE")
 NormaliseOpt = typer.Option(
     "paper",
     "--normalise",

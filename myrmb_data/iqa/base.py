@@ -11,6 +11,13 @@ from typing import Protocol
 
 import numpy as np
 
+# How an evaluation scores (``iqa.evaluate``, ``iqa.criteria``): the views' pooling, the fit before
+# PLCC / RMSE and the normalisation of the scores; here, where the command line reads them without
+# loading the scoring code.
+VIEW_POOLS = ("mean", "min")
+FITS = ("none", "logistic4")
+NORMALISATIONS = ("paper", "minmax")
+
 
 @dataclass(frozen=True)
 class MethodOptions:

@@ -16,11 +16,11 @@ from scipy import optimize, stats
 
 from myrmb_data.core import seeding
 from myrmb_data.core.errors import MyRMBError
+from myrmb_data.iqa.base import FITS, NORMALISATIONS
 
 CRITERIA = ("plcc", "srcc", "krcc", "rmse")
 LOWER_IS_BETTER = ("rmse",)  # the criteria where a smaller number is better agreement
 RANKED_BY = "srcc"  # the paper's headline criterion: tables and the board sort by it
-FITS = ("none", "logistic4")
 
 
 def logistic4(x: np.ndarray, b1: float, b2: float, b3: float, b4: float) -> np.ndarray:
@@ -54,9 +54,6 @@ def criteria(pred: np.ndarray, q: np.ndarray, fit: str = "none") -> dict[str, fl
         "krcc": float(stats.kendalltau(pred, q).statistic),
         "rmse": float(np.sqrt(np.mean((fitted - q) ** 2))),
     }
-
-
-NORMALISATIONS = ("paper", "minmax")
 
 
 def normalise(scores: np.ndarray, higher_is_better: bool, unit_scale: bool, mode: str = "paper"):

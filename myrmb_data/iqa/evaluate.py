@@ -32,13 +32,13 @@ from myrmb_data import __version__
 from myrmb_data.core.errors import MyRMBError, require_extra, setting
 from myrmb_data.core.fileio import atomic_target, check_csv, check_writable, require_file
 from myrmb_data.core.progress import no_stage
+from myrmb_data.iqa.base import VIEW_POOLS
 from myrmb_data.iqa.criteria import FITS, NORMALISATIONS, bootstrap, criteria, normalise
 from myrmb_data.iqa.registry import MethodOptions, get_method
 from myrmb_data.iqa.weights import locate
 from myrmb_data.store import DatasetFile
 from myrmb_data.tasks import TASKS, task_spec
 
-VIEW_POOLS = ("mean", "min")
 MAX_PREDICTIONS_BYTES = 64 << 20
 
 
