@@ -152,13 +152,13 @@ def test_train_policy_and_the_decision_experiment(tiny_build, iqa_ckpts, tmp_pat
     assert len(pd.read_csv(d / "runs.csv")) == 4 and not (d / "decision_table.md").exists()
     for seeds in (2, 3):  # the count is the interrupted experiment's, whatever this call asks for
         with pytest.raises(
-            MyRMBError, match="holds an interrupted experiment \\(4 of 8 runs finished\\); pass --resume"
+            MyRMBError, match="holds an interrupted experiment \\(4 of 8 runs finished\\); pass resume=True"
         ):
             run_experiment(path, {"low": iqa_ckpts["low"]}, d, **{**kw, "seeds": seeds})
     damaged = tmp_path / "damaged"
     damaged.mkdir()
     (damaged / ".decision.progress.json").write_text('{"setup": "x", "runs": []}')
-    with pytest.raises(MyRMBError, match="not a readable progress file .*; pass --force to start over"):
+    with pytest.raises(MyRMBError, match="not a readable progress file .*; pass force=True to start over"):
         run_experiment(path, {"low": iqa_ckpts["low"]}, damaged, resume=True, **kw)
     with pytest.raises(MyRMBError, match="was run with another seeds; resume it with its own"):
         run_experiment(path, {"low": iqa_ckpts["low"]}, d, resume=True, **{**kw, "seeds": 3})

@@ -534,10 +534,11 @@ def test_the_api_reference_builds_from_the_docstrings(tmp_path):
         timeout=600,
     )
     assert res.returncode == 0, res.stderr[-2000:]
-    page = (tmp_path / "api" / "myrmb_data" / "dataset.html").read_text()
+    page = (tmp_path / "api" / "myrmb_data" / "store" / "dataset.html").read_text()
     assert "MyRMBDataset" in page and "opens the file lazily" in page
     assert (tmp_path / "api" / "myrmb_data" / "exports" / "lerobot.html").is_file()
-    assert "corruption_name" in (tmp_path / "api" / "myrmb_data" / "transforms.html").read_text()
+    transforms = tmp_path / "api" / "myrmb_data" / "distortions" / "transforms.html"
+    assert "corruption_name" in transforms.read_text()
 
 
 def test_pyiqa_install_hint_keeps_opencv_headless(tiny_build, run_cli, monkeypatch):

@@ -74,7 +74,7 @@ def test_interrupted_training_resumes_to_the_same_result(tiny_build, tmp_path):
     assert state.is_file() and best_so_far(out).is_file() and len(pd.read_csv(csv)) == 1
     assert not out.exists(), "a run publishes its checkpoint only when it is complete"
     assert not list(tmp_path.glob("*.partial")) and not list(tmp_path.glob(".*.partial"))
-    with pytest.raises(MyRMBError, match="pass --resume"):
+    with pytest.raises(MyRMBError, match="pass resume=True"):
         train_iqa(path, cfg, tr, out, seed=3)
     with pytest.raises(MyRMBError, match="different training"):
         train_iqa(path, cfg, IQATraining(4, 8, 1e-3, 0, 24, 16, width=tr.width), out, seed=3, resume=True)
