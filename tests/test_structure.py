@@ -257,13 +257,13 @@ def test_the_checks_find_what_they_look_for():
 
 
 def test_modules_and_functions_stay_small():
-    """A module a newcomer reads in one sitting (at most 600 lines), a function on one screen (60)."""
+    """A module a newcomer reads in one sitting (at most 500 lines), a function on one screen (60)."""
     import ast
 
     big, long = [], []
     for path in sorted(ROOT.rglob("*.py")):
         text = path.read_text()
-        if len(text.splitlines()) > 600:
+        if len(text.splitlines()) > 500:
             big.append(f"{path.relative_to(ROOT.parent)} ({len(text.splitlines())} lines)")
         for node in ast.walk(ast.parse(text)):
             if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):

@@ -40,8 +40,9 @@ def eval_iqa(
 ) -> None:
     """Score an IQA method against MyRMB's quality labels: PLCC, SRCC, KRCC, RMSE, per type, intervals."""
     from myrmb_data.core.progress import StageTimer
-    from myrmb_data.iqa.evaluate import EvalRequest, format_result, run_eval, written_files
+    from myrmb_data.iqa.evaluate import format_result
     from myrmb_data.iqa.registry import MethodOptions
+    from myrmb_data.iqa.request import EvalRequest, run_eval, written_files
 
     req = EvalRequest(
         dataset=dataset,

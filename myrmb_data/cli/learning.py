@@ -99,7 +99,7 @@ def experiment_decision(
     """Train every variant with the same seeds; write the decision tables and the quality-group figure.
     A killed experiment continues with --resume (only its unfinished runs are trained)."""
     from myrmb_data.core.progress import StageTimer
-    from myrmb_data.iqa.evaluate import checkpoints_by_task
+    from myrmb_data.iqa.request import checkpoints_by_task
     from myrmb_data.learning.experiment import run_experiment, runs_plan
 
     by_task = checkpoints_by_task(iqa)
