@@ -23,7 +23,7 @@ import torch
 
 from myrmb_data import __version__
 from myrmb_data import distortions as D
-from myrmb_data.build.config import MAX_LABEL_THREADS, BuildConfig  # noqa: F401  (the build's names)
+from myrmb_data.build.config import BuildConfig
 from myrmb_data.core import kernels
 from myrmb_data.core.devices import device_name, label_kernels, resolve_precision, torch_threads
 from myrmb_data.core.errors import MyRMBError

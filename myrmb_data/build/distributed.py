@@ -52,7 +52,7 @@ def build_shard(out: str, cfg: BuildConfig, policies: dict[str, list[str]], inde
 
 
 def _client(workers: int, scheduler: str | None):
-    distributed = require_extra("dask.distributed", "dask", f"{setting('executor', 'dask')}")
+    distributed = require_extra("dask.distributed", "dask", setting("executor", "dask"))
     Client, LocalCluster = distributed.Client, distributed.LocalCluster
 
     if scheduler:
@@ -85,7 +85,7 @@ def build_with_dask(
     retries: int = 3,
 ) -> dict:
     """Build ``out`` from ``shards`` Dask tasks (default: 2 per worker) and merge them."""
-    as_completed = require_extra("dask.distributed", "dask", f"{setting('executor', 'dask')}").as_completed
+    as_completed = require_extra("dask.distributed", "dask", setting("executor", "dask")).as_completed
 
     out = Path(out)
     check_writable(out, force)

@@ -71,7 +71,7 @@ def no_downloads() -> Iterator[None]:
 
 
 def _pyiqa():
-    return require_extra("pyiqa", "pyiqa", f"{setting('method', 'pyiqa:NAME')}")
+    return require_extra("pyiqa", "pyiqa", setting("method", "pyiqa:NAME"))
 
 
 def configs() -> dict[str, dict]:

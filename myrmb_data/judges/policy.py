@@ -268,7 +268,8 @@ class Policy(nn.Module):
         self.extra_dim = extra_dim  # an extra embedding concatenated before the MLP (the IQA model's)
         self.encoder = MultiViewEncoder(cfg.views, cfg.fusion, cfg.width)
         width = self.encoder.out_dim + extra_dim
-        for f in cfg.inputs:  # in the task's order, which is also the order of initialisation
+        self.inputs = cfg.inputs  # read once: every batch passes them in this order
+        for f in self.inputs:  # in the task's order, which is also the order of initialisation
             module, dim = input_encoder(f)
             self.add_module(input_module_name(f), module)
             width += dim
@@ -285,7 +286,7 @@ class Policy(nn.Module):
         input read by its encoder (z, and at the high level the skill history)."""
         views = self.encoder.per_view({v: batch[f"images/{v}"] for v in self.cfg.views})
         parts = [self.encoder.fuse(views)]
-        for f in self.cfg.inputs:
+        for f in self.inputs:
             x, module = batch[f.name], getattr(self, input_module_name(f))
             n = len(x)
             parts.append(

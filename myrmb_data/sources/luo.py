@@ -189,9 +189,12 @@ class LuoRawSource:
 
     # --- the source interface ---
 
-    def _plan(self, task: str, seed: int) -> FramePlan:
+    def _check_task(self, task: str) -> None:
         if task not in self.tasks:
             raise MyRMBError(f"source luo-raw gives the tasks {', '.join(self.tasks)}, not {task!r}")
+
+    def _plan(self, task: str, seed: int) -> FramePlan:
+        self._check_task(task)
         if (task, seed) not in self._plans:
             lengths = self.high_arrays["_episode_lengths"] if task == "high" else self.traj_lengths
             self._plans[(task, seed)] = FramePlan(lengths, seed, task, f"luo-raw:{self.root}")
@@ -226,7 +229,7 @@ class LuoRawSource:
 
     def episode(self, task: str, episode: int, seed: int, stream: str = "reference") -> Episode:
         """Every frame of episode ``episode`` (a routing trajectory, or a run of primitive selections)."""
-        self._plan(task, seed)  # a task this source gives
+        self._check_task(task)
         if task == "high":
             a = self.high_arrays
             starts = np.concatenate([[0], np.cumsum(a["_episode_lengths"])])

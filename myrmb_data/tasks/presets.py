@@ -201,19 +201,12 @@ def get_preset(name: str) -> Preset:
 
 def get_iqa_preset(name: str, task: str) -> IQATraining:
     """How the learned IQA model of ``task`` is trained under ``myrmb train-iqa --preset name``."""
-    return _preset(name, "iqa", task).numbers(task, "iqa")
+    return PRESETS.get(name, Preset(name)).numbers(task, "iqa")  # an unknown name: its refusal
 
 
 def get_decision_preset(name: str, task: str) -> DecisionTraining:
     """How ``task``'s decision models are trained under ``train-policy`` / ``experiment --preset name``."""
-    return _preset(name, "decision", task).numbers(task, "decision")
-
-
-def _preset(name: str, kind: str, task: str) -> Preset:
-    if name not in PRESETS:
-        valid = ", ".join(names(kind, task)) or "none"
-        raise MyRMBError(f"unknown {kind} preset {name!r} for task {task}; valid presets: {valid}")
-    return PRESETS[name]
+    return PRESETS.get(name, Preset(name)).numbers(task, "decision")
 
 
 def samples(preset: Preset) -> int:
