@@ -38,7 +38,7 @@ def deviation(task: str, cfg: BuildConfig, record: dict, refs: int, chunk: int) 
     for a in range(0, refs, chunk):
         rows = label_chunk(task, np.arange(a, min(refs, a + chunk)), cfg, source, panel, splits)
         at = pub.set_index("sample_id").loc[rows["sample_id"].astype(str)]
-        for j in range(cfg.judges):
+        for j in range(cfg.panel):
             col = f"{JUDGE_PREFIX}{j}"
             scale = float(pub[col].abs().max())
             worst = max(worst, float(np.max(np.abs(rows[col] - at[col].to_numpy()))) / scale)

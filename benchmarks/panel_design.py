@@ -45,7 +45,7 @@ def uncached(cfg: BuildConfig) -> list[str]:
     missing = []
     for task in TASKS:
         train = judge_training(cfg, task)
-        for j in range(cfg.judges):
+        for j in range(cfg.panel):
             key = cache_key(task, source, cfg.seed + j, train, device=cfg.device)
             if not (cache_dir() / f"{task}-{key}.pt").exists():
                 missing.append(f"{task} judge {j}")

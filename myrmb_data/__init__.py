@@ -44,6 +44,7 @@ _EXPORTS = {
     "register_method": "myrmb_data.iqa.registry",
     "Method": "myrmb_data.iqa.base",
     "MethodOptions": "myrmb_data.iqa.base",
+    "EvalConfig": "myrmb_data.iqa.config",
     "MyRMBError": "myrmb_data.core.errors",
     "DatasetFile": "myrmb_data.store",
     "judge_report": "myrmb_data.stats.competence",

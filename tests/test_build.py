@@ -8,8 +8,8 @@ import torch
 from scipy import stats as sps
 from torch.utils.data import DataLoader
 
-from myrmb_data import build as B
 from myrmb_data.build import BuildConfig, assign_splits, build_dataset, run_policy
+from myrmb_data.build import dataset as B
 from myrmb_data.core.errors import MyRMBError
 from myrmb_data.judges.reference import load_checkpoint
 from myrmb_data.store import SCHEMA_VERSION, content_digest, decode, fields, validate
@@ -219,7 +219,7 @@ def test_bad_build_arguments(tmp_path, run_cli, monkeypatch):
     a_file.write_text("x")
     for args, msg in (
         (("--source", f"rlds:{a_file}"), f"{a_file}: a file, not a folder (rlds)"),
-        (("--label-threads", "100000"), "--label-threads must be 1..256, got 100000"),  # was a segfault
+        (("--label-threads", "100000"), "'--label-threads': Input should be less than or equal to 256"),
         (("--executor", "dask", "--shards", "0"), "--shards must be >= 1, got 0"),  # was the default
         (("--source", f"luo-raw:{tmp_path / 'none'}"), "none: no such folder (luo-raw)"),
         (("--preset", "huge"), "'huge' is not one of 'paper', 'tiny'"),
@@ -233,6 +233,8 @@ def test_bad_build_arguments(tmp_path, run_cli, monkeypatch):
     monkeypatch.setenv("MYRMB_CACHE", str(a_file))  # the policy cache is checked before any work
     code, _, err = run_cli("build-dataset", "--preset", "tiny", "--out", tmp_path / "o.h5")
     assert code == 2 and "set $MYRMB_CACHE to a writable folder" in err and err.count("\n") == 1, err
+    with pytest.raises(MyRMBError, match="label_threads must be 1..256, got 100000"):  # was a segfault
+        BuildConfig("synthetic", "tiny", label_threads=100_000)
     assert not (tmp_path / "o.h5").exists()
 
 

@@ -213,7 +213,7 @@ def test_signal_during_labelling_leaves_nothing(exe, tiny_build, tmp_path, sig, 
 # signal: its handler's exception is raised inside the callback, where Python only prints it.
 SIGNAL_IN_A_CALLBACK = """
 import os, signal, sys, weakref
-import myrmb_data.build as build
+import myrmb_data.build.dataset as build
 from myrmb_data.cli import main
 
 signal.signal(signal.SIGINT, signal.default_int_handler)

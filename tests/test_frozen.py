@@ -126,8 +126,8 @@ def test_the_default_build_is_labelled_by_the_shipped_panel():
     refactor that changes the training description (and would silently retrain) fails here."""
     source, preset = get_source("synthetic"), get_preset("paper")
     assert (
-        BuildConfig("synthetic", preset).judges == 3
-        and BuildConfig("synthetic", get_preset("tiny")).judges == 1
+        BuildConfig("synthetic", preset).panel == 3
+        and BuildConfig("synthetic", get_preset("tiny")).panel == 1
     )
     for task in ("high", "low"):
         for seed in range(3):

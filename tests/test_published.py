@@ -105,7 +105,7 @@ def test_the_shipped_judges_label_the_first_references_as_published(tmp_path, mo
         rows = label_chunk(task, ids, cfg, source, [p.policy for p in panel], splits)
         pub = pd.read_csv(f"{record['_dir']}/{record['labels'][task]['file']}").iloc[: len(rows["level"])]
         assert list(pub["sample_id"]) == list(rows["sample_id"].astype(str))
-        for j in range(cfg.judges):
+        for j in range(cfg.panel):
             col = f"{JUDGE_PREFIX}{j}"
             full = pd.read_csv(f"{record['_dir']}/{record['labels'][task]['file']}", usecols=[col])[col]
             dev = np.max(np.abs(rows[col] - pub[col].to_numpy())) / np.max(np.abs(full.to_numpy()))

@@ -155,24 +155,13 @@ def test_commands_are_thin():
 
 
 def test_cli_choices_match_their_owners():
+    """The choices the command line spells as types are their owners' (a config's settings take theirs
+    from their owners in code; ``test_configs`` checks that the generated options list them)."""
     from myrmb_data import exports
-    from myrmb_data.build import execution
     from myrmb_data.cli import options
-    from myrmb_data.core import devices
-    from myrmb_data.iqa import criteria, evaluate, learned
-    from myrmb_data.iqa.builtins import LPIPS_NETS
-    from myrmb_data.learning import confidence
     from myrmb_data.tasks.presets import BUILD_PRESETS, DECISION_PRESETS, IQA_PRESETS
 
     pairs = [
-        (options.Precision, devices.PRECISIONS),
-        (options.Normalisation, criteria.NORMALISATIONS),
-        (options.ViewPool, evaluate.VIEW_POOLS),
-        (options.Fit, criteria.FITS),
-        (options.Net, tuple(LPIPS_NETS)),
-        (options.Executor, execution.EXECUTORS),
-        (options.IQAModel, learned.MODELS),
-        (options.Variant, confidence.VARIANTS),
         (options.ExportFormat, exports.FORMATS),
         (options.BuildPreset, BUILD_PRESETS),
         (options.TrainPreset, tuple(IQA_PRESETS)),

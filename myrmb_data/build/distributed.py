@@ -21,7 +21,8 @@ import re
 import shutil
 from pathlib import Path
 
-from myrmb_data.build import BuildConfig, build_attrs, build_dataset, resolve_panel
+from myrmb_data.build.config import BuildConfig
+from myrmb_data.build.dataset import build_attrs, build_dataset, checkpoint_list, resolve_panel
 from myrmb_data.build.shards import config_of, merge, shard_matches
 from myrmb_data.core.errors import MyRMBError, require_extra, setting
 from myrmb_data.core.fileio import TEMP_SUFFIX, atomic_target, check_writable, make_folder
@@ -98,6 +99,7 @@ def build_with_dask(
     _check_shard_folder(folder)
     source = get_source(cfg.source, cfg.trust_pickle)
     policies = policies or {}
+    cfg = cfg.sized(len(checkpoint_list(v)) for v in policies.values())
     panel = {
         t: resolve_panel(t, cfg, source, policies.get(t), timer=timer, workers=workers, log=log)
         for t in TASKS

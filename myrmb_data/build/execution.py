@@ -4,10 +4,12 @@ each own one way, and neither imports the other."""
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from myrmb_data.build import BuildConfig, build_dataset
+from myrmb_data.build.config import BuildConfig
+from myrmb_data.core.config import check_settings, option
 from myrmb_data.core.errors import MyRMBError, setting
 from myrmb_data.core.progress import StageTimer
 
@@ -29,16 +31,17 @@ def parse_shard(text: str) -> tuple[int, int]:
 class Execution:
     """Where a build runs: here (all of it, or one ``shard`` "I/N"), or as ``shards`` Dask tasks."""
 
-    executor: str = "local"
-    shard: str | None = None
-    shards: int | None = None
-    workers: int = 1
-    scheduler: str | None = None
-    shard_dir: Path | None = None
+    workers: int | None = option(None, "processes (default: up to 2); Dask workers", minimum=1)
+    shard: str | None = option(None, "build only shard I/N (1-based) into --out")
+    executor: str = option("local", "dask: shards as Dask tasks", choices=EXECUTORS)
+    shards: int | None = option(None, "with --executor dask: shard count (2 per worker)")
+    scheduler: str | None = option(None, "with --executor dask: a scheduler address")
+    shard_dir: Path | None = option(None, "shared folder for shards (<out>.shards)")
 
     def __post_init__(self) -> None:
-        if self.executor not in EXECUTORS:
-            raise MyRMBError(f"unknown executor {self.executor!r}; valid: {', '.join(EXECUTORS)}")
+        if self.workers is None:
+            object.__setattr__(self, "workers", min(2, os.cpu_count() or 1))
+        check_settings(self)
         if self.executor == "dask" and self.shard is not None:
             raise MyRMBError(
                 f"{setting('shard')} builds one shard by hand; {setting('executor', 'dask')} builds them all"
@@ -72,6 +75,8 @@ def run_build(
             timer=timer,
             log=log,
         )
+    from myrmb_data.build.dataset import build_dataset  # torch: not for the command line's --help
+
     shard = parse_shard(run.shard) if run.shard else None
     return build_dataset(
         out, cfg, policies, force=force, workers=run.workers, timer=timer, log=log, shard=shard

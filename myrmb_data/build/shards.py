@@ -21,6 +21,7 @@ from myrmb_data.tasks import TASKS
 # Attributes every shard of one build must agree on (versions are recorded, not compared: a lab's
 # workers may differ in patch versions; the policies' checksums pin what labels the data).
 CONFIG_KEYS = (
+    "config",
     "source",
     "source_spec",
     "preset",

@@ -7,10 +7,12 @@ from pathlib import Path
 
 import typer
 
+from myrmb_data.build.config import BuildConfig
+from myrmb_data.build.execution import Execution
 from myrmb_data.cli import options as o
 from myrmb_data.cli.app import app
+from myrmb_data.cli.configs import from_config
 from myrmb_data.core.errors import MyRMBError
-from myrmb_data.tasks.presets import LABEL_PRECISION
 
 
 @app.command()
@@ -95,60 +97,25 @@ def source_report(
 
 
 @app.command("build-dataset")
+@from_config(BuildConfig)
+@from_config(Execution, "run")
 def build_dataset_cmd(
     out: Path = typer.Option(Path("myrmb.h5"), "--out", help="HDF5 file to write"),
-    source: str = o.SourceOpt,
-    trust_pickle: bool = o.TrustOpt,
-    preset: o.BuildPreset = typer.Option("paper", "--preset", help=o.BUILD_PRESET_HELP),
-    seed: int = o.SeedOpt,
+    cfg: BuildConfig = None,
     policy: list[str] = o.PolicyOpt,
     policy_high: list[Path] = o.PolicyHighOpt,
     policy_low: list[Path] = o.PolicyLowOpt,
-    judges: int = o.JudgesOpt,
-    train_judges: bool = o.TrainJudgesOpt,
-    precision: o.Precision = typer.Option(
-        LABEL_PRECISION,
-        "--precision",
-        help="of the judges' training and the labels: fp32 (the same dataset on every CPU), bf16, or auto "
-        "(bf16 where the hardware has it); bf16 and auto build another dataset",
-    ),
-    compression: o.Compression = typer.Option("none", "--compression", help="image compression"),
-    label_threads: int = typer.Option(2, "--label-threads", help="torch threads of the label embeddings"),
-    device: str = o.DeviceOpt,
     force: bool = o.ForceOpt,
-    workers: int = typer.Option(None, "--workers", min=1, help="processes (default: up to 2); Dask workers"),
-    shard: str = typer.Option(None, "--shard", help="build only shard I/N (1-based) into --out"),
-    executor: o.Executor = typer.Option("local", "--executor", help="dask: shards as Dask tasks"),
-    shards: int = typer.Option(None, "--shards", help="with --executor dask: shard count (2 per worker)"),
-    scheduler: str = typer.Option(None, "--scheduler", help="with --executor dask: a scheduler address"),
-    shard_dir: Path = typer.Option(None, "--shard-dir", help="shared folder for shards (<out>.shards)"),
+    run: Execution = None,
 ) -> None:
     """Build the MyRMB dataset: references, distortions, frozen-policy labels, into one HDF5 file."""
-    from myrmb_data.build import BuildConfig
-    from myrmb_data.build.execution import Execution, run_build
+    from myrmb_data.build.execution import run_build
     from myrmb_data.core.progress import StageTimer
-    from myrmb_data.tasks.presets import get_preset
 
     policies = o.policies(policy, policy_high, policy_low)
-    if judges is None and policies:  # checkpoints given: a panel of as many as given per task
-        judges = max(map(len, policies.values()))
-    cfg = BuildConfig(
-        source,
-        get_preset(preset),
-        seed=seed,
-        precision=precision,
-        compression=compression,
-        label_threads=label_threads,
-        trust_pickle=trust_pickle,
-        device=device,
-        judges=judges,
-        train_judges=train_judges,
-    )
-    where = dict(shard=shard, shards=shards, scheduler=scheduler, shard_dir=shard_dir)
-    run = Execution(executor=executor, workers=o.workers(workers), **where)
     timer = StageTimer()
     summary = run_build(out, cfg, run, policies=policies, force=force, timer=timer, log=typer.echo)
-    what = f"shard {shard} " if shard else ""
+    what = f"shard {run.shard} " if run.shard else ""
     n = sum(summary["counts"].values())
     typer.echo(f"wrote {what}{out}: {n} samples, digest {summary['content_digest'][:16]}")
     typer.echo(timer.summary())

@@ -9,30 +9,19 @@ import typer
 
 from myrmb_data.cli import options as o
 from myrmb_data.cli.app import app
+from myrmb_data.cli.configs import from_config
+from myrmb_data.iqa.config import EvalConfig, IQAConfig
 
 
 @app.command("eval-iqa")
+@from_config(EvalConfig)
 def eval_iqa(
-    method: str = typer.Option(None, "--method", help=o.METHOD_HELP),
-    predictions: Path = typer.Option(None, "--predictions", help="CSV sample_id,score of an external method"),
-    lower_is_better: bool = typer.Option(
-        False, "--lower-is-better", help="with --predictions: lower = better"
-    ),
     dataset: Path = o.DatasetOpt,
     task: o.TaskOrBoth = typer.Option("both", "--task", help="the task(s) to score"),
-    split: o.Split = o.SplitOpt,
-    net: o.Net = o.NetOpt,
-    view_pool: o.ViewPool = o.ViewPoolOpt,
-    fit: o.Fit = o.FitOpt,
-    normalisation: o.Normalisation = o.NormaliseOpt,
-    n_boot: int = o.BootstrapOpt,
-    include_references: bool = o.IncludeRefsOpt,
-    weights_dir: Path = o.WeightsDirOpt,
+    cfg: EvalConfig = None,
     checkpoint: list[Path] = typer.Option(
         None, "--checkpoint", help="with --method learned: an IQA checkpoint (once per task)"
     ),
-    labels: Path = o.LabelsOpt,
-    device: str = o.DeviceOpt,
     as_json: bool = typer.Option(False, "--json", help="print the result as JSON"),
     out: Path = typer.Option(None, "--out", help="write the result JSON here"),
     scores_out: Path = typer.Option(None, "--scores-out", help=o.SCORES_OUT_HELP),
@@ -41,27 +30,10 @@ def eval_iqa(
     """Score an IQA method against MyRMB's quality labels: PLCC, SRCC, KRCC, RMSE, per type, intervals."""
     from myrmb_data.core.progress import StageTimer
     from myrmb_data.iqa.evaluate import format_result
-    from myrmb_data.iqa.registry import MethodOptions
     from myrmb_data.iqa.request import EvalRequest, run_eval, written_files
 
     req = EvalRequest(
-        dataset=dataset,
-        method=method,
-        predictions=predictions,
-        task=task,
-        split=o.split_or_all(split),
-        opts=MethodOptions(device=device, weights_dir=weights_dir, net=net),
-        checkpoints=tuple(checkpoint or ()),
-        include_references=include_references,
-        view_pool=view_pool,
-        fit=fit,
-        n_boot=n_boot,
-        higher_is_better=not lower_is_better,
-        normalisation=normalisation,
-        labels=labels,
-        out=out,
-        scores_out=scores_out,
-        force=force,
+        dataset, cfg, task, tuple(checkpoint or ()), out=out, scores_out=scores_out, force=force
     )
     results = run_eval(req, stage=StageTimer().stage)
     if as_json:
@@ -72,14 +44,11 @@ def eval_iqa(
 
 
 @app.command("train-iqa")
+@from_config(IQAConfig)
 def train_iqa_cmd(
-    task: o.Task = o.TaskOpt,
+    cfg: IQAConfig = None,
     dataset: Path = o.DatasetOpt,
     out: Path = typer.Option(..., "--out", help="checkpoint to write (best validation loss)"),
-    model: o.IQAModel = typer.Option(
-        "mviqa", "--model", help="mviqa (the paper's model) or clipiqa+ (fine-tune)"
-    ),
-    multimodal: bool = typer.Option(False, "--multimodal", help="also feed z (and the skill history)"),
     preset: o.TrainPreset = typer.Option("cpu", "--preset", help="cpu: 6 short epochs (the leaderboard)"),
     seed: int = o.SeedOpt,
     resume: bool = typer.Option(False, "--resume", help="continue an interrupted run from <stem>.last.pt"),
@@ -89,14 +58,12 @@ def train_iqa_cmd(
 ) -> None:
     """Train the learned IQA model on the train split; keep the best-validation checkpoint.
     Under `torchrun --nproc-per-node N` the N processes share each batch (DDP)."""
-    from myrmb_data.iqa.learned import IQAConfig
     from myrmb_data.iqa.train import side_files, train_iqa
     from myrmb_data.tasks.presets import get_iqa_preset
 
-    cfg = IQAConfig(task, model, multimodal)
     tr = get_iqa_preset(preset, cfg.task)
     with o.training_run(device) as (dev, timer, main):
-        with timer.stage(f"train-iqa {task}", tr.steps()) as step:
+        with timer.stage(f"train-iqa {cfg.task}", tr.steps()) as step:
             kw = dict(seed=seed, preset=preset, resume=resume, force=force, weights_dir=weights_dir)
             info = train_iqa(dataset, cfg, tr, out, device=dev, progress=step, log=typer.echo, **kw)
         if main:

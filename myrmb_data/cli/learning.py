@@ -8,6 +8,8 @@ import typer
 
 from myrmb_data.cli import options as o
 from myrmb_data.cli.app import app, experiment_app
+from myrmb_data.cli.configs import from_config
+from myrmb_data.learning.config import DecisionConfig
 
 
 @app.command("train-reference-policy")
@@ -55,12 +57,9 @@ def freeze_judge_cmd(
 
 
 @app.command("train-policy")
+@from_config(DecisionConfig)
 def train_policy_cmd(
-    task: o.Task = o.TaskOpt,
-    variant: o.Variant = typer.Option("confidence", "--variant", help="the framework's variant"),
-    quality_embedding: bool = typer.Option(
-        False, "--quality-embedding", help="concatenate the IQA model's embedding into the decision model"
-    ),
+    cfg: DecisionConfig = None,
     iqa: Path = typer.Option(None, "--iqa", help="IQA checkpoint of this task (`myrmb train-iqa`)"),
     dataset: Path = o.DatasetOpt,
     preset: o.TrainPreset = typer.Option("cpu", "--preset", help="training settings"),
@@ -71,13 +70,12 @@ def train_policy_cmd(
 ) -> None:
     """Train a decision model with the confidence-based framework (or its baseline variants).
     Under `torchrun --nproc-per-node N` the N processes share each batch (DDP)."""
-    from myrmb_data.learning.confidence import DecisionConfig, train_policy
+    from myrmb_data.learning.confidence import train_policy
     from myrmb_data.tasks.presets import get_decision_preset
 
-    cfg = DecisionConfig(task, variant, quality_embedding)
     tr = get_decision_preset(preset, cfg.task)
     with o.training_run(device) as (dev, timer, main):
-        with timer.stage(f"train-policy {task} {variant}", tr.steps()) as step:
+        with timer.stage(f"train-policy {cfg.task} {cfg.variant}", tr.steps()) as step:
             kw = dict(seed=seed, iqa_checkpoint=iqa, device=dev, force=force, progress=step)
             res = train_policy(dataset, cfg, tr, out, log=typer.echo if main else None, **kw)
         if main:

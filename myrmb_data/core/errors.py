@@ -7,6 +7,9 @@ import re
 from types import ModuleType
 
 _SETTING = re.compile(r"\x00(\w+)\x01(.*?)\x00")
+# A setting whose command-line flag is not ``--its-name`` (``n_boot`` is ``--bootstrap``): filled in by
+# the command line as it generates its options (``cli.configs``), read when a message names the setting.
+FLAGS: dict[str, str] = {}
 
 
 def setting(name: str, value: object = None) -> str:
@@ -22,7 +25,7 @@ def render(text: str, flags: bool = False) -> str:
     def one(m: re.Match) -> str:
         name, value = m.group(1), m.group(2)
         if flags:
-            flag = "--" + name.replace("_", "-")
+            flag = FLAGS.get(name, "--" + name.replace("_", "-"))
             return flag if value in ("", "True") else f"{flag} {value}"
         return name if value == "" else f"{name}={value}"
 

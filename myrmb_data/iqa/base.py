@@ -11,6 +11,9 @@ from typing import Protocol
 
 import numpy as np
 
+from myrmb_data.core.config import check_device, check_folder, check_settings, option
+from myrmb_data.core.devices import DEVICE_HELP
+
 # How an evaluation scores (``iqa.evaluate``, ``iqa.criteria``): the views' pooling, the fit before
 # PLCC / RMSE and the normalisation of the scores; here, where the command line reads them without
 # loading the scoring code.
@@ -21,10 +24,15 @@ NORMALISATIONS = ("paper", "minmax")
 
 @dataclass(frozen=True)
 class MethodOptions:
-    device: str = "cpu"
-    weights_dir: Path | None = None
-    net: str = "alex"  # LPIPS backbone
-    checkpoint: Path | None = None  # learned methods
+    """How a method runs: on which device, with which weight files, and LPIPS's backbone."""
+
+    device: str = option("cpu", DEVICE_HELP, cli_default="auto", check=check_device)
+    weights_dir: Path | None = option(None, "extra folder to look for weight files in", check=check_folder)
+    net: str = option("alex", "LPIPS backbone", choices=lambda: tuple(LPIPS_NETS), label="LPIPS net")
+    checkpoint: Path | None = option(None, "a learned method's checkpoint", cli=False)
+
+    def __post_init__(self) -> None:
+        check_settings(self)
 
 
 class FRScorer(Protocol):
@@ -66,6 +74,10 @@ class WeightFile:
     description: str
     # with no published checksum: the tensors (name, shape) the file must hold to be imported
     tensors: tuple[tuple[str, tuple[int, ...]], ...] = ()
+
+
+# LPIPS's backbones by name, filled by its declaration (``iqa.builtins``); ``MethodOptions.net``'s choices
+LPIPS_NETS: dict[str, WeightFile] = {}
 
 
 @dataclass(frozen=True)

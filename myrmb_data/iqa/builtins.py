@@ -13,7 +13,7 @@ import importlib
 from dataclasses import dataclass
 
 from myrmb_data.core.errors import MyRMBError
-from myrmb_data.iqa.base import Citation, Method, MethodOptions, WeightFile
+from myrmb_data.iqa.base import LPIPS_NETS, Citation, Method, MethodOptions, WeightFile
 
 PIQ = "https://github.com/photosynthesis-team/piq"
 TORCHVISION = "https://download.pytorch.org/models"
@@ -43,7 +43,7 @@ SQUEEZENET = WeightFile(
     description="torchvision SqueezeNet 1.1, ImageNet (LPIPS squeeze backbone)",
 )
 # LPIPS's backbones (``--net``): the torchvision weight file each loads
-LPIPS_NETS = {"alex": ALEXNET, "vgg": VGG16, "squeeze": SQUEEZENET}
+LPIPS_NETS.update(alex=ALEXNET, vgg=VGG16, squeeze=SQUEEZENET)
 
 
 @dataclass(frozen=True)

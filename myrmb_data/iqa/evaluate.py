@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import platform
 import sys
 import time
@@ -30,9 +31,10 @@ from myrmb_data import __version__
 from myrmb_data.core.errors import MyRMBError, require_extra, setting
 from myrmb_data.core.fileio import check_csv, require_file
 from myrmb_data.core.progress import no_stage
-from myrmb_data.iqa.base import VIEW_POOLS
-from myrmb_data.iqa.criteria import FITS, NORMALISATIONS, bootstrap, criteria, normalise
-from myrmb_data.iqa.registry import MethodOptions, get_method
+from myrmb_data.iqa.base import VIEW_POOLS, MethodOptions
+from myrmb_data.iqa.config import EvalConfig
+from myrmb_data.iqa.criteria import bootstrap, criteria, normalise
+from myrmb_data.iqa.registry import get_method
 from myrmb_data.iqa.weights import locate
 from myrmb_data.store import DatasetFile
 from myrmb_data.tasks import TASKS, task_spec
@@ -242,36 +244,24 @@ def score_report(
     return out
 
 
-def _check_choices(method, predictions, fit: str, view_pool: str, normalisation: str) -> None:
-    if (method is None) == (predictions is None):
-        raise MyRMBError(f"give exactly one of {setting('method')} and {setting('predictions')}")
-    if fit not in FITS:
-        raise MyRMBError(f"unknown fit {fit!r}; valid: {', '.join(FITS)}")
-    if view_pool not in VIEW_POOLS:
-        raise MyRMBError(f"unknown view pool {view_pool!r}; valid: {', '.join(VIEW_POOLS)}")
-    if normalisation not in NORMALISATIONS:
-        raise MyRMBError(f"unknown normalisation {normalisation!r}; valid: {', '.join(NORMALISATIONS)}")
-
-
-def _method_raw(f, task: str, rows, method: str, opts: MethodOptions, view_pool: str, stage):
-    """(scores, higher is better, the result's name, whether the scores are on the labels' scale)."""
-    spec = get_method(method)
+def _method_raw(f, task: str, rows, cfg: EvalConfig, stage) -> tuple[np.ndarray, str]:
+    """(the method's scores, the result's name)."""
+    spec = get_method(cfg.method)
     units = len(rows.index) if spec.scope == "sample" else len(np.unique(rows.ref_id))
-    with stage(f"{method} {task}", units) as step:
-        raw = method_scores(f, task, rows, method, opts, view_pool, step)
-    name = method
-    if spec.scope == "sample" and opts.checkpoint is not None:
-        name = f"{method}:{Path(opts.checkpoint).name}"
-    return raw, spec.higher_is_better, name, spec.unit_scale
+    with stage(f"{cfg.method} {task}", units) as step:
+        raw = method_scores(f, task, rows, cfg.method, cfg.opts, cfg.view_pool, step)
+    name = cfg.method
+    if spec.scope == "sample" and cfg.opts.checkpoint is not None:
+        name = f"{cfg.method}:{Path(cfg.opts.checkpoint).name}"
+    return raw, name
 
 
-def _predictions_raw(f, predictions: Path, everything, rows, any_rows: bool):
-    """(scores, the result's name, whether on the labels' scale) of a predictions file, which covers the
-    whole split; only the (relabelled) ``rows`` are scored."""
+def _predictions_raw(f, predictions: Path, everything, rows, any_rows: bool) -> np.ndarray:
+    """The scores of a predictions file, which covers the whole split; only the (relabelled) ``rows``
+    are scored."""
     others = {i for t in f.tasks for i in f.index(t)["sample_id"]} if any_rows else ()
     raw = read_predictions(predictions, everything, others)
-    raw = raw[np.isin(everything.index, rows.index)]
-    return raw, Path(predictions).name, bool(np.all((raw >= 0) & (raw <= 1)))  # q-hat is on the scale
+    return raw[np.isin(everything.index, rows.index)]
 
 
 def _device_text(opts: MethodOptions) -> str:
@@ -283,82 +273,85 @@ def _device_text(opts: MethodOptions) -> str:
     return f"cpu ({platform.processor() or platform.machine()}, {threads} threads)"
 
 
-def _scores(dataset, which: tuple, method, predictions, opts, view_pool, stage, any_rows):
-    """(the scored rows, their scores, higher is better (None: the caller's), the result's name, whether
-    on the labels' scale, the build's digest); ``which`` is (task, split, include_references, labels)."""
-    task, split, include_references, labels = which
+@dataclass
+class Scored:
+    """One task's scored rows and what the report needs to know of their scores."""
+
+    rows: Rows
+    raw: np.ndarray
+    higher_is_better: bool
+    name: str  # the result's: the method's, or the predictions file's
+    unit_scale: bool  # on the labels' [0, 1] scale already (``criteria.normalise``)
+    digest: str  # of the build scored
+
+
+def _scores(dataset: Path, task: str, cfg: EvalConfig, *, stage, any_rows: bool) -> Scored:
     with DatasetFile(dataset, complete=True) as f:
-        rows = everything = select_rows(f, task, split, include_references)
-        if labels is not None:
-            rows = relabel(rows, labels, task)
+        rows = everything = select_rows(f, task, cfg.rows_split, cfg.include_references)
+        if cfg.labels is not None:
+            rows = relabel(rows, cfg.labels, task)
         if len(rows.index) < 3:
-            raise MyRMBError(f"{dataset}: only {len(rows.index)} {task}-level samples in split {split!r}")
-        digest = f.digest
-        if method is not None:
-            raw, hib, name, unit = _method_raw(f, task, rows, method, opts, view_pool, stage)
-        else:
-            raw, name, unit = _predictions_raw(f, predictions, everything, rows, any_rows)
-            hib = None  # the caller's
-    return rows, raw, hib, name, unit, digest
+            raise MyRMBError(f"{dataset}: only {len(rows.index)} {task}-level samples in split {cfg.split!r}")
+        if cfg.method is not None:
+            raw, name = _method_raw(f, task, rows, cfg, stage)
+            spec = get_method(cfg.method)
+            return Scored(rows, raw, spec.higher_is_better, name, spec.unit_scale, f.digest)
+        raw = _predictions_raw(f, cfg.predictions, everything, rows, any_rows)
+        on_scale = bool(np.all((raw >= 0) & (raw <= 1)))  # q-hat is on the labels' scale
+        return Scored(rows, raw, cfg.higher_is_better, Path(cfg.predictions).name, on_scale, f.digest)
 
 
 def evaluate(
     dataset: Path,
     task: str,
+    cfg: EvalConfig | None = None,
     *,
-    method: str | None = None,
-    predictions: Path | None = None,
-    split: str | None = "test",
-    opts: MethodOptions | None = None,
-    include_references: bool = False,
-    view_pool: str = "mean",
-    fit: str = "none",
-    n_boot: int = 1000,
-    higher_is_better: bool = True,
-    labels: Path | None = None,
     any_rows: bool = False,
     stage=None,
-    normalisation: str = "paper",
     keep_scores: bool = False,
+    **settings,
 ) -> dict:
     """One task's result: the method's (or the predictions') criteria against q, with metadata.
 
+    ``cfg`` says what is scored and how (``EvalConfig``); ``settings`` are its fields for a caller that
+    names them instead (``evaluate(path, "high", method="psnr", n_boot=0)``), or change ``cfg``'s.
     A predictions file holds exactly the scored rows, or with ``any_rows`` (``eval-iqa``) any of the
     dataset's samples besides them (the rest are ignored; the leaderboard wants exactly its split's).
-    ``labels`` (a ``task,sample_id,q`` CSV, e.g. a second judge's from ``myrmb judge-agreement --out``)
-    replaces the stored q on the rows it labels. ``stage`` (``StageTimer.stage``) shows progress.
-    ``normalisation`` (``criteria.normalise``) puts the scores on the labels' scale for RMSE: ``paper``
-    keeps scores already there (``Method.unit_scale``; predictions all in [0, 1]), ``minmax`` rescales all;
+    ``cfg.labels`` (a ``task,sample_id,q`` CSV, e.g. a second judge's from ``myrmb judge-agreement
+    --out``) replaces the stored q on the rows it labels. ``stage`` (``StageTimer.stage``) shows progress;
     ``keep_scores`` adds ``"scores"``, the rows' ``sample_id,score`` (a DataFrame, not JSON)."""
-    _check_choices(method, predictions, fit, view_pool, normalisation)
-    opts, stage, task = opts or MethodOptions(), stage or no_stage, task_spec(task).name
-    start, which = time.perf_counter(), (task, split, include_references, labels)
-    rows, raw, hib, name, unit, digest = _scores(
-        dataset, which, method, predictions, opts, view_pool, stage, any_rows
-    )
-    hib = higher_is_better if hib is None else hib
-    check_scores(raw, name)
-    with stage(f"bootstrap {task}", n_boot) as step:
+    cfg = EvalConfig(**settings) if cfg is None else dataclasses.replace(cfg, **settings)
+    stage, task, start = stage or no_stage, task_spec(task).name, time.perf_counter()
+    s = _scores(dataset, task, cfg, stage=stage, any_rows=any_rows)
+    check_scores(s.raw, s.name)
+    with stage(f"bootstrap {task}", cfg.n_boot) as step:
         report = score_report(
-            raw, hib, rows, fit, n_boot, progress=step, unit_scale=unit, normalisation=normalisation
+            s.raw,
+            s.higher_is_better,
+            s.rows,
+            cfg.fit,
+            cfg.n_boot,
+            progress=step,
+            unit_scale=s.unit_scale,
+            normalisation=cfg.normalisation,
         )
     bad = [k for k, v in report["criteria"].items() if not np.isfinite(v)]
     if bad:
-        raise MyRMBError(f"{name}: {', '.join(bad)} not finite on these scores; nothing to report")
+        raise MyRMBError(f"{s.name}: {', '.join(bad)} not finite on these scores; nothing to report")
     return {
-        "method": name,
+        "method": s.name,
         "task": task,
-        "split": split or "all",
+        "split": cfg.split,
         **report,
-        **{"fit": fit, "view_pool": view_pool, "include_references": include_references},
-        **({"labels": str(labels)} if labels is not None else {}),
-        "higher_is_better": hib,
-        "options": {k: getattr(opts, k) for k in get_method(method).options} if method else {},
-        "dataset_digest": digest,
+        **{"fit": cfg.fit, "view_pool": cfg.view_pool, "include_references": cfg.include_references},
+        **({"labels": str(cfg.labels)} if cfg.labels is not None else {}),
+        "higher_is_better": s.higher_is_better,
+        "options": {k: getattr(cfg.opts, k) for k in get_method(cfg.method).options} if cfg.method else {},
+        "dataset_digest": s.digest,
         "toolkit_version": __version__,
-        "device": _device_text(opts),
+        "device": _device_text(cfg.opts),
         "seconds": round(time.perf_counter() - start, 2),
-        **({"scores": pd.DataFrame({"sample_id": rows.sample_id, "score": raw})} if keep_scores else {}),
+        **({"scores": pd.DataFrame({"sample_id": s.rows.sample_id, "score": s.raw})} if keep_scores else {}),
     }
 
 

@@ -16,7 +16,6 @@ training settings and the per-epoch history. Loading refuses another task, model
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -28,44 +27,13 @@ from myrmb_data.core import checkpoints
 from myrmb_data.core.errors import MyRMBError, setting
 from myrmb_data.core.fileio import file_sha256
 from myrmb_data.core.training import to_device
-from myrmb_data.judges.policy import HIDDEN, HIST_EMB, Z_DIM, MultiViewEncoder, check_width, mlp
+from myrmb_data.iqa.config import MODELS, IQAConfig  # noqa: F401  (MODELS re-exported)
+from myrmb_data.judges.policy import HIDDEN, HIST_EMB, Z_DIM, MultiViewEncoder, mlp
 from myrmb_data.store import SCHEMA_VERSION
 from myrmb_data.store.dataset import key_name
-from myrmb_data.tasks import HISTORY_LEN, SKILLS, task_spec
-from myrmb_data.tasks.presets import PAPER_WIDTH
+from myrmb_data.tasks import HISTORY_LEN, SKILLS
 
 IQA_FORMAT = "myrmb-iqa/1"
-MODELS = ("mviqa", "clipiqa+")
-
-
-@dataclass(frozen=True)
-class IQAConfig:
-    task: str
-    model: str = "mviqa"
-    multimodal: bool = False
-    width: int = PAPER_WIDTH  # mviqa's ResNet-18 base width; ``train_iqa`` takes it from the preset
-
-    def __post_init__(self) -> None:
-        task_spec(self.task)
-        if self.model not in MODELS:
-            raise MyRMBError(f"unknown IQA model {self.model!r}; valid models: {', '.join(MODELS)}")
-        if self.model == "clipiqa+" and self.multimodal:
-            raise MyRMBError(f"{setting('multimodal', True)} applies to the mviqa model only, not clipiqa+")
-        check_width(self.width)
-
-    @property
-    def views(self) -> tuple[str, ...]:
-        return task_spec(self.task).views
-
-    @property
-    def input_keys(self) -> tuple[str, ...]:
-        keys = tuple(f"images/{v}" for v in self.views)
-        if self.multimodal:
-            keys += task_spec(self.task).input_names  # z and, at the high level, the skill history
-        return keys
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 class MultiViewIQA(nn.Module):

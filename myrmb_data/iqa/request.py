@@ -1,38 +1,27 @@
-"""``myrmb eval-iqa``'s request: what it scores (a method or a predictions file, per task), the
-checkpoints of the learned methods by task, and where each task's scores are written; ``run_eval``
+"""``myrmb eval-iqa``'s request: an ``EvalConfig`` on one task or every task, the checkpoints of the
+learned methods by task, and where the results and each task's scores are written; ``run_eval``
 scores it with ``evaluate``."""
 
 from __future__ import annotations
 
-import dataclasses
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from myrmb_data.core.errors import MyRMBError
 from myrmb_data.core.fileio import atomic_target, check_writable
+from myrmb_data.iqa.config import EvalConfig
 from myrmb_data.iqa.evaluate import evaluate, predicted_tasks, tasks_to_score
-from myrmb_data.iqa.registry import MethodOptions
 
 
 @dataclass(frozen=True)
 class EvalRequest:
-    """What ``myrmb eval-iqa`` asks for: a method (or a predictions file) on one task or both."""
+    """What ``myrmb eval-iqa`` asks for: ``cfg`` on one task or both, and where the results go."""
 
     dataset: Path
-    method: str | None = None
-    predictions: Path | None = None
+    cfg: EvalConfig
     task: str = "both"
-    split: str | None = "test"
-    opts: MethodOptions = field(default_factory=MethodOptions)
     checkpoints: tuple[Path, ...] = ()  # with method "learned": one IQA checkpoint per task
-    include_references: bool = False
-    view_pool: str = "mean"
-    fit: str = "none"
-    n_boot: int = 1000
-    higher_is_better: bool = True
-    normalisation: str = "paper"  # criteria.normalise: how scores meet the labels' scale for RMSE
-    labels: Path | None = None  # a task,sample_id,q CSV to score against instead of the stored q
     out: Path | None = None  # the result JSON
     scores_out: Path | None = None  # the per-sample scores, sample_id,score (one file per task)
     force: bool = False
@@ -72,11 +61,12 @@ def checkpoints_by_task(paths) -> dict[str, Path]:
 def run_eval(req: EvalRequest, stage=None) -> list[dict]:
     """Every task's result of ``req``; with ``req.out`` also written there as JSON, with
     ``req.scores_out`` each task's per-sample scores as CSV (every output checked first)."""
-    inputs = [req.dataset, req.predictions, req.labels, *req.checkpoints]
+    cfg = req.cfg
+    inputs = [req.dataset, cfg.predictions, cfg.labels, *req.checkpoints]
     if req.out is not None:
         check_writable(req.out, req.force, inputs)
-    predicted = predicted_tasks(req.dataset, req.predictions) if req.predictions is not None else None
-    plan = tasks_to_score(req.task, req.method, checkpoints_by_task(req.checkpoints), predicted)
+    predicted = predicted_tasks(req.dataset, cfg.predictions) if cfg.predictions is not None else None
+    plan = tasks_to_score(req.task, cfg.method, checkpoints_by_task(req.checkpoints), predicted)
     csvs = scores_paths(req.scores_out, [t for t, _ in plan]) if req.scores_out is not None else {}
     for path in csvs.values():  # nor over the result JSON
         check_writable(path, req.force, [*inputs, req.out])
@@ -84,17 +74,8 @@ def run_eval(req: EvalRequest, stage=None) -> list[dict]:
         evaluate(
             req.dataset,
             t,
-            method=req.method,
-            predictions=req.predictions,
-            split=req.split,
-            opts=dataclasses.replace(req.opts, checkpoint=ckpt),
-            include_references=req.include_references,
-            view_pool=req.view_pool,
-            fit=req.fit,
-            n_boot=req.n_boot,
-            higher_is_better=req.higher_is_better,
-            normalisation=req.normalisation,
-            labels=req.labels,
+            cfg,
+            opts=replace(cfg.opts, checkpoint=ckpt),
             any_rows=True,
             stage=stage,
             keep_scores=bool(csvs),

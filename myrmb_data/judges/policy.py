@@ -35,7 +35,7 @@ from torch import nn
 
 from myrmb_data.tasks import FUSIONS, Dense, Feature, Tokens, task_spec
 from myrmb_data.tasks.heads import Head
-from myrmb_data.tasks.presets import PAPER_WIDTH
+from myrmb_data.tasks.presets import MAX_WIDTH, PAPER_WIDTH, check_width  # noqa: F401  (re-exported)
 
 Z_DIM = 64  # the learned IQA model's own z and history encoders (``iqa.learned``)
 HIST_EMB = 4
@@ -108,21 +108,6 @@ class GroupNorm(nn.GroupNorm):
         ):
             return super().forward(x.contiguous()).contiguous(memory_format=torch.channels_last)
         return super().forward(x)
-
-
-# The widest ResNet-18 built from a recorded config: 4x the paper's, 16x its weights (about 180 M per view),
-# so that an edited checkpoint cannot ask for more memory than a machine has.
-MAX_WIDTH = 256
-
-
-def check_width(width: object) -> None:
-    """A ResNet-18 base width is a whole number of channels from 1 to ``MAX_WIDTH`` whose every layer
-    (``width`` x 1, 2, 4, 8 channels) GroupNorm can split: below 32 channels, or a multiple of 32."""
-    if isinstance(width, bool) or not isinstance(width, int) or not 1 <= width <= MAX_WIDTH:
-        raise ValueError(f"width must be a whole number from 1 to {MAX_WIDTH}, got {width!r}")
-    bad = [c for c in (width, 2 * width, 4 * width, 8 * width) if c >= 32 and c % 32]
-    if bad:
-        raise ValueError(f"width {width}: a {bad[0]}-channel layer is neither below 32 nor a multiple of 32")
 
 
 def resnet18_gn(width: int = PAPER_WIDTH) -> nn.Module:

@@ -25,7 +25,7 @@ test NLL is reported beside the decision metric.
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -49,12 +49,12 @@ from myrmb_data.judges.policy import (
     mlp,
     neg_log_likelihood,
 )
+from myrmb_data.learning.config import VARIANTS, DecisionConfig  # noqa: F401  (re-exported)
 from myrmb_data.store import DatasetFile, dataset_digest
 from myrmb_data.store.dataset import MyRMBDataset
 from myrmb_data.tasks import task_spec
 from myrmb_data.tasks.presets import DecisionTraining
 
-VARIANTS = ("baseline", "quality", "confidence")
 DECISION_FORMAT = "myrmb-decision/2"  # /2: the policy normalises its MLP input
 EPS = 1e-8
 Q_FLOOR = 0.01
@@ -113,21 +113,6 @@ def confidence_reward(c: torch.Tensor, loss: torch.Tensor) -> torch.Tensor:
 def weighted_loss(loss: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
     """The weighted decision loss mean(c * l), c detached."""
     return (c.detach() * loss).mean()
-
-
-@dataclass(frozen=True)
-class DecisionConfig:
-    task: str
-    variant: str = "baseline"
-    quality_embedding: bool = False
-
-    def __post_init__(self) -> None:
-        if self.variant not in VARIANTS:
-            raise MyRMBError(f"unknown variant {self.variant!r}; valid: {', '.join(VARIANTS)}")
-
-    @property
-    def needs_iqa(self) -> bool:
-        return self.variant != "baseline" or self.quality_embedding
 
 
 class IQAFeatures:

@@ -304,7 +304,7 @@ def agreement(
     checkpoint, or a list of them: an independent panel, whose label is made as a panel build's,
     ``panel_ed`` over the subset); the per-sample and per-cell Spearman of their ED with the build's.
     With ``out``, a CSV ``task,sample_id,ed,q`` of the second judge's (or panel's) labels."""
-    from myrmb_data.build import checkpoint_list
+    from myrmb_data.build.dataset import checkpoint_list
     from myrmb_data.core.fileio import atomic_target, check_writable
     from myrmb_data.core.progress import no_stage
     from myrmb_data.judges.reference import load_checkpoint
@@ -353,7 +353,7 @@ def agreement(
 
 def _relabel(f, task, policy, idx, chosen, rows, precision, threads, device, step) -> np.ndarray:
     """One judge's ED of the file ``rows`` (the references ``chosen`` and their distorted versions)."""
-    from myrmb_data.build import run_policy
+    from myrmb_data.build.dataset import run_policy
 
     ref_of_row = idx["ref_id"].to_numpy()[rows]
     ref_row = f.reference_rows(task)

@@ -68,7 +68,7 @@ def _panel_scores(f, task, judges, given, references, seed, threads, stage):
     """(rows, each judge's decision score per row: judges x rows); judge 0's as the file stores it."""
     import torch
 
-    from myrmb_data.build import checkpoint_list, run_policy
+    from myrmb_data.build.dataset import checkpoint_list, run_policy
     from myrmb_data.core.fileio import file_sha256
     from myrmb_data.judges.reference import load_checkpoint
 

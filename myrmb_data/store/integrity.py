@@ -188,6 +188,7 @@ ATTRIBUTES: dict[str, tuple[str, object]] = {
         lambda v: isinstance(v, dict) and all(map(_is_int, v.values())),
     ),
     "shard": ("a JSON object", _object_of(object)),
+    "config": ("a JSON object", _object_of(object)),
     "kernels": ("a JSON object", _object_of(object)),
     "ed_range": ("a JSON object of lists", _object_of(list)),
     "merged_from": ("a JSON list", lambda v: isinstance(v, list)),

@@ -187,6 +187,11 @@ register_task(
 )
 
 
+def task_help() -> str:
+    """The tasks as a command line's help lists them."""
+    return " or ".join(f"{t} ({spec.description})" for t, spec in TASKS.items())
+
+
 def task_spec(name: str) -> TaskSpec:
     try:
         return TASKS[name]

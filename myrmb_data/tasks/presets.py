@@ -24,6 +24,7 @@ LABEL_PRECISION = "fp32"
 # The ResNet-18's base width of every model (``judges.policy.resnet18_gn``): the paper's 64, whose pooled
 # feature has 8 x 64 = 512 channels.
 PAPER_WIDTH = 64
+
 # The default build's judges are ResNet-18s of half that width: as competent as the full width, at less
 # than half its cost, and the narrowest whose low-level judge keeps its accuracy (docs/history.md).
 JUDGE_WIDTH = 32
@@ -31,6 +32,21 @@ JUDGE_WIDTH = 32
 # a width-16 ResNet-18, a 16th of the paper's width's convolution work, so a tiny build and the test suite
 # take seconds per model, not minutes.
 TINY_WIDTH = 16
+# The widest ResNet-18 built from a recorded config: 4x the paper's, 16x its weights (about 180 M per view),
+# so that an edited checkpoint cannot ask for more memory than a machine has.
+MAX_WIDTH = 256
+
+
+def check_width(width: object) -> None:
+    """A ResNet-18 base width is a whole number of channels from 1 to ``MAX_WIDTH`` whose every layer
+    (``width`` x 1, 2, 4, 8 channels) GroupNorm can split: below 32 channels, or a multiple of 32."""
+    if isinstance(width, bool) or not isinstance(width, int) or not 1 <= width <= MAX_WIDTH:
+        raise ValueError(f"width must be a whole number from 1 to {MAX_WIDTH}, got {width!r}")
+    bad = [c for c in (width, 2 * width, 4 * width, 8 * width) if c >= 32 and c % 32]
+    if bad:
+        raise ValueError(f"width {width}: a {bad[0]}-channel layer is neither below 32 nor a multiple of 32")
+
+
 DECISION_CPU_WIDTH = 16  # the ``cpu`` decision models: wider ones learnt nothing in 300 steps (below)
 
 
