@@ -87,6 +87,8 @@ def test_interrupted_training_resumes_to_the_same_result(tiny_build, tmp_path):
     a, b = (torch.load(p, weights_only=True)["state_dict"] for p in (tmp_path / "whole.pt", out))
     assert all(torch.equal(a[k], b[k]) for k in a)
     assert not state.exists() and not best_so_far(out).exists() and len(pd.read_csv(csv)) == tr.epochs
+    # the resumed run's log reads as the whole run's: the same columns, in the same order
+    assert list(pd.read_csv(csv).columns) == list(pd.read_csv(side_files(tmp_path / "whole.pt")[1]).columns)
     with pytest.raises(MyRMBError, match="nothing to resume"):
         train_iqa(path, cfg, tr, out, seed=3, resume=True)
 

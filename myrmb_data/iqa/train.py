@@ -192,9 +192,15 @@ def _save_epoch(out: Path, model, trainer: Trainer, info: dict, best_epoch: int 
     _write_csv(csv_path, info["history"])
 
 
+LOG_COLUMNS = ("epoch", "train_loss", "val_loss", "best", "seconds")
+
+
 def _write_csv(path: Path, history: list[dict]) -> None:
+    """The log, in ``LOG_COLUMNS``' order (a resumed run's history comes back from its state in key order)."""
+    log = pd.DataFrame(history)
+    log = log[[c for c in LOG_COLUMNS if c in log] + [c for c in log if c not in LOG_COLUMNS]]
     with atomic_target(path, force=True) as tmp:
-        pd.DataFrame(history).to_csv(tmp, index=False)
+        log.to_csv(tmp, index=False)
 
 
 def _finish(out: Path, info: dict, force: bool) -> dict:
