@@ -773,7 +773,14 @@ def _small_disk(tmp_path):
 PROGRESS_LINE = re.compile(r"[^:]+: \d+/\d+ \(\d+ s\)")
 
 
-@pytest.mark.parametrize("fmt", ["iqa-folder", "hf", "lerobot"])
+@pytest.mark.parametrize(
+    "fmt",
+    [
+        "iqa-folder",
+        pytest.param("hf", marks=pytest.mark.slow),
+        pytest.param("lerobot", marks=pytest.mark.slow),
+    ],
+)
 def test_an_export_onto_a_full_disk_is_one_line_and_leaves_nothing(tiny_build, tmp_path, fmt):
     """Issue 51: ENOSPC (a 1 MB tmpfs where the machine lets root mount one) or EFBIG (a file-size
     limit) during an export is one line, exit 2, and nothing of the export is left."""

@@ -72,6 +72,7 @@ def test_a_build_on_other_kernels_is_refused_unless_asked_for(tmp_path):
     assert not (tmp_path / "t.h5").exists() and not (tmp_path / "cache").exists()
 
 
+@pytest.mark.slow
 def test_an_unknown_kernel_mode_is_refused_by_every_command_that_trains_or_labels(tiny_build, tmp_path):
     """Issue 51: ``$MYRMB_KERNELS`` is checked once, where every training and labelling passes."""
     env = {"MYRMB_KERNELS": "avx9000", "MYRMB_CACHE": str(tmp_path / "cache")}
