@@ -4,7 +4,6 @@ each own one way, and neither imports the other."""
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -12,6 +11,7 @@ from myrmb_data.build.config import BuildConfig
 from myrmb_data.core.config import check_settings, option
 from myrmb_data.core.errors import MyRMBError, setting
 from myrmb_data.core.progress import StageTimer
+from myrmb_data.core.workers import default_workers
 
 EXECUTORS = ("local", "dask")
 
@@ -40,7 +40,7 @@ class Execution:
 
     def __post_init__(self) -> None:
         if self.workers is None:
-            object.__setattr__(self, "workers", min(2, os.cpu_count() or 1))
+            object.__setattr__(self, "workers", default_workers())
         check_settings(self)
         if self.executor == "dask" and self.shard is not None:
             raise MyRMBError(

@@ -46,8 +46,8 @@ def _annotation(f: Field, s: Setting, hint: Any) -> Any:
 
 def _option(f: Field, s: Setting, hint: Any) -> inspect.Parameter:
     name = flag(f, s)
-    if name != "--" + f.name.replace("_", "-") and not s.negate:
-        errors.FLAGS[f.name] = name  # so that a message naming the setting names this flag
+    if s.flag and not s.negate:
+        errors.FLAGS[f.name] = s.flag  # so that a message naming the setting names this flag
     default = _default(f, s)
     extra: dict[str, Any] = {}
     if s.check is not None:
@@ -74,7 +74,7 @@ def _fields(cls: type) -> Iterator[tuple[Field, Setting, Any]]:
 
 def option_of(cls: type, name: str) -> Any:
     """The Typer option of ``cls``'s setting ``name``, for a command that takes it without the rest."""
-    return next(p.default for p in options(cls) if p.name == name)
+    return next(_option(f, s, hint).default for f, s, hint in _fields(cls) if f.name == name)
 
 
 def options(cls: type) -> list[inspect.Parameter]:

@@ -10,7 +10,6 @@ owner the command line reads is free of torch, so that ``--help`` stays fast.
 from __future__ import annotations
 
 import contextlib
-import os
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Literal
@@ -22,16 +21,17 @@ from myrmb_data.cli.configs import option_of
 from myrmb_data.core.config import check_folder
 from myrmb_data.core.errors import MyRMBError
 from myrmb_data.core.fileio import require_file
+from myrmb_data.core.workers import default_workers
 from myrmb_data.exports import FORMATS
 from myrmb_data.iqa.base import MethodOptions
-from myrmb_data.iqa.config import EvalConfig, IQAConfig
+from myrmb_data.iqa.config import ALL_SPLITS, EvalConfig, IQAConfig
 from myrmb_data.store import SPLITS
 from myrmb_data.tasks import TASKS
 from myrmb_data.tasks.presets import BUILD_PRESETS, IQA_PRESETS
 
 Task = Literal[tuple(TASKS)]  # type: ignore[valid-type]
 TaskOrBoth = Literal[(*TASKS, "both")]  # type: ignore[valid-type]
-Split = Literal[(*SPLITS, "all")]  # type: ignore[valid-type]
+Split = Literal[(*SPLITS, ALL_SPLITS)]  # type: ignore[valid-type]
 BuildPreset = Literal[BUILD_PRESETS]  # type: ignore[valid-type]
 TrainPreset = Literal[IQA_PRESETS]  # type: ignore[valid-type]
 ExportFormat = Literal[FORMATS]  # type: ignore[valid-type]
@@ -95,11 +95,11 @@ def policies(
 
 def workers(n: int | None) -> int:
     """``--workers``, or up to 2 processes by default."""
-    return n if n is not None else min(2, os.cpu_count() or 1)
+    return n if n is not None else default_workers()
 
 
 def split_or_all(split: str) -> str | None:
-    return None if split == "all" else split
+    return None if split == ALL_SPLITS else split
 
 
 @contextlib.contextmanager

@@ -12,7 +12,7 @@ from typing import Any
 
 from myrmb_data.core.devices import resolve_device
 from myrmb_data.core.errors import MyRMBError, setting
-from myrmb_data.core.fileio import require_file, require_folder
+from myrmb_data.core.fileio import require_folder
 
 METADATA_KEY = "myrmb"
 
@@ -104,7 +104,7 @@ def _plain(value: Any) -> Any:
     return value
 
 
-# ``Setting.check``s: a file, folder or device the user names is refused while the command line is
+# ``Setting.check``s: a folder or device the user names is refused while the command line is
 # parsed, before a command imports torch (seconds); the readers check again, with the same words.
 def check_device(value: str, _flag: str) -> str:
     return resolve_device(value)
@@ -113,7 +113,3 @@ def check_device(value: str, _flag: str) -> str:
 def check_folder(value: Path, flag: str) -> Path:
     """A folder the user names must be one, whether or not the command reads it."""
     return require_folder(value, flag)
-
-
-def check_file(value: Path, _flag: str) -> Path:
-    return require_file(value)

@@ -4,11 +4,17 @@ from __future__ import annotations
 
 import contextlib
 import multiprocessing
+import os
 import signal
 from collections.abc import Iterator
 from multiprocessing.pool import Pool
 
 from myrmb_data.core.signals import held
+
+
+def default_workers() -> int:
+    """Processes a command uses unless told: up to 2."""
+    return min(2, os.cpu_count() or 1)
 
 
 def _worker_init() -> None:

@@ -31,7 +31,7 @@ from myrmb_data import __version__
 from myrmb_data.core.errors import MyRMBError, require_extra, setting
 from myrmb_data.core.fileio import check_csv, require_file
 from myrmb_data.core.progress import no_stage
-from myrmb_data.iqa.base import VIEW_POOLS, MethodOptions
+from myrmb_data.iqa.base import VIEW_POOLS, Method, MethodOptions
 from myrmb_data.iqa.config import EvalConfig
 from myrmb_data.iqa.criteria import bootstrap, criteria, normalise
 from myrmb_data.iqa.registry import get_method
@@ -244,9 +244,8 @@ def score_report(
     return out
 
 
-def _method_raw(f, task: str, rows, cfg: EvalConfig, stage) -> tuple[np.ndarray, str]:
-    """(the method's scores, the result's name)."""
-    spec = get_method(cfg.method)
+def _method_raw(f, task: str, rows, cfg: EvalConfig, spec: Method, stage) -> tuple[np.ndarray, str]:
+    """(the method's scores, the result's name); ``spec`` is ``cfg.method``'s declaration."""
     units = len(rows.index) if spec.scope == "sample" else len(np.unique(rows.ref_id))
     with stage(f"{cfg.method} {task}", units) as step:
         raw = method_scores(f, task, rows, cfg.method, cfg.opts, cfg.view_pool, step)
@@ -293,8 +292,8 @@ def _scores(dataset: Path, task: str, cfg: EvalConfig, *, stage, any_rows: bool)
         if len(rows.index) < 3:
             raise MyRMBError(f"{dataset}: only {len(rows.index)} {task}-level samples in split {cfg.split!r}")
         if cfg.method is not None:
-            raw, name = _method_raw(f, task, rows, cfg, stage)
             spec = get_method(cfg.method)
+            raw, name = _method_raw(f, task, rows, cfg, spec, stage)
             return Scored(rows, raw, spec.higher_is_better, name, spec.unit_scale, f.digest)
         raw = _predictions_raw(f, cfg.predictions, everything, rows, any_rows)
         on_scale = bool(np.all((raw >= 0) & (raw <= 1)))  # q-hat is on the labels' scale
