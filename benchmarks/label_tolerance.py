@@ -5,7 +5,9 @@ share of that judge's largest published ED (the measure ``validate --expect`` ho
 ``published.LABEL_TOLERANCE``). Run it on each CPU kind (and with ``--device cuda``) to see whether the
 tolerance holds there.
 
-    python benchmarks/label_tolerance.py [--references 16] [--device cpu]
+    python benchmarks/label_tolerance.py [--references 16] [--device cpu] [--judges 3]
+
+``--judges 1`` relabels with judge 0 of each task alone, for a machine that can hold one judge a task.
 """
 
 from __future__ import annotations
@@ -40,8 +42,9 @@ def deviation(task: str, cfg: BuildConfig, record: dict, refs: int, chunk: int) 
         at = pub.set_index("sample_id").loc[rows["sample_id"].astype(str)]
         for j in range(cfg.panel):
             col = f"{JUDGE_PREFIX}{j}"
+            ours = rows[col] if cfg.panel > 1 else rows["ed"]  # a one-judge build's ED is judge 0's
             scale = float(pub[col].abs().max())
-            worst = max(worst, float(np.max(np.abs(rows[col] - at[col].to_numpy()))) / scale)
+            worst = max(worst, float(np.max(np.abs(ours - at[col].to_numpy()))) / scale)
     return worst
 
 
@@ -49,9 +52,10 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--references", type=int, default=16, help="per task (the build labels 16 at a time)")
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--judges", type=int, default=None, help="the first N shipped judges (default: all)")
     args = ap.parse_args()
     (record,) = (r for r in published.records().values() if r["description"].startswith("the default"))
-    base = BuildConfig("synthetic", get_preset("paper"), device=args.device)
+    base = BuildConfig("synthetic", get_preset("paper"), device=args.device, judges=args.judges)
     print(f"cpu {kernels.cpu_model()}; flags {' '.join(kernels.cpu_flags())}; kernels {kernels.tag()}")
     for task in ("high", "low"):
         for what, cfg, chunk in (
