@@ -52,10 +52,17 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--references", type=int, default=16, help="per task (the build labels 16 at a time)")
     ap.add_argument("--device", default="cpu")
-    ap.add_argument("--judges", type=int, default=None, help="the first N shipped judges (default: all)")
+    paper = get_preset("paper")
+    ap.add_argument(
+        "--judges",
+        type=int,
+        choices=range(1, paper.judges + 1),  # more would train a judge that was never shipped
+        default=paper.judges,
+        help="the first N shipped judges (default: all)",
+    )
     args = ap.parse_args()
     (record,) = (r for r in published.records().values() if r["description"].startswith("the default"))
-    base = BuildConfig("synthetic", get_preset("paper"), device=args.device, judges=args.judges)
+    base = BuildConfig("synthetic", paper, device=args.device, judges=args.judges)
     print(f"cpu {kernels.cpu_model()}; flags {' '.join(kernels.cpu_flags())}; kernels {kernels.tag()}")
     for task in ("high", "low"):
         for what, cfg, chunk in (
